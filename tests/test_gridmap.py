@@ -290,3 +290,89 @@ def test_footprint_entirely_off_the_map_is_empty():
         cells = gmap.footprint_cells(np.array(point), (0.06, 0.05), 0.3)
         assert cells.shape == (0, 2) and cells.dtype == np.int64
     assert len(gmap.footprint_cells(np.array([-0.02, 0.1]), (0.06, 0.05))) > 0  # partly on
+
+
+# ----------------------------------------------------------------------
+# A real simulated frame: the search loop's stereo depth at full resolution
+# ----------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def sim_frame():
+    """fridge-default as the loop sees it: noisy stereo depth, the rendered depth, ground truth."""
+    from clutter_search.interfaces import DepthImage
+    from clutter_search.sim import OBJECT_TYPES, SimWorld, scene_by_name
+    from clutter_search.stereo import StereoRectifier, compute_disparity, depth_from_disparity
+
+    with SimWorld(scene_by_name("fridge-default"), noise=True) as world:
+        frame = world.camera.capture()
+        calibration, cam2shelf, shelf = world.camera.calibration, world.cam2shelf, world.shelf
+        z_truth = world.depth_truth()
+        truth = world.ground_truth()
+    # As localization.Perception: half-resolution SGBM for 0.4-2 m, depths kept in 0.2-4 m.
+    rectifier = StereoRectifier(calibration, source="sim")
+    rect = rectifier.rectify(frame)
+    disparity = compute_disparity(rect.left, rect.right, rectifier.config_for_depth_range(0.4, 2.0, downscale=2))
+    depth = depth_from_disparity(disparity, rectifier.K_rect, rectifier.baseline_m, z_min_m=0.2, z_max_m=4.0)
+    rendered = DepthImage(z_m=z_truth, valid=z_truth < 0.99 * float(np.max(z_truth)), K=depth.K)
+    gmap = GridMap(shelf)
+    footprints = {}
+    for t in truth:
+        size = OBJECT_TYPES[t.name].size_m
+        pose = t.pose_shelf
+        front = pose[:2, 3] + pose[:2, :2] @ np.array([0.0, -size[1] / 2.0])
+        footprints[t.key] = gmap.footprint_cells(front, size[:2], float(np.arctan2(pose[1, 0], pose[0, 0])))
+    return depth, rendered, cam2shelf, shelf, truth, footprints
+
+
+def test_sim_frame_map_agrees_with_ground_truth(sim_frame):
+    import cv2
+
+    depth, rendered, cam2shelf, shelf, truth, footprints = sim_frame
+    gmap = GridMap(shelf)
+    gmap.update(depth, cam2shelf)
+    states = gmap.states()
+    visible = {t.key for t in truth if t.visible_fraction > 0.9}
+    hidden_keys = {t.key for t in truth if t.visible_fraction == 0.0}
+    assert hidden_keys == {"tea_box#0", "soda_can#0"}
+    inside = np.zeros(gmap.shape, dtype=bool)
+    for cells in footprints.values():
+        inside |= gmap.mask_of(cells)
+    # Free space is never declared inside an object (a few cells of stereo bleed at the edges).
+    observed = states == CellState.OBSERVED
+    assert np.count_nonzero(observed) > 0.15 * states.size
+    assert np.count_nonzero(observed & inside) <= 0.02 * np.count_nonzero(observed)
+    # The fully hidden objects stand in hidden cells, the visible ones in front have faces.
+    for key in hidden_keys:
+        s = states[gmap.mask_of(footprints[key])]
+        assert np.mean(s == CellState.HIDDEN) > 0.9 and not np.any(s == CellState.OBSERVED)
+    for key in ("cereal_box#0", "milk_carton#0", "juice_carton#0"):
+        assert key in visible
+        near = cv2.dilate(gmap.mask_of(footprints[key]).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+        assert np.count_nonzero(near & (states == CellState.OBSTACLE)) >= 10
+    # The stereo map agrees with the map of the rendered (true) depth on most cells.
+    exact = GridMap(shelf)
+    exact.update(rendered, cam2shelf)
+    assert np.mean(exact.states() == states) > 0.8
+
+
+def test_sim_frame_hidden_objects_are_behind_their_occluders(sim_frame):
+    depth, _, cam2shelf, shelf, _, footprints = sim_frame
+    gmap = GridMap(shelf)
+    gmap.update(depth, cam2shelf)
+    known = {k: footprints[k] for k in ("cereal_box#0", "milk_carton#0", "juice_carton#0")}
+    cells, sets, codes = gmap.occluder_sets(known)
+    where = {(int(r), int(c)): sets[int(code)] for (r, c), code in zip(cells, codes)}
+    for hidden_key, occluder in (("tea_box#0", "cereal_box#0"), ("soda_can#0", "milk_carton#0")):
+        behind = [where.get((int(r), int(c))) for r, c in footprints[hidden_key]]
+        assert np.mean([s is not None and occluder in s for s in behind]) > 0.8
+    regions = {r.occluders: r for r in gmap.hidden_regions(known, target_size_m=(0.06, 0.06))}
+    tea_m2 = len(footprints["tea_box#0"]) * gmap.cell_area_m2
+    assert regions[frozenset({"cereal_box#0"})].target_capacity_m2 > tea_m2
+    assert gmap.revealed_area(known, "cereal_box#0") == pytest.approx(regions[frozenset({"cereal_box#0"})].area_m2)
+    # Segments see nothing unknown on the front objects' faces.
+    explained = np.zeros(gmap.shape, dtype=bool)
+    for mask in gmap.explained_masks(known, 2).values():
+        explained |= mask
+    front_faces = gmap.states() == CellState.OBSTACLE
+    assert np.count_nonzero(front_faces & explained) > 0.5 * np.count_nonzero(front_faces)

@@ -308,6 +308,20 @@ def test_remove_reports_the_neighbour_in_its_way(make_world):
     assert "box#1" in result.contacts
 
 
+def test_remove_of_an_object_behind_another_holds_neither(make_world):
+    # box#1 stands right in front of box#0's face: the cup meets box#1 first and must not take it
+    world, arm = make_world({"box#0": (0.40, 0.285), "box#1": (0.41, 0.14)})
+    back0, front0 = (world.pose_shelf(k)[:3, 3] for k in ("box#0", "box#1"))
+    result = arm.remove(_front_location(world, "box#0"))
+    assert not result.ok
+    assert result.fault.startswith("blocked:")
+    assert result.removed_count == 0
+    assert "box#1" in result.contacts
+    assert world.in_shelf("box#0") and world.in_shelf("box#1")
+    assert np.linalg.norm(world.pose_shelf("box#0")[:3, 3] - back0) < 1e-3
+    assert np.linalg.norm(world.pose_shelf("box#1")[:3, 3] - front0) < 5e-3
+
+
 def test_remove_attaches_whatever_the_cup_touches(make_world):
     # perception puts box#0 at the wrong height of the same face: the cup still finds it
     world, arm = make_world({"box#0": (0.25, 0.10)})

@@ -60,7 +60,10 @@ class SimArmConfig:
     A push stroke keeps the commanded heading. A push whose cup is stopped by
     a body ending more than ``push_obstruction_m`` before the contact point
     has met an object in front of the target: a ``blocked`` fault, with that
-    object in the contacts. A push near the middle of a face mostly slides
+    object in the contacts. Likewise a remove whose cup touches something
+    more than ``remove_obstruction_m`` before the object's face (along the
+    approach, measured at the tool tip, as a real arm would) holds nothing:
+    a ``blocked`` fault. A push near the middle of a face mostly slides
     the object, so after the first touch the cup backs off
     ``push_retreat_m``, shifts sideways (horizontally, across the stroke) to
     ``push_offcentre_fraction`` of the touched body's half-width (from its
@@ -98,6 +101,7 @@ class SimArmConfig:
     push_standoff_m: float = 0.04
     push_speed_mps: float = 0.03
     push_obstruction_m: float = 0.02
+    remove_obstruction_m: float = 0.025
     push_offcentre_fraction: float = 0.6
     push_retreat_m: float = 0.01
     contact_force_n: float = 0.5
@@ -288,14 +292,21 @@ class SimArm:
 
     def _remove(self, point: np.ndarray) -> int:
         cfg = self.config
-        _, plan = self._plan_approach(point, np.array([0.0, 1.0, 0.0]), cfg.approach_gap_m, pitch=True)
+        along, plan = self._plan_approach(point, np.array([0.0, 1.0, 0.0]), cfg.approach_gap_m, pitch=True)
         hit = self._approach(plan, cfg.guarded_speed_mps)
         if hit is None:
             raise ArmFault(f"no object touched within {cfg.contact_search_m:.3f} m behind y={point[1]:.3f}", code="no_contact")
         if not self._is_dynamic(hit):
             raise ArmFault(f"the cup touched the static body {self._body_name(hit)!r}, not an object", code="no_object")
-        self._attach(hit)
         tcp = self.tcp2shelf()
+        short_m = float((point - tcp[:3, 3]) @ along)
+        if short_m > cfg.remove_obstruction_m:
+            # stopped well before the face: another object stands in front; holding it would take the wrong one
+            raise ArmFault(
+                f"{self._body_name(hit)!r} stopped the cup {short_m * 1e3:.0f} mm before the object's face",
+                code="blocked",
+            )
+        self._attach(hit)
         lo, hi = self._aabb_shelf(hit)
         hang_m = tcp[2, 3] - lo[2]
         self._move_line(self._offset(tcp, [0.0, 0.0, cfg.lift_m]), cfg.guarded_speed_mps)

@@ -7,6 +7,14 @@ object's whole surface came out nearer than that by more than 5 grey levels
 is a robust median over nearby valid pixels, x and y follow from the
 pinhole model, and the obstacle check compares metric depths over the
 object's projected quad with a configurable margin.
+
+The yaw: the best model view's angle is only good to half the view spacing
+(+-15 deg with views every 30 deg), and the inlier counts of neighbouring
+views hardly tell more. Where the object's shape and size are known, each
+matched keypoint is a known point of the object's outline (object frame,
+from the model view) and, through the stereo depth at its pixel, a measured
+point on the shelf floor plane; a 2D rigid fit of the one to the other gives
+the yaw (:func:`yaw_from_surface`).
 """
 
 from __future__ import annotations
@@ -15,13 +23,13 @@ import logging
 import time
 from collections.abc import Iterable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
 
 from clutter_search.interfaces import DepthImage, Detection, ObjectLocation, StereoFrame
-from clutter_search.recognition import Recognizer
+from clutter_search.recognition import MatchedDetection, Recognizer
 from clutter_search.stereo import StereoConfig, StereoRectifier, compute_disparity, depth_from_disparity
 
 logger = logging.getLogger(__name__)
@@ -48,6 +56,10 @@ class LocalizationConfig:
     obstacle_min_px: int = 40
     quad_shrink: float = 0.15
     size_ratio_max: float = 2.0
+    yaw_min_points: int = 5
+    yaw_depth_radius_px: int = 2
+    yaw_residual_m: float = 0.006
+    yaw_max_change_deg: float = 45.0
 
 
 def depth_near(depth: DepthImage, u: float, v: float, config: LocalizationConfig) -> float | None:
@@ -120,6 +132,69 @@ def localise(
     blocked, gap = obstacle_gap(detection, depth, z, config)
     return ObjectLocation(detection=detection, point_cam=point_cam, point_shelf=point_shelf,
                           blocked=blocked, blocked_gap_m=gap)
+
+
+def yaw_from_surface(
+    surface_obj_m: np.ndarray,
+    scene_px: np.ndarray,
+    depth: DepthImage,
+    cam2shelf: np.ndarray,
+    config: LocalizationConfig | None = None,
+) -> float | None:
+    """Object yaw relative to the line of sight (degrees in [0, 360), as a model view angle), or None.
+
+    surface_obj_m: Nx2 float64 object-frame x-y (metres) of matched surface
+    points (Recognizer.surface_points_obj); scene_px: Nx2 float64 their
+    pixels in the image depth is registered to; cam2shelf: 4x4 float64. The
+    points, back-projected with the median valid depth around each pixel and
+    taken to the shelf's x-y plane, are fitted by a rotation and shift of
+    surface_obj_m (least squares, twice without the worst-fitting); the
+    rotation is the shelf yaw, plus the bearing of the camera ray to the
+    fitted centre (as the benchmark's truth and search_state.shelf_yaw_rad).
+    None with fewer than yaw_min_points usable matches.
+    """
+    config = config or LocalizationConfig()
+    z = _depths_at(depth, scene_px, config.yaw_depth_radius_px)
+    ok = np.isfinite(z)
+    if ok.sum() < config.yaw_min_points:
+        return None
+    K = depth.K
+    u, v = scene_px[ok, 0], scene_px[ok, 1]
+    point_cam = np.column_stack([(u - K[0, 2]) * z[ok] / K[0, 0], (v - K[1, 2]) * z[ok] / K[1, 1], z[ok]])
+    cam2shelf = np.asarray(cam2shelf, dtype=np.float64)
+    measured = (point_cam @ cam2shelf[:3, :3].T + cam2shelf[:3, 3])[:, :2]
+    model = np.asarray(surface_obj_m, dtype=np.float64)[ok]
+    keep = np.ones(len(model), bool)
+    for _ in range(3):
+        yaw, shift = _rigid_2d(model[keep], measured[keep])
+        c, s = np.cos(yaw), np.sin(yaw)
+        residual = np.linalg.norm(model @ np.array([[c, s], [-s, c]]) + shift - measured, axis=1)
+        keep = residual <= max(config.yaw_residual_m, 2.5 * float(np.median(residual[keep])))
+        if keep.sum() < config.yaw_min_points:
+            return None
+    ray = shift - cam2shelf[:2, 3]
+    bearing = np.arctan2(ray[0], ray[1])  # from +y towards +x
+    return float(np.degrees(yaw + bearing) % 360.0)
+
+
+def _rigid_2d(model: np.ndarray, measured: np.ndarray) -> tuple[float, np.ndarray]:
+    """(rotation rad, shift (2,)) minimising |R model + shift - measured|^2 over Nx2 point pairs."""
+    a, b = model - model.mean(axis=0), measured - measured.mean(axis=0)
+    yaw = float(np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), np.sum(a * b)))
+    c, s = np.cos(yaw), np.sin(yaw)
+    return yaw, measured.mean(axis=0) - model.mean(axis=0) @ np.array([[c, s], [-s, c]])
+
+
+def _depths_at(depth: DepthImage, px: np.ndarray, radius: int) -> np.ndarray:
+    """N float64: median valid depth (metres) within radius px of each Nx2 pixel; NaN with under 3 valid."""
+    h, w = depth.z_m.shape
+    out = np.full(len(px), np.nan)
+    for i, (u, v) in enumerate(np.rint(px).astype(np.int64)):
+        v0, v1, u0, u1 = max(0, v - radius), min(h, v + radius + 1), max(0, u - radius), min(w, u + radius + 1)
+        window = depth.z_m[v0:v1, u0:u1][depth.valid[v0:v1, u0:u1]]
+        if window.size >= 3:
+            out[i] = float(np.median(window))
+    return out
 
 
 def quad_height_m(detection: Detection, K: np.ndarray, z_m: float) -> float:
@@ -230,13 +305,14 @@ class Perception:
         future = self._pool.submit(disparity) if self._pool is not None else None
         disp = disparity() if future is None else None
         tr = time.perf_counter()
-        detections = self.recognizer.detect(rect.left)
+        matched = self.recognizer.detect_matched(rect.left)
         timings["recognise"] = time.perf_counter() - tr
         if future is not None:
             disp = future.result()
         tl = time.perf_counter()
         depth = depth_from_disparity(disp, self.rectifier.K_rect, self.rectifier.baseline_m,
                                      z_min_m=self.z_range_m[0] * 0.5, z_max_m=self.z_range_m[1] * 2.0)
+        detections = [self._with_fitted_yaw(m, depth) for m in matched]
         locations = localise_all(detections, depth, self.cam2shelf, self.localization,
                                  self.recognizer.object_sizes_m)
         kept = {id(loc.detection) for loc in locations}
@@ -248,3 +324,17 @@ class Perception:
         timings["total"] = t_end - t0
         image = rect.left if rect.left.ndim == 3 else cv2.cvtColor(rect.left, cv2.COLOR_GRAY2BGR)
         return PerceptionResult(image, disp, depth, detections, locations, timings)
+
+    def _with_fitted_yaw(self, match: MatchedDetection, depth: DepthImage) -> Detection:
+        """The detection, its view angle replaced by :func:`yaw_from_surface` where that fit is trusted."""
+        det = match.detection
+        surface = self.recognizer.surface_points_obj(match)
+        if surface is None:
+            return det
+        yaw = yaw_from_surface(surface, match.scene_px, depth, self.cam2shelf, self.localization)
+        view_deg = float(self.recognizer.views[match.view].angle_deg)
+        if yaw is None or abs((yaw - view_deg + 180.0) % 360.0 - 180.0) > self.localization.yaw_max_change_deg:
+            logger.debug("%s#%d: yaw fit %s not used, view angle %.0f deg", det.object_name, det.instance,
+                         "failed" if yaw is None else f"{yaw:.1f} deg", view_deg)
+            return det
+        return replace(det, view_angle_deg=yaw)

@@ -12,7 +12,11 @@ instances by binning matched points in 40x40 px boxes. Here:
 - per view, instances are found by repeated RANSAC homographies, each
   removing its inliers (default), or by the thesis's corner-box binning;
 - the views of one object that found the same instance compete; the view
-  with the most inliers wins and its angle is the yaw estimate;
+  with the most inliers wins and its angle is the yaw estimate (to +-15 deg
+  with views every 30 deg); with the object's shape and size known, each
+  match also tells where on the object's outline (object frame, metres) its
+  model keypoint lies (:meth:`Recognizer.surface_points_obj`), from which
+  localization fits the yaw to the stereo points to a few degrees;
 - homographies that are not plausible images of the model (not convex, too
   small, too skewed, mirrored, too few or too clustered inliers) are dropped.
 """
@@ -22,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import math
 import os
 import tempfile
 from collections.abc import Iterable, Sequence
@@ -248,6 +253,23 @@ class _Candidate:
     quad: np.ndarray
     centroid: tuple[float, float]
     scene_idx: np.ndarray = field(repr=False)
+    model_px: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 2)))
+    scene_px: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 2)))
+
+
+@dataclass(frozen=True)
+class MatchedDetection:
+    """A detection with the keypoint matches behind it.
+
+    view: index into Recognizer.views of the winning model view.
+    model_px: Nx2 float64 inlier keypoints in that view's image (px);
+    scene_px: Nx2 float64 the matching keypoints in the scene image (px).
+    """
+
+    detection: Detection
+    view: int
+    model_px: np.ndarray = field(repr=False)
+    scene_px: np.ndarray = field(repr=False)
 
 
 class Recognizer:
@@ -263,11 +285,15 @@ class Recognizer:
         config: RecognitionConfig | None = None,
         cache: ModelFeatureCache | None = None,
         object_sizes_m: dict[str, tuple[float, float, float]] | None = None,
+        object_shapes: dict[str, str] | None = None,
     ) -> None:
         self.config = config or RecognitionConfig()
         #: (width, depth, height) in metres per object name, where known; the
         #: localiser checks detections against them.
         self.object_sizes_m = dict(object_sizes_m or {})
+        #: "box" or "cylinder" per object name, where known (with the size: see surface_points_obj).
+        self.object_shapes = dict(object_shapes or {})
+        self._silhouette_cols: dict[int, tuple[int, int] | None] = {}
         if not models:
             raise RecognitionError("the object database holds no model images")
         self.feature = self.config.make_feature()
@@ -314,7 +340,8 @@ class Recognizer:
                 cache: ModelFeatureCache | None = None) -> Recognizer:
         """Recogniser over every view of every object of an ObjectDB (clutter_search.objectdb)."""
         sizes = {o.name: tuple(o.size_m) for o in db.objects if getattr(o, "size_m", None) is not None}
-        return cls(model_images_from_db(db), config, cache, sizes)
+        shapes = {o.name: o.shape for o in db.objects if getattr(o, "shape", None) is not None}
+        return cls(model_images_from_db(db), config, cache, sizes, shapes)
 
     # -- matching -----------------------------------------------------------
 
@@ -379,13 +406,17 @@ class Recognizer:
 
     def detect(self, image: np.ndarray, mask: np.ndarray | None = None) -> list[Detection]:
         """Detections in an HxW or HxWx3 uint8 image (the rectified left image)."""
+        return [m.detection for m in self.detect_matched(image, mask)]
+
+    def detect_matched(self, image: np.ndarray, mask: np.ndarray | None = None) -> list[MatchedDetection]:
+        """:meth:`detect`, each detection with its keypoint matches."""
         grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
         kps, desc = self.feature.extractor.detectAndCompute(grey, mask)
         if desc is None or not kps:
             return []
         pts = np.array([k.pt for k in kps], dtype=np.float64)
         sizes = np.array([k.size for k in kps], dtype=np.float64)
-        return self.detect_features(pts, desc, sizes)
+        return self.detect_features_matched(pts, desc, sizes)
 
     def detect_features(self, scene_points: np.ndarray, scene_desc: np.ndarray,
                         scene_sizes: np.ndarray | None = None) -> list[Detection]:
@@ -394,6 +425,11 @@ class Recognizer:
         scene_points: Nx2 px; scene_desc: NxD; scene_sizes: N keypoint
         diameters in px (only the "boxes" grouping uses them, for scale).
         """
+        return [m.detection for m in self.detect_features_matched(scene_points, scene_desc, scene_sizes)]
+
+    def detect_features_matched(self, scene_points: np.ndarray, scene_desc: np.ndarray,
+                                scene_sizes: np.ndarray | None = None) -> list[MatchedDetection]:
+        """:meth:`detect_features`, each detection with its keypoint matches."""
         if scene_sizes is None:
             scene_sizes = np.ones(len(scene_points))
         s_idx, m_idx, views = self.match(scene_desc)
@@ -436,7 +472,7 @@ class Recognizer:
                 continue
             c = scene_pts[inl].mean(axis=0)
             out.append(_Candidate(int(self._view_object[view]), view, int(inl.sum()), quad,
-                                  (float(c[0]), float(c[1])), scene_idx[inl]))
+                                  (float(c[0]), float(c[1])), scene_idx[inl], model_pts[inl], scene_pts[inl]))
         return out
 
     def _fit(self, view: int, scene_pts: np.ndarray, model_pts: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
@@ -562,7 +598,7 @@ class Recognizer:
             return f"inliers span only {spread:.2f} of the model"
         return ""
 
-    def _select(self, candidates: list[_Candidate]) -> list[Detection]:
+    def _select(self, candidates: list[_Candidate]) -> list[MatchedDetection]:
         """Best view per instance; suppress overlapping candidates, numbering instances left to right."""
         candidates.sort(key=lambda c: -c.inliers)
         kept: list[_Candidate] = []
@@ -594,10 +630,11 @@ class Recognizer:
                 c = kept[i]
                 angle = (self._interpolated_angle(c.view, support[i]) if self.config.interpolate_angle
                          else float(self.views[c.view].angle_deg))
-                detections.append(Detection(
+                det = Detection(
                     object_name=name, instance=inst, view_angle_deg=angle,
                     inliers=c.inliers, quad_px=c.quad.astype(np.float64), centroid_px=c.centroid,
-                ))
+                )
+                detections.append(MatchedDetection(det, c.view, c.model_px, c.scene_px))
         return detections
 
     def _interpolated_angle(self, view: int, support: dict[int, int]) -> float:
@@ -618,6 +655,73 @@ class Recognizer:
             return float(best.angle_deg)
         offset = 0.5 * (n_prev - n_next) / denom * step_next  # in (-step/2, step/2) since n0 is the max
         return float((a0 + offset) % 360.0)
+
+    # -- where on the object a model keypoint lies ------------------------------
+
+    def surface_points_obj(self, match: MatchedDetection) -> np.ndarray | None:
+        """Nx2 float64 object-frame x-y (metres) of the surface under each of match.model_px.
+
+        The model view looks at the object along its +y turned by the view
+        angle (positive: counter-clockwise seen from above); a keypoint's
+        column, scaled by the object's silhouette in the view to its known
+        width seen at that angle, picks the point of the outline (box
+        rectangle or cylinder circle, size_m (width, depth)) nearest the
+        camera. Views are far enough (1 m against objects of 5-25 cm) for
+        that scaling to be parallel. None when the object's shape or size is
+        unknown or the view's silhouette cannot be told from its background.
+        """
+        view = self.views[match.view]
+        shape = self.object_shapes.get(view.object_name)
+        size = self.object_sizes_m.get(view.object_name)
+        cols = self._silhouette(match.view)
+        if shape not in ("box", "cylinder") or size is None or cols is None:
+            return None
+        theta = math.radians(view.angle_deg)
+        turn = np.array([[math.cos(theta), -math.sin(theta)], [math.sin(theta), math.cos(theta)]])
+        width, depth = float(size[0]), float(size[1])
+        if shape == "cylinder":
+            outline = None
+            x_min, x_max = -0.5 * width, 0.5 * width
+        else:
+            outline = np.array([[-width, -depth], [width, -depth], [width, depth], [-width, depth]]) * 0.5 @ turn.T
+            x_min, x_max = float(outline[:, 0].min()), float(outline[:, 0].max())
+        x = x_min + (match.model_px[:, 0] - cols[0]) / (cols[1] - cols[0]) * (x_max - x_min)
+        x = np.clip(x, x_min, x_max)
+        y = (-np.sqrt(np.maximum(0.25 * width * width - x * x, 0.0)) if outline is None
+             else _nearest_outline_y(outline, x))
+        # The camera-aligned points turned back by the view angle: object frame.
+        return np.column_stack([x, y]) @ turn
+
+    def _silhouette(self, view: int) -> tuple[int, int] | None:
+        """(first, last + 1) image column of the object in a model view, from its alpha or plain background."""
+        if view not in self._silhouette_cols:
+            img = self.views[view].image
+            if img.ndim == 3 and img.shape[2] == 4:
+                obj = img[:, :, 3] > 0
+            else:
+                grey = img if img.ndim == 2 else img[:, :, :3]
+                diff = np.abs(grey.astype(np.int16) - grey[0, 0].astype(np.int16))
+                obj = (diff.max(axis=2) if diff.ndim == 3 else diff) > _BACKGROUND_TOLERANCE
+            cols = np.flatnonzero(obj.any(axis=0))
+            self._silhouette_cols[view] = (int(cols[0]), int(cols[-1]) + 1) if len(cols) >= 2 else None
+        return self._silhouette_cols[view]
+
+
+#: Grey levels by which an object pixel differs from a model view's plain background (its corner pixel).
+_BACKGROUND_TOLERANCE = 24
+
+
+def _nearest_outline_y(outline: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """N: smallest y where the vertical lines at x (N) cross the closed 4x2 outline polygon."""
+    y = np.full(len(x), np.inf)
+    for p0, p1 in zip(outline, np.roll(outline, -1, axis=0)):
+        dx = p1[0] - p0[0]
+        if abs(dx) < 1e-12:
+            continue
+        t = (x - p0[0]) / dx
+        on = (t >= -1e-9) & (t <= 1 + 1e-9)
+        y = np.where(on, np.minimum(y, p0[1] + t * (p1[1] - p0[1])), y)
+    return np.where(np.isfinite(y), y, outline[:, 1].min())
 
 
 def _inside_convex(quad: np.ndarray, points: np.ndarray) -> np.ndarray:

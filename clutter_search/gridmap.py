@@ -41,6 +41,14 @@ Columns where such pixels, placed at their estimate, cover at least
 ``invalid_min_height_m`` of the height slab count them as slab points, so
 the blob becomes an obstacle like any surface (and, unless a known
 footprint explains it, an unknown segment).
+
+Speed: the per-pixel work (back-projection, the invalid-depth estimates,
+the nearest slab surface per column) and the rays (evidence, occluders)
+are numba kernels, one pass over the pixels or cells each instead of a few
+dozen full-image numpy temporaries; they compute the same floating-point
+expressions in the same order as the vectorised formulas they replaced
+(``benchmarks/gridmap.py`` times them, ``tests/test_gridmap.py`` pins the
+rays against :func:`bresenham_rays`).
 """
 
 from __future__ import annotations
@@ -52,6 +60,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from numba import njit
 
 from clutter_search.interfaces import DepthImage, HiddenRegion, ObjectLocation, ShelfGeometry
 
@@ -116,6 +125,272 @@ def bresenham_rays(
     rows = np.where(steep[:, None], r0 + sr[:, None] * k, r0 + sr[:, None] * m)
     cols = np.where(steep[:, None], c0 + sc[:, None] * m, c0 + sc[:, None] * k)
     return rows, cols, major[:, 0]
+
+
+# ----------------------------------------------------------------------
+# numba kernels (see the module docstring); arrays as in the methods that call them
+# ----------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _ray_cell(r0: int, c0: int, sr: int, sc: int, steep: bool, major: int, minor: int, k: int) -> tuple[int, int]:
+    """Step k of a ray of :func:`bresenham_rays` (same closed form), as (row, col)."""
+    m = -((major // 2 - k * minor) // major)
+    if steep:
+        return r0 + sr * k, c0 + sc * m
+    return r0 + sr * m, c0 + sc * k
+
+
+@njit(cache=True, inline="always")
+def _ray_params(r0: int, c0: int, r1: int, c1: int) -> tuple[int, int, bool, int, int]:
+    """(sr, sc, steep, major, minor) of the ray from (r0, c0) towards (r1, c1)."""
+    dr, dc = r1 - r0, c1 - c0
+    sr = -1 if dr < 0 else 1
+    sc = -1 if dc < 0 else 1
+    adr, adc = abs(dr), abs(dc)
+    steep = adr > adc
+    if steep:
+        return sr, sc, steep, adr, adc
+    return sr, sc, steep, adc, adr
+
+
+# Pixel geometry: ray_x (w,) = (u - cx) / fx and ray_y (h,) = (v - cy) / fy of the columns and
+# rows used, and pose = cam2shelf[:3] row-major as a 12-tuple, so that the kernels keep them in
+# registers and divide by no focal length per pixel.
+
+
+@njit(cache=True, inline="always")
+def _depth_ok(z, valid, r, c):  # pragma: no cover (numba)
+    """A usable depth pixel: ``depth.valid``, finite and z > 0."""
+    zr = np.float64(z[r, c])
+    return valid[r, c] and np.isfinite(zr) and zr > 0.0
+
+
+@njit(cache=True, inline="always")
+def _shelf_point(ray_x, ray_y, z_m, pose):  # pragma: no cover (numba)
+    """Shelf point (x, y, z) of the pixel with normalised coordinates (ray_x, ray_y) at camera z."""
+    x_cam, y_cam = ray_x * z_m, ray_y * z_m
+    return (
+        pose[0] * x_cam + pose[1] * y_cam + pose[2] * z_m + pose[3],
+        pose[4] * x_cam + pose[5] * y_cam + pose[6] * z_m + pose[7],
+        pose[8] * x_cam + pose[9] * y_cam + pose[10] * z_m + pose[11],
+    )
+
+
+@njit(cache=True, inline="always")
+def _shelf_ray(ray_x, ray_y, pose):  # pragma: no cover (numba)
+    """Viewing ray of that pixel in the shelf frame, scaled so that camera z = 1."""
+    return (
+        ray_x * pose[0] + ray_y * pose[1] + 1.0 * pose[2],
+        ray_x * pose[4] + ray_y * pose[5] + 1.0 * pose[6],
+        ray_x * pose[8] + ray_y * pose[9] + 1.0 * pose[10],
+    )
+
+
+@njit(cache=True)
+def _backproject_kernel(z, valid, ray_x, ray_y, pose):  # pragma: no cover (numba)
+    h, w = z.shape
+    pts = np.empty((h, w, 3))
+    ok = np.empty((h, w), np.bool_)
+    for r in range(h):
+        for c in range(w):
+            ok[r, c] = _depth_ok(z, valid, r, c)
+            zz = np.float64(z[r, c]) if ok[r, c] else 0.0
+            pts[r, c, 0], pts[r, c, 1], pts[r, c, 2] = _shelf_point(ray_x[c], ray_y[r], zz, pose)
+    return pts, ok
+
+
+@njit(cache=True, error_model="numpy")
+def _invalid_blob_depth(z, valid, ray_x, ray_y, pose, fy, width_m, depth_m, height_m,
+                        slab_lo, slab_hi, wall_margin_m, min_height_m):  # pragma: no cover (numba)
+    """``GridMap.invalid_blob_points`` as (h, w) float64 camera z of the blob pixels (NaN elsewhere).
+
+    One bottom-up sweep over the rows (the valid pixel below each invalid one
+    is seen first), then the columns' slab cover.
+    """
+    h, w = z.shape
+    t0, t1, t2 = pose[3], pose[7], pose[11]
+    blob_z = np.full((h, w), np.nan)  # the candidates' camera z, then the blobs'
+    y_below = np.full(w, np.nan)  # per column: shelf y of the nearest valid pixel below if floor, else NaN
+    y_floor = np.empty(w)
+    ok = np.empty(w, np.bool_)
+    enters = np.empty(w, np.bool_)
+    row_pts = np.empty((w, 3))
+    ray = np.empty((w, 3))
+    for r in range(h - 1, -1, -1):
+        for c in range(w):
+            ok[c] = _depth_ok(z, valid, r, c)
+            enters[c] = False
+            y_floor[c] = np.nan
+            if ok[c]:
+                x, y, zz = _shelf_point(ray_x[c], ray_y[r], np.float64(z[r, c]), pose)
+                row_pts[c, 0], row_pts[c, 1], row_pts[c, 2] = x, y, zz
+                floor = zz < slab_lo and x >= 0.0 and x <= width_m and y >= 0.0 and y <= depth_m - wall_margin_m
+                y_below[c] = y if floor else np.nan
+                continue
+            ray[c, 0], ray[c, 1], ray[c, 2] = _shelf_ray(ray_x[c], ray_y[r], pose)
+            if t1 < 0.0:  # in front of the shelf: the ray must pass the open front
+                if not ray[c, 1] > 0.0:
+                    continue
+                s0 = -t1 / ray[c, 1]
+                x0, z0 = t0 + s0 * ray[c, 0], t2 + s0 * ray[c, 2]
+                if not (x0 >= 0.0 and x0 <= width_m and z0 >= 0.0 and z0 <= height_m):
+                    continue
+            enters[c] = True
+            y_floor[c] = y_below[c]
+        # Each invalid run between two valid pixels of the row is one face.
+        c = 0
+        while c < w:
+            if ok[c]:
+                c += 1
+                continue
+            end, total, count = c, 0.0, 0
+            while end < w and not ok[end]:
+                if np.isfinite(y_floor[end]):  # its floor estimates, summed left to right
+                    total += y_floor[end]
+                    count += 1
+                end += 1
+            if c == 0 or end == w:  # image-edge bands (SGBM leaves the leftmost columns invalid)
+                c = end
+                continue
+            lp, rp = row_pts[c - 1], row_pts[end]
+            on_wall = (
+                (lp[0] < wall_margin_m or lp[0] > width_m - wall_margin_m or lp[1] > depth_m - wall_margin_m)
+                and (rp[0] < wall_margin_m or rp[0] > width_m - wall_margin_m or rp[1] > depth_m - wall_margin_m)
+            )
+            if count > 0:
+                y_est = total / count
+            elif on_wall:
+                y_est = np.nan
+            else:
+                y_est = min(lp[1], rp[1])
+            for j in range(c, end):
+                if not enters[j] or not ray[j, 1] > 0.0:
+                    continue
+                scale = (y_est - t1) / ray[j, 1]  # camera z
+                if not np.isfinite(scale):
+                    continue
+                x, y, zz = t0 + ray[j, 0] * scale, t1 + ray[j, 1] * scale, t2 + ray[j, 2] * scale
+                if zz >= slab_lo and zz <= slab_hi and x >= 0.0 and x <= width_m and y >= 0.0 and y <= depth_m:
+                    blob_z[r, j] = scale
+            c = end
+    # Metres of slab the candidates cover at their range (camera z / fy), summed top-down per column.
+    column_height_m = np.zeros(w)
+    for r in range(h):
+        for c in range(w):
+            if blob_z[r, c] == blob_z[r, c]:
+                column_height_m[c] += blob_z[r, c] / fy
+    low = column_height_m < min_height_m
+    for r in range(h):
+        for c in range(w):
+            if low[c]:
+                blob_z[r, c] = np.nan
+    return blob_z
+
+
+@njit(cache=True, inline="always")
+def _slab_xy(z, valid, blob_z, r, c, ray_x, ray_y, pose, slab_lo, slab_hi):  # pragma: no cover (numba)
+    """(in the slab, x, y) of pixel (r, c): its blob estimate if any, else its depth."""
+    b = blob_z[r, c]
+    if np.isfinite(b):
+        rx, ry, _ = _shelf_ray(ray_x[c], ray_y[r], pose)
+        return True, pose[3] + rx * b, pose[7] + ry * b
+    if not _depth_ok(z, valid, r, c):
+        return False, 0.0, 0.0
+    x, y, zz = _shelf_point(ray_x[c], ray_y[r], np.float64(z[r, c]), pose)
+    return zz >= slab_lo and zz <= slab_hi, x, y
+
+
+@njit(cache=True)
+def _nearest_slab_surfaces(z, valid, blob_z, ray_x, ray_y, pose, slab_lo, slab_hi,
+                           quantile, min_points):  # pragma: no cover (numba)
+    """Per column, the slab point at the ``quantile`` of the horizontal ranges (ties: the upper
+    row, as a stable sort): (w, 2) float64 shelf x-y and (w,) bool, whether it has ``min_points``."""
+    h, w = z.shape
+    t0, t1 = pose[3], pose[7]
+    rng = np.empty((h, w))  # horizontal range from the camera, NaN outside the slab
+    count = np.zeros(w, np.int64)
+    for r in range(h):
+        for c in range(w):  # _slab_xy written out: numba compiles this loop much faster so
+            rng[r, c] = np.nan
+            b = blob_z[r, c]
+            if b == b:
+                rx, ry, _ = _shelf_ray(ray_x[c], ray_y[r], pose)
+                rng[r, c] = np.hypot(pose[3] + rx * b - t0, pose[7] + ry * b - t1)
+                count[c] += 1
+            elif _depth_ok(z, valid, r, c):
+                x, y, zz = _shelf_point(ray_x[c], ray_y[r], np.float64(z[r, c]), pose)
+                if zz >= slab_lo and zz <= slab_hi:
+                    rng[r, c] = np.hypot(x - t0, y - t1)
+                    count[c] += 1
+    pick = np.zeros(w, np.int64)
+    for c in range(w):
+        pick[c] = int(np.floor(quantile * max(count[c] - 1, 0)))
+    # Per column the pick + 1 nearest so far, sorted; rows arrive in order, so ties stay stable.
+    best_rng = np.empty((w, pick.max() + 1))
+    best_row = np.zeros((w, pick.max() + 1), np.int64)
+    size = np.zeros(w, np.int64)
+    for r in range(h):
+        for c in range(w):
+            v = rng[r, c]
+            k = pick[c]
+            if np.isnan(v) or (size[c] == k + 1 and not v < best_rng[c, k]):
+                continue
+            j = size[c] if size[c] < k + 1 else k
+            while j > 0 and v < best_rng[c, j - 1]:
+                best_rng[c, j] = best_rng[c, j - 1]
+                best_row[c, j] = best_row[c, j - 1]
+                j -= 1
+            best_rng[c, j] = v
+            best_row[c, j] = r
+            if size[c] < k + 1:
+                size[c] += 1
+    xy = np.zeros((w, 2))
+    for c in range(w):
+        r = best_row[c, pick[c]]  # row 0 in an empty column, as argsort of all-inf ranges
+        inside, x, y = _slab_xy(z, valid, blob_z, r, c, ray_x, ray_y, pose, slab_lo, slab_hi)
+        if not inside:  # an empty column (kept only when min_points < 1): row 0's back-projection
+            zz = np.float64(z[r, c]) if _depth_ok(z, valid, r, c) else 0.0
+            x, y, _ = _shelf_point(ray_x[c], ray_y[r], zz, pose)
+        xy[c, 0], xy[c, 1] = x, y
+    return xy, count >= min_points
+
+
+@njit(cache=True)
+def _cast_rays(evidence, r0, c0, far, end_step, wall, n_steps):  # pragma: no cover (numba)
+    """Add one vote per on-map cell of each ray (see ``GridMap.add_surfaces``)."""
+    n_rows, n_cols = evidence.shape[0], evidence.shape[1]
+    for i in range(far.shape[0]):
+        sr, sc, steep, major, minor = _ray_params(r0, c0, far[i, 0], far[i, 1])
+        e = end_step[i]
+        for k in range(n_steps):
+            if k < e or (k == e and wall[i]):
+                channel = OBSERVED
+            elif k == e:
+                channel = OBSTACLE
+            elif wall[i]:
+                break
+            else:
+                channel = HIDDEN
+            r, c = _ray_cell(r0, c0, sr, sc, steep, major, minor, k)
+            if 0 <= r < n_rows and 0 <= c < n_cols:
+                evidence[r, c, channel] += 1.0
+
+
+@njit(cache=True)
+def _crossed_bits(bits, r0, c0, cells):  # pragma: no cover (numba)
+    """OR of ``bits`` over the on-map cells before each end cell on its ray from (r0, c0)."""
+    n_rows, n_cols = bits.shape
+    out = np.zeros(cells.shape[0], np.int64)
+    for i in range(cells.shape[0]):
+        sr, sc, steep, major, minor = _ray_params(r0, c0, cells[i, 0], cells[i, 1])
+        code = np.int64(0)
+        for k in range(major):
+            r, c = _ray_cell(r0, c0, sr, sc, steep, major, minor, k)
+            if 0 <= r < n_rows and 0 <= c < n_cols:
+                code |= bits[r, c]
+        out[i] = code
+    return out
 
 
 def fit_floor_plane(
@@ -302,137 +577,66 @@ class GridMap:
         self.frames = 0
 
     @staticmethod
+    def _pixel_geometry(
+        K: np.ndarray, cam2shelf: np.ndarray, shape: tuple[int, int], col_step: int, row_step: int
+    ) -> tuple[np.ndarray, np.ndarray, tuple[float, ...]]:
+        """The kernels' pixel geometry (see above the kernels) of an (h, w) subsampled image."""
+        K = np.asarray(K, dtype=np.float64)
+        ray_x = (np.arange(shape[1], dtype=np.float64) * col_step - K[0, 2]) / K[0, 0]
+        ray_y = (np.arange(shape[0], dtype=np.float64) * row_step - K[1, 2]) / K[1, 1]
+        return ray_x, ray_y, tuple(float(v) for v in np.asarray(cam2shelf, dtype=np.float64)[:3].ravel())
+
+    @classmethod
     def _backproject(
-        depth: DepthImage, cam2shelf: np.ndarray, col_step: int, row_step: int
+        cls, depth: DepthImage, cam2shelf: np.ndarray, col_step: int, row_step: int
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Shelf-frame points of the depth pixels: (h, w, 3) float64 metres and (h, w) validity."""
-        cam2shelf = np.asarray(cam2shelf, dtype=np.float64)
-        z = np.asarray(depth.z_m, dtype=np.float64)[::row_step, ::col_step]
-        valid = np.asarray(depth.valid, dtype=bool)[::row_step, ::col_step] & np.isfinite(z) & (z > 0)
-        h, w = z.shape
-        K = depth.K
-        u = np.arange(w, dtype=np.float64) * col_step
-        v = np.arange(h, dtype=np.float64) * row_step
-        zz = np.where(valid, z, 0.0)
-        x_cam = (u[None, :] - K[0, 2]) / K[0, 0] * zz
-        y_cam = (v[:, None] - K[1, 2]) / K[1, 1] * zz
-        R, t = cam2shelf[:3, :3], cam2shelf[:3, 3]
-        pts = (
-            R[:, 0][None, None, :] * x_cam[..., None]
-            + R[:, 1][None, None, :] * y_cam[..., None]
-            + R[:, 2][None, None, :] * zz[..., None]
-            + t
-        )
-        return pts, valid
+        """Shelf-frame points of the depth pixels: (h, w, 3) float64 metres and (h, w) validity.
+
+        Every ``row_step``-th row and ``col_step``-th column; invalid pixels
+        (not ``depth.valid``, not finite or z <= 0) get the camera's position.
+        """
+        z = np.asarray(depth.z_m)[::row_step, ::col_step]
+        valid = np.asarray(depth.valid, dtype=bool)[::row_step, ::col_step]
+        return _backproject_kernel(z, valid, *cls._pixel_geometry(depth.K, cam2shelf, z.shape, col_step, row_step))
 
     def surface_points(self, depth: DepthImage, cam2shelf: np.ndarray) -> np.ndarray:
         """Per image column, the nearest slab surface: Mx2 float64 shelf x-y, metres.
 
         depth: metric depth registered to ``depth.K``. cam2shelf: 4x4 float64.
         """
-        pts, valid = self._backproject(depth, cam2shelf, self.column_step, 1)
-        t = np.asarray(cam2shelf, dtype=np.float64)[:3, 3]
-        w = pts.shape[1]
-        in_slab = valid & (pts[..., 2] >= self.slab_z_m[0]) & (pts[..., 2] <= self.slab_z_m[1])
-        if self.invalid_min_height_m is not None:
-            blob_pts, blob = self.invalid_blob_points(depth, cam2shelf, pts, valid)
-            pts = np.where(blob[..., None], blob_pts, pts)
-            in_slab |= blob
-        rng = np.hypot(pts[..., 0] - t[0], pts[..., 1] - t[1])
-        rng = np.where(in_slab, rng, np.inf)
-        count = in_slab.sum(axis=0)
-        order = np.argsort(rng, axis=0, kind="stable")
-        pick = np.floor(self.nearest_quantile * np.maximum(count - 1, 0)).astype(np.int64)
-        cols = np.arange(w)
-        rows = order[pick, cols]
-        keep = count >= self.min_points_per_column
-        return pts[rows[keep], cols[keep], :2]
+        z, valid, geometry, blob_z = self._blob_depth(depth, cam2shelf)
+        xy, keep = _nearest_slab_surfaces(z, valid, blob_z, *geometry, self.slab_z_m[0], self.slab_z_m[1],
+                                          self.nearest_quantile, self.min_points_per_column)
+        return xy[keep]
 
-    def invalid_blob_points(
-        self, depth: DepthImage, cam2shelf: np.ndarray, pts: np.ndarray, valid: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def invalid_blob_points(self, depth: DepthImage, cam2shelf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Estimated shelf points of the invalid-depth blobs in the slab (see the module docstring).
 
-        pts, valid: ``_backproject`` output at ``column_step`` (h, w, 3)
-        float64 metres shelf frame and (h, w) bool. Returns (h, w, 3) float64
-        estimated points (meaningful where the mask is set) and the (h, w)
+        Returns, at every ``column_step``-th column, (h, w, 3) float64
+        estimated shelf points, metres (NaN outside the mask), and the (h, w)
         bool mask of invalid pixels that count as slab surface.
         """
+        _, _, (ray_x, ray_y, _), blob_z = self._blob_depth(depth, cam2shelf)
         cam2shelf = np.asarray(cam2shelf, dtype=np.float64)
-        h, w = valid.shape
-        K = depth.K
-        u = np.arange(w, dtype=np.float64) * self.column_step
-        v = np.arange(h, dtype=np.float64)
-        ray_cam = np.stack(
-            np.broadcast_arrays((u[None, :] - K[0, 2]) / K[0, 0], (v[:, None] - K[1, 2]) / K[1, 1], 1.0), axis=-1
-        )
-        ray = ray_cam @ cam2shelf[:3, :3].T  # shelf frame, scaled so that camera z = 1
-        t = cam2shelf[:3, 3]
+        ray_cam = np.stack(np.broadcast_arrays(ray_x[None, :], ray_y[:, None], 1.0), axis=-1)
+        return cam2shelf[:3, 3] + (ray_cam @ cam2shelf[:3, :3].T) * blob_z[..., None], np.isfinite(blob_z)
+
+    def _blob_depth(
+        self, depth: DepthImage, cam2shelf: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray, tuple[float, ...]], np.ndarray]:
+        """Every ``column_step``-th column's z and ``depth.valid`` (views), its pixel geometry, and
+        the (h, w) float64 camera z of its invalid-depth blob pixels (NaN elsewhere, or all when off)."""
+        z = np.asarray(depth.z_m)[:, :: self.column_step]
+        valid = np.asarray(depth.valid, dtype=bool)[:, :: self.column_step]
+        geometry = self._pixel_geometry(depth.K, cam2shelf, z.shape, self.column_step, 1)
+        if self.invalid_min_height_m is None:
+            return z, valid, geometry, np.full(z.shape, np.nan)
         shelf = self.shelf
-        if t[1] < 0:  # in front of the shelf: the ray must pass the open front
-            with np.errstate(divide="ignore", invalid="ignore"):
-                s0 = -t[1] / ray[..., 1]
-            x0, z0 = t[0] + s0 * ray[..., 0], t[2] + s0 * ray[..., 2]
-            enters = (ray[..., 1] > 0) & (x0 >= 0) & (x0 <= shelf.width_m) & (z0 >= 0) & (z0 <= shelf.height_m)
-        else:
-            enters = np.ones((h, w), dtype=bool)
-        candidate = ~valid & enters
-        if not candidate.any():
-            return pts, candidate
-        floor = (
-            valid & (pts[..., 2] < self.slab_z_m[0])
-            & (pts[..., 0] >= 0) & (pts[..., 0] <= shelf.width_m)
-            & (pts[..., 1] >= 0) & (pts[..., 1] <= shelf.depth_m - self.wall_margin_m)
+        blob_z = _invalid_blob_depth(
+            z, valid, *geometry, float(depth.K[1, 1]), shelf.width_m, shelf.depth_m, shelf.height_m,
+            self.slab_z_m[0], self.slab_z_m[1], self.wall_margin_m, self.invalid_min_height_m,
         )
-        # Floor below: same column, so the floor point's y is the base's front edge.
-        rows = np.arange(h)[:, None]
-        below = np.minimum.accumulate(np.where(valid, rows, h)[::-1], axis=0)[::-1]
-        below_c = np.clip(below, 0, h - 1)
-        floor_below = candidate & (below < h) & np.take_along_axis(floor, below_c, axis=0)
-        y_floor = np.where(floor_below, np.take_along_axis(pts[..., 1], below_c, axis=0), np.nan)
-        # One face per invalid run of a row: the mean of its floor estimates for all of it,
-        # so that its columns agree (ragged per-column ranges would shadow each other).
-        run = (np.cumsum(valid, axis=1) + np.arange(h)[:, None] * (w + 1)).ravel()
-        known = np.isfinite(y_floor).ravel()
-        total = np.bincount(run[known], weights=y_floor.ravel()[known], minlength=h * (w + 1))
-        count = np.bincount(run[known], minlength=h * (w + 1))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            y_run = np.where(count > 0, total / count, np.nan)[run].reshape(h, w)
-        # Side neighbours, compared in shelf y (exact for the back wall and for faces turned
-        # to the front); the smaller y is the nearer. Both on a wall: a texture hole in it.
-        cols = np.arange(w)
-        left = np.maximum.accumulate(np.where(valid, cols, -1), axis=1)
-        right = np.minimum.accumulate(np.where(valid, cols, w)[:, ::-1], axis=1)[:, ::-1]
-        # Valid depth on both sides in its rows: image-edge bands (SGBM leaves the
-        # leftmost columns invalid) are no faces.
-        sides = (left >= 0) & (right < w)
-        candidate &= sides
-        left_c, right_c = np.clip(left, 0, w - 1), np.clip(right, 0, w - 1)
-        wall = valid & (
-            (pts[..., 0] < self.wall_margin_m) | (pts[..., 0] > shelf.width_m - self.wall_margin_m)
-            | (pts[..., 1] > shelf.depth_m - self.wall_margin_m)
-        )
-        on_wall = np.take_along_axis(wall, left_c, axis=1) & np.take_along_axis(wall, right_c, axis=1)
-        y_side = np.where(
-            sides & ~on_wall,
-            np.minimum(np.take_along_axis(pts[..., 1], left_c, axis=1), np.take_along_axis(pts[..., 1], right_c, axis=1)),
-            np.nan,
-        )
-        y_est = np.where(np.isfinite(y_run), y_run, y_side)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            scale = np.where(ray[..., 1] > 0, (y_est - t[1]) / ray[..., 1], np.nan)  # camera z
-        est_pts = t + ray * scale[..., None]
-        with np.errstate(invalid="ignore"):
-            candidate &= (
-                np.isfinite(scale)
-                & (est_pts[..., 2] >= self.slab_z_m[0]) & (est_pts[..., 2] <= self.slab_z_m[1])
-                & (est_pts[..., 0] >= 0) & (est_pts[..., 0] <= shelf.width_m)
-                & (est_pts[..., 1] >= 0) & (est_pts[..., 1] <= shelf.depth_m)
-            )
-        # Metres of slab each pixel covers at its estimated range: camera z / fy.
-        column_height_m = np.where(candidate, scale / K[1, 1], 0.0).sum(axis=0)
-        blob = candidate & (column_height_m >= self.invalid_min_height_m)[None, :]
-        return est_pts, blob
+        return z, valid, geometry, blob_z
 
     def floor_corrected_pose(self, depth: DepthImage, cam2shelf: np.ndarray, step: int = 4) -> np.ndarray:
         """cam2shelf corrected so that the RANSAC floor plane (see ``fit_floor_plane``) is z = 0.
@@ -494,22 +698,11 @@ class GridMap:
         away = surfaces_xy - self.camera_xy
         away /= np.linalg.norm(away, axis=1, keepdims=True)
         far = self.cell_of(self.camera_xy + away * reach_m)
-        rows, cols, _ = bresenham_rays(start, far, int(np.abs(far - np.array(start)).max()) + 1)
+        n_steps = int(np.abs(far - np.array(start)).max()) + 1
         steep = np.abs(far[:, 0] - start[0]) > np.abs(far[:, 1] - start[1])
         end_step = np.where(steep, np.abs(ends[:, 0] - start[0]), np.abs(ends[:, 1] - start[1]))
-        n_steps = rows.shape[1]
-        k = np.arange(n_steps)[None, :]
-        end_step = end_step[:, None]
-        wall = wall[:, None]
-        channel = np.full(rows.shape, -1, dtype=np.int64)
-        channel[k < end_step] = OBSERVED
-        channel[(k == end_step) & wall] = OBSERVED
-        channel[(k == end_step) & ~wall] = OBSTACLE
-        channel[(k > end_step) & ~wall] = HIDDEN
-        keep = (channel >= 0) & self.inside(rows, cols)
-        flat = (rows[keep] * self.shape[1] + cols[keep]) * 3 + channel[keep]
-        votes = np.bincount(flat, minlength=self.evidence.size).astype(np.float32)
-        self.evidence += votes.reshape(self.evidence.shape)
+        # Observed before the surface, obstacle at it (observed at a wall), hidden behind it (not behind a wall).
+        _cast_rays(self.evidence, start[0], start[1], far, end_step, wall, n_steps)
 
     # ------------------------------------------------------------------
     # states and statistics
@@ -664,12 +857,7 @@ class GridMap:
         start = self._camera_cell()
         at_start = (cells[:, 0] == start[0]) & (cells[:, 1] == start[1])
         cells = cells[~at_start]
-        n_steps = int(np.abs(cells - np.array(start)).max()) + 1
-        rows, cols, end_step = bresenham_rays(start, cells, n_steps)
-        before = np.arange(n_steps)[None, :] < end_step[:, None]
-        on_map = self.inside(rows, cols) & before
-        crossed = np.where(on_map, bits[np.clip(rows, 0, self.shape[0] - 1), np.clip(cols, 0, self.shape[1] - 1)], 0)
-        codes = np.bitwise_or.reduce(crossed, axis=1)
+        codes = _crossed_bits(bits, start[0], start[1], cells)
         codes = np.where(codes & unknown_bit, 0, codes)
         sets = {
             int(code): frozenset(k for i, k in enumerate(keys) if int(code) >> i & 1)

@@ -1,8 +1,10 @@
 """An arm that checks and logs the UR commands it would send, and moves nothing.
 
 Same plans (``plan_remove``, ``plan_push``) and the same safety envelope as
-``URArm``, so a dry run refuses exactly what the real arm would refuse. The
-touch is assumed to find contact at the requested contact point.
+``URArm`` (``check_remove`` for a remove), so a dry run refuses exactly what
+the real arm would refuse. A touch is assumed to find contact where it is
+expected: at the grasp pose for a remove (never ``blocked``), at the
+requested contact point for a push.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import logging
 import numpy as np
 
 from clutter_search.interfaces import ActionResult, ObjectLocation
-from hardware.ur_arm import Step, URArmConfig, _pose_base, check_steps, plan_push, plan_remove
+from hardware.ur_arm import Step, URArmConfig, _pose_base, check_remove, check_steps, plan_push
 
 logger = logging.getLogger(__name__)
 
@@ -32,7 +34,8 @@ class DryRunArm:
             self.sent.append(step)
 
     def remove(self, location: ObjectLocation) -> ActionResult:
-        self._send(plan_remove(location.point_shelf, self.config))
+        plan = check_remove(location.point_shelf, self.config)
+        self._send(plan.reach + plan.take)
         return ActionResult(ok=True, removed_count=1)
 
     def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float) -> ActionResult:

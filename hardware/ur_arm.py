@@ -12,6 +12,12 @@ protective stop, an emergency stop, a lost connection, a stopped stream, a
 controller out of remote control, a push force above the limit or a TCP
 leaving the workspace. After any fault the child is killed and every
 further call raises the same fault: nothing more is sent.
+
+Removes and pushes reach the object with ``moveUntilContact`` at
+``touch_speed_mps``. A remove whose touch stops well before the expected
+face has met another object: that is no fault (nothing is grasped, the arm
+backs out and goes home, the result is ``ok=False`` with a ``blocked`` fault
+string), so the loop can go on.
 """
 
 from __future__ import annotations
@@ -112,6 +118,10 @@ class URArmConfig:
     push_speed_mps: float = 0.05
     approach_clearance_m: float = 0.10
     grasp_standoff_m: float = 0.02
+    #: the remove's touch starts this far before the expected grasp pose (moveL there at move speed)
+    remove_touch_start_m: float = 0.05
+    #: a touch stopping more than this before the expected grasp pose met something else: ``blocked``
+    remove_obstruction_m: float = 0.025
     lift_m: float = 0.03
     push_approach_m: float = 0.05
     rtde_frequency_hz: float = 125.0
@@ -136,6 +146,12 @@ class URArmConfig:
         env.check_linear(self.touch_speed_mps, self.move_accel_mps2, "config touch speed")
         env.check_linear(self.push_speed_mps, self.move_accel_mps2, "config push speed")
         env.check_joint(np.asarray(self.home_q), self.joint_speed_rps, self.joint_accel_rps2, "config home pose")
+        if not 0 < self.remove_touch_start_m < env.max_touch_travel_m:
+            raise ValueError(f"URArmConfig.remove_touch_start_m: expected in (0, envelope.max_touch_travel_m = "
+                             f"{env.max_touch_travel_m}) m, got {self.remove_touch_start_m}")  # fmt: skip
+        if not 0 < self.remove_obstruction_m < self.remove_touch_start_m:
+            raise ValueError(f"URArmConfig.remove_obstruction_m: expected in (0, remove_touch_start_m = "
+                             f"{self.remove_touch_start_m}) m, got {self.remove_obstruction_m}")  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -185,26 +201,79 @@ def _pose_base(point_shelf: np.ndarray, config: URArmConfig) -> np.ndarray:
     return pose_from_matrix(np.asarray(config.shelf2base) @ t)
 
 
-def plan_remove(point_shelf: np.ndarray, config: URArmConfig) -> list[Step]:
-    """Commands that take the object at point_shelf (3,) metres out of the shelf, then go home."""
+@dataclass(frozen=True)
+class RemovePlan:
+    """The commands of a guarded remove, in three parts.
+
+    reach: in front of the shelf, to the pre-touch pose, then moveUntilContact
+    along the approach. take (sent when the touch stopped at the face): grasp,
+    lift, pull out, drop, release, home. retreat (sent when it stopped short,
+    ``blocked``): back to the pre-touch pose, out in front of the shelf, home.
+    touch_base: (6,) UR pose in base where the touch should stop, the grasp
+    pose (``grasp_standoff_m`` before the object's point). direction_base:
+    (3,) unit approach direction in base.
+    """
+
+    reach: list[Step]
+    take: list[Step]
+    retreat: list[Step]
+    touch_base: np.ndarray
+    direction_base: np.ndarray
+
+
+def plan_remove(point_shelf: np.ndarray, config: URArmConfig, touch_depth_m: float = 0.0) -> RemovePlan:
+    """Commands that take the object whose face is at point_shelf (3,) metres out of the shelf, then go home.
+
+    touch_depth_m: where the touch stopped, metres along the approach past the
+    expected grasp pose (negative: before it); the grasp and lift happen there.
+    """
     p = np.asarray(point_shelf, dtype=float)
     front_y = -config.approach_clearance_m
-    lifted = p + [0.0, 0.0, config.lift_m]
+    grasp = p + [0.0, touch_depth_m - config.grasp_standoff_m, 0.0]
     v, a = config.move_speed_mps, config.move_accel_mps2
+    qv, qa = config.joint_speed_rps, config.joint_accel_rps2
     grip = config.gripper_digital_out is not None
-    steps = [
-        Step("moveL", _pose_base(np.array([p[0], front_y, p[2]]), config), v, a, "approach in front of the shelf"),
-        Step("moveL", _pose_base(p - [0.0, config.grasp_standoff_m, 0.0], config), v, a, "reach the object"),
+    # The tool comes in along shelf +y: the touch direction in base.
+    d_base = np.asarray(config.shelf2base)[:3, :3] @ np.array([0.0, 1.0, 0.0])
+    front = Step("moveL", _pose_base(np.array([p[0], front_y, p[2]]), config), v, a, "approach in front of the shelf")
+    pre = Step("moveL", _pose_base(p - [0.0, config.grasp_standoff_m + config.remove_touch_start_m, 0.0], config), v, a,
+               "approach the object's face")  # fmt: skip
+    xd = np.concatenate([d_base * config.touch_speed_mps, np.zeros(3)])
+    touch = Step("moveUntilContact", xd, config.touch_speed_mps, a, "touch the object's face", direction=d_base)
+    home = Step("moveJ", np.asarray(config.home_q), qv, qa, "home")
+    take = [
         *([Step("gripper", np.array([1.0]), 0.0, 0.0, "grasp")] if grip else []),
-        Step("moveL", _pose_base(lifted - [0.0, config.grasp_standoff_m, 0.0], config), v, a, "lift"),
-        Step("moveL", _pose_base(np.array([lifted[0], front_y, lifted[2]]), config), v, a, "pull out"),
+        Step("moveL", _pose_base(grasp + [0.0, 0.0, config.lift_m], config), v, a, "lift"),
+        Step("moveL", _pose_base(np.array([p[0], front_y, p[2] + config.lift_m]), config), v, a, "pull out"),
+        *([Step("moveJ", np.asarray(config.drop_q), qv, qa, "drop")] if config.drop_q is not None else []),
+        *([Step("gripper", np.array([0.0]), 0.0, 0.0, "release")] if grip else []),
+        home,
     ]
-    if config.drop_q is not None:
-        steps.append(Step("moveJ", np.asarray(config.drop_q), config.joint_speed_rps, config.joint_accel_rps2, "drop"))
-    if grip:
-        steps.append(Step("gripper", np.array([0.0]), 0.0, 0.0, "release"))
-    steps.append(Step("moveJ", np.asarray(config.home_q), config.joint_speed_rps, config.joint_accel_rps2, "home"))
-    return steps
+    retreat = [
+        Step("moveL", pre.target, v, a, "retreat from the obstruction"),
+        Step("moveL", front.target, v, a, "retreat out of the shelf"),
+        home,
+    ]
+    touch_base = _pose_base(p - [0.0, config.grasp_standoff_m, 0.0], config)
+    return RemovePlan([front, pre, touch], take, retreat, touch_base, d_base)
+
+
+def check_remove(point_shelf: np.ndarray, config: URArmConfig) -> RemovePlan:
+    """The remove plan for point_shelf (3,) m, after checking every pose any touch outcome can command.
+
+    The touch stops between the pre-touch pose and max_touch_travel_m past it;
+    the workspace box is convex, so checking the plans for both ends (and the
+    touch's farthest point) covers every stop in between.
+    """
+    env = config.envelope
+    nearest, farthest = -config.remove_touch_start_m, env.max_touch_travel_m - config.remove_touch_start_m
+    for depth_m in (nearest, farthest):
+        plan = plan_remove(point_shelf, config, touch_depth_m=depth_m)
+        check_steps(plan.reach + plan.take + plan.retreat, env)
+    far = plan.touch_base.copy()
+    far[:3] += plan.direction_base * farthest
+    env.check_pose(far, "moveUntilContact (remove touch, farthest point)")
+    return plan_remove(point_shelf, config)
 
 
 def plan_push(contact_shelf: np.ndarray, direction_shelf: np.ndarray, config: URArmConfig) -> tuple[list[Step], np.ndarray]:
@@ -424,10 +493,29 @@ class URArm:
         return {**self.info, **(self._state or {})}
 
     def remove(self, location: ObjectLocation) -> ActionResult:
+        """Guarded remove of the object whose face is at location.point_shelf (3,) m, shelf frame.
+
+        A touch that stops more than remove_obstruction_m before the expected
+        grasp pose met something in front of the object: the arm retreats
+        and goes home without grasping, and the result is not ok with a
+        ``blocked: ...`` fault (as SimArm's). Real faults raise ArmFault.
+        """
         t0 = time.monotonic()
-        steps = plan_remove(location.point_shelf, self.config)
-        check_steps(steps, self.config.envelope)
-        for step in steps:
+        cfg = self.config
+        plan = check_remove(location.point_shelf, cfg)
+        for step in plan.reach:
+            self._run(step)
+        depth_m = float((self.tcp_pose()[:3] - plan.touch_base[:3]) @ plan.direction_base)
+        if -depth_m > cfg.remove_obstruction_m:
+            # Something stands in front of the object: grasping would take it instead. Not dangerous
+            # (the touch was gentle and stopped), so the arm backs out and the loop may go on.
+            reason = (f"the touch stopped {-depth_m * 1e3:.0f} mm before the object's face "
+                      f"(more than remove_obstruction_m = {cfg.remove_obstruction_m * 1e3:.0f} mm)")  # fmt: skip
+            logger.warning("remove blocked: %s; retreating", reason)
+            for step in plan.retreat:
+                self._run(step)
+            return ActionResult(ok=False, fault=f"blocked: {reason}", duration_s=time.monotonic() - t0)
+        for step in plan_remove(location.point_shelf, cfg, touch_depth_m=depth_m).take:
             self._run(step)
         return ActionResult(ok=True, removed_count=1, duration_s=time.monotonic() - t0)
 

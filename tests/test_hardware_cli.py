@@ -28,8 +28,10 @@ def test_dry_run_logs_what_urarm_would_send_and_refuses_the_same():
     arm = make_arm("dry-run")
     assert isinstance(arm, DryRunArm) and isinstance(arm, Arm)
     arm.remove(_location([0.3, 0.2, 0.08]))
-    planned = plan_remove(np.array([0.3, 0.2, 0.08]), arm.config)
+    plan = plan_remove(np.array([0.3, 0.2, 0.08]), arm.config)
+    planned = plan.reach + plan.take
     assert [s.note for s in arm.sent] == [s.note for s in planned]
+    assert [s.kind for s in plan.reach] == ["moveL", "moveL", "moveUntilContact"]
     arm.push(np.array([0.3, 0.1, 0.05]), np.array([0.0, 1.0, 0.0]), 0.05)
     assert [s.kind for s in arm.sent[len(planned):]] == ["moveL", "moveUntilContact", "moveL", "moveL"]
     n = len(arm.sent)
@@ -37,6 +39,8 @@ def test_dry_run_logs_what_urarm_would_send_and_refuses_the_same():
         arm.push(np.array([0.3, 0.1, 0.05]), np.array([0.0, 1.0, 0.0]), 0.5)
     with pytest.raises(ArmFault, match="outside workspace"):
         arm.remove(_location([0.3, 3.0, 0.08]))
+    with pytest.raises(ArmFault, match="farthest point|outside workspace"):
+        arm.remove(_location([0.3, 0.45, 0.08]))  # the touch could go past the workspace
     assert len(arm.sent) == n
 
 
@@ -138,5 +142,7 @@ def test_shelf2base_from_touched_points():
 def test_dry_run_plans_gripper_steps_only_when_configured():
     plain = plan_remove(np.array([0.3, 0.2, 0.08]), URArmConfig())
     gripped = plan_remove(np.array([0.3, 0.2, 0.08]), URArmConfig(gripper_digital_out=0))
-    assert "gripper" not in [s.kind for s in plain]
-    assert [s.note for s in gripped if s.kind == "gripper"] == ["grasp", "release"]
+    assert "gripper" not in [s.kind for s in plain.reach + plain.take + plain.retreat]
+    assert [s.note for s in gripped.take if s.kind == "gripper"] == ["grasp", "release"]
+    assert [s.kind for s in gripped.take][:2] == ["gripper", "moveL"]  # grasp at the touch, then lift
+    assert "gripper" not in [s.kind for s in gripped.reach + gripped.retreat]

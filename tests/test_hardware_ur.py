@@ -7,6 +7,7 @@ The emulator runs in its own process on a loopback address of its own
 
 from __future__ import annotations
 
+import re
 import threading
 import time
 
@@ -57,22 +58,73 @@ def test_connects_and_reports_controller_state(controller):
         np.testing.assert_allclose(arm.tcp_pose(), fk_pose(np.asarray(arm.config.home_q)), atol=1e-6)
 
 
-def test_remove_sends_planned_movel_targets(controller):
+@pytest.mark.parametrize("face_offset_m", [0.0, -0.015, 0.02], ids=["at-face", "face-nearer", "face-farther"])
+def test_remove_touches_the_face_then_takes_the_object(controller, face_offset_m):
     host, admin = controller
     config = URArmConfig()
+    # The face stands face_offset_m from where perception put it (within remove_obstruction_m in front).
+    admin.request("set", contact_distance_m=config.remove_touch_start_m + face_offset_m)
     point = np.array([0.30, 0.20, 0.08])
     with URArm(host, config) as arm:
         result = arm.remove(_location(point))
-    assert result.ok and result.removed_count == 1
-    sent = [c for c in admin.commands() if c["name"] in ("moveL", "moveJ")]
-    planned = plan_remove(point, config)
-    assert [c["name"] for c in sent] == [s.kind for s in planned]
-    for cmd, step in zip(sent, planned):
+    assert result.ok and result.removed_count == 1 and result.fault is None
+    sent = admin.commands()
+    assert [c["name"] for c in sent] == ["moveL", "moveL", "moveUntilContact", "moveL", "moveL", "moveJ"]
+    plan = plan_remove(point, config)
+    front, pre, touch = plan.reach
+    for cmd, step in zip(sent[:2], (front, pre)):
         np.testing.assert_allclose(cmd["target"], step.target, atol=1e-9)
-        assert cmd["speed"] == pytest.approx(step.speed)
-    # The reach pose puts the TCP grasp_standoff_m in front of the object, in base.
-    reach = np.asarray(config.shelf2base) @ np.append(point - [0, config.grasp_standoff_m, 0], 1.0)
-    np.testing.assert_allclose(sent[1]["target"][:3], reach[:3], atol=1e-9)
+        assert cmd["speed"] == pytest.approx(config.move_speed_mps)
+    # The touch goes along the approach (shelf +y) at touch speed, from remove_touch_start_m before the grasp pose.
+    d_base = np.asarray(config.shelf2base)[:3, :3] @ [0.0, 1.0, 0.0]
+    np.testing.assert_allclose(sent[2]["xd"][:3], d_base * config.touch_speed_mps, atol=1e-12)
+    np.testing.assert_allclose(sent[2]["direction"][:3], d_base, atol=1e-12)
+    grasp = np.asarray(config.shelf2base) @ np.append(point - [0, config.grasp_standoff_m, 0], 1.0)
+    np.testing.assert_allclose(pre.target[:3], grasp[:3] - d_base * config.remove_touch_start_m, atol=1e-12)
+    # The lift starts where the touch stopped; pull out, home as planned.
+    lift = plan_remove(point, config, touch_depth_m=face_offset_m).take[0]
+    np.testing.assert_allclose(sent[3]["target"], lift.target, atol=2e-3)
+    for cmd, step in zip(sent[4:], plan.take[1:]):
+        np.testing.assert_allclose(cmd["target"], step.target, atol=1e-9)
+
+
+def test_remove_blocked_in_front_of_the_face_retreats_without_grasping(controller):
+    host, admin = controller
+    config = URArmConfig(gripper_digital_out=2, gripper_settle_s=0.05)
+    # Another object stands 30 mm in front of the face: the touch stops 20 mm after the pre-touch pose.
+    admin.request("set", contact_distance_m=config.remove_touch_start_m - 0.03)
+    point = np.array([0.30, 0.20, 0.08])
+    with URArm(host, config) as arm:
+        result = arm.remove(_location(point))
+        assert not result.ok and result.removed_count == 0
+        gap = re.match(r"blocked: the touch stopped (\d+) mm before the object's face", result.fault)
+        assert gap and 28 <= int(gap[1]) <= 30, result.fault  # the touch stops within a servo tick
+        sent = admin.commands()
+        assert [c["name"] for c in sent] == ["moveL", "moveL", "moveUntilContact", "moveL", "moveL", "moveJ"]
+        plan = plan_remove(point, config)
+        for cmd, step in zip(sent[3:], plan.retreat):
+            np.testing.assert_allclose(cmd["target"], step.target, atol=1e-9)
+        np.testing.assert_allclose(admin.request("state")["q"], config.home_q, atol=1e-6)
+        # Not a fault of the arm: it takes the next command.
+        admin.request("set", contact_distance_m=config.remove_touch_start_m)
+        assert arm.remove(_location(point)).ok
+    outputs = [c for c in admin.commands() if c["name"] == "setStandardDigitalOut"]
+    assert [(c["mask"], c["value"]) for c in outputs] == [(4, 4), (4, 0)]  # only the second remove grasped
+
+
+def test_remove_without_contact_aborts_before_grasping(controller):
+    host, admin = controller
+    config = URArmConfig(gripper_digital_out=2, gripper_settle_s=0.05)
+    admin.request("set", contact_distance_m=None)
+    with URArm(host, config) as arm:
+        with pytest.raises(ArmFault) as info:
+            arm.remove(_location([0.30, 0.20, 0.08]))
+        assert info.value.code == "no_contact"
+        with pytest.raises(ArmFault):
+            arm.home()
+    assert [c["name"] for c in admin.commands()] == ["moveL", "moveL", "moveUntilContact"]
+    state = admin.request("state")
+    assert not state["moving"] and state["runtime_state"] != 2  # halted through the dashboard
 
 
 def test_push_touches_with_move_until_contact_then_pushes(controller):
@@ -100,9 +152,11 @@ def test_push_touches_with_move_until_contact_then_pushes(controller):
         lambda arm: arm.push(np.array([0.3, 0.1, 0.05]), np.array([0.0, 1.0, 0.0]), 0.5),
         lambda arm: arm.remove(_location([0.3, 2.0, 0.05])),
         lambda arm: arm.remove(_location([0.3, 0.2, -0.5])),
+        # The grasp pose is inside the box, the touch's farthest point (and a lift there) is not.
+        lambda arm: arm.remove(_location([0.3, 0.45, 0.08])),
         lambda arm: arm.push(np.array([0.3, 0.1, 0.05]), np.array([0.0, 0.0, 0.0]), 0.05),
     ],
-    ids=["push-too-far", "remove-out-of-reach", "remove-below-floor", "push-no-direction"],
+    ids=["push-too-far", "remove-out-of-reach", "remove-below-floor", "remove-touch-beyond-reach", "push-no-direction"],
 )
 def test_commands_outside_the_envelope_never_leave(controller, action):
     host, admin = controller
@@ -118,6 +172,10 @@ def test_envelope_rejects_fast_config():
         URArmConfig(move_speed_mps=1.0)
     with pytest.raises(ValueError, match="workspace box"):
         SafetyEnvelope(workspace_min_base=(0, 0, 0), workspace_max_base=(0, 1, 1))
+    with pytest.raises(ValueError, match="remove_touch_start_m"):
+        URArmConfig(remove_touch_start_m=0.09)  # beyond max_touch_travel_m: never reaches the face
+    with pytest.raises(ValueError, match="remove_obstruction_m"):
+        URArmConfig(remove_obstruction_m=0.05)  # not less than remove_touch_start_m: never blocked
 
 
 def test_excess_push_force_aborts_the_push(controller):
@@ -193,10 +251,13 @@ def test_refuses_to_connect_out_of_remote_control(controller):
 def test_remove_closes_and_opens_the_gripper_output(controller):
     host, admin = controller
     config = URArmConfig(gripper_digital_out=2, gripper_settle_s=0.05)
+    admin.request("set", contact_distance_m=config.remove_touch_start_m)
     with URArm(host, config) as arm:
         assert arm.remove(_location([0.30, 0.20, 0.08])).ok
     names = [c["name"] for c in admin.commands()]
-    assert names == ["moveL", "moveL", "setStandardDigitalOut", "moveL", "moveL", "setStandardDigitalOut", "moveJ"]
+    # closed once the touch found the face, before the lift; opened after the pull-out
+    assert names == ["moveL", "moveL", "moveUntilContact", "setStandardDigitalOut", "moveL", "moveL",
+                     "setStandardDigitalOut", "moveJ"]  # fmt: skip
     outputs = [c for c in admin.commands() if c["name"] == "setStandardDigitalOut"]
     assert [(c["mask"], c["value"]) for c in outputs] == [(4, 4), (4, 0)]
 

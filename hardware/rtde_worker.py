@@ -23,6 +23,9 @@ PROTECTIVE_BIT, ESTOP_BIT = 2, 7
 
 
 def _snapshot(rcv, remote: bool | None) -> dict:
+    # The getters read the latest RTDE package each: read the runtime state before the safety bits, so
+    # a stop that lands between the two reads never shows as a halted program without its safety cause.
+    runtime_state = rcv.getRuntimeState()
     bits = rcv.getSafetyStatusBits()
     return {
         "monotonic": time.monotonic(),
@@ -35,7 +38,7 @@ def _snapshot(rcv, remote: bool | None) -> dict:
         "safety_mode": rcv.getSafetyMode(),
         "protective_stop": bool(bits >> PROTECTIVE_BIT & 1),
         "emergency_stop": bool(bits >> ESTOP_BIT & 1),
-        "runtime_state": rcv.getRuntimeState(),
+        "runtime_state": runtime_state,
         "remote": remote,
     }
 

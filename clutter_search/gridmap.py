@@ -154,6 +154,16 @@ def _ray_params(r0: int, c0: int, r1: int, c1: int) -> tuple[int, int, bool, int
     return sr, sc, steep, adc, adr
 
 
+@njit(cache=True, inline="always")
+def _major_steps_on_map(r0: int, c0: int, sr: int, sc: int, steep: bool, n_rows: int, n_cols: int) -> tuple[int, int]:
+    """Steps [lo, hi) of a ray at which its major-axis coordinate lies on the map (outside them
+    the ray is off the map, so the kernels skip them)."""
+    start, sign, size = (r0, sr, n_rows) if steep else (c0, sc, n_cols)
+    if sign > 0:
+        return max(0, -start), max(0, size - start)
+    return max(0, start - (size - 1)), max(0, start + 1)
+
+
 # Pixel geometry: ray_x (w,) = (u - cx) / fx and ray_y (h,) = (v - cy) / fy of the columns and
 # rows used, and pose = cam2shelf[:3] row-major as a 12-tuple, so that the kernels keep them in
 # registers and divide by no focal length per pixel.
@@ -202,15 +212,15 @@ def _backproject_kernel(z, valid, ray_x, ray_y, pose):  # pragma: no cover (numb
 
 @njit(cache=True, error_model="numpy")
 def _invalid_blob_depth(z, valid, ray_x, ray_y, pose, fy, width_m, depth_m, height_m,
-                        slab_lo, slab_hi, wall_margin_m, min_height_m):  # pragma: no cover (numba)
-    """``GridMap.invalid_blob_points`` as (h, w) float64 camera z of the blob pixels (NaN elsewhere).
+                        slab_lo, slab_hi, wall_margin_m, min_height_m, blob_z):  # pragma: no cover (numba)
+    """``GridMap.invalid_blob_points`` into blob_z: (h, w) float64 camera z of the blob pixels (NaN elsewhere).
 
     One bottom-up sweep over the rows (the valid pixel below each invalid one
     is seen first), then the columns' slab cover.
     """
     h, w = z.shape
     t0, t1, t2 = pose[3], pose[7], pose[11]
-    blob_z = np.full((h, w), np.nan)  # the candidates' camera z, then the blobs'
+    blob_z[:] = np.nan  # the candidates' camera z, then the blobs'
     y_below = np.full(w, np.nan)  # per column: shelf y of the nearest valid pixel below if floor, else NaN
     y_floor = np.empty(w)
     ok = np.empty(w, np.bool_)
@@ -303,12 +313,12 @@ def _slab_xy(z, valid, blob_z, r, c, ray_x, ray_y, pose, slab_lo, slab_hi):  # p
 
 @njit(cache=True)
 def _nearest_slab_surfaces(z, valid, blob_z, ray_x, ray_y, pose, slab_lo, slab_hi,
-                           quantile, min_points):  # pragma: no cover (numba)
+                           quantile, min_points, rng):  # pragma: no cover (numba)
     """Per column, the slab point at the ``quantile`` of the horizontal ranges (ties: the upper
-    row, as a stable sort): (w, 2) float64 shelf x-y and (w,) bool, whether it has ``min_points``."""
+    row, as a stable sort): (w, 2) float64 shelf x-y and (w,) bool, whether it has ``min_points``.
+    rng: (h, w) float64 work array (the horizontal ranges from the camera, NaN outside the slab)."""
     h, w = z.shape
     t0, t1 = pose[3], pose[7]
-    rng = np.empty((h, w))  # horizontal range from the camera, NaN outside the slab
     count = np.zeros(w, np.int64)
     for r in range(h):
         for c in range(w):  # _slab_xy written out: numba compiles this loop much faster so
@@ -362,8 +372,9 @@ def _cast_rays(evidence, r0, c0, far, end_step, wall, n_steps):  # pragma: no co
     n_rows, n_cols = evidence.shape[0], evidence.shape[1]
     for i in range(far.shape[0]):
         sr, sc, steep, major, minor = _ray_params(r0, c0, far[i, 0], far[i, 1])
+        lo, hi = _major_steps_on_map(r0, c0, sr, sc, steep, n_rows, n_cols)
         e = end_step[i]
-        for k in range(n_steps):
+        for k in range(lo, min(hi, n_steps)):
             if k < e or (k == e and wall[i]):
                 channel = OBSERVED
             elif k == e:
@@ -378,17 +389,21 @@ def _cast_rays(evidence, r0, c0, far, end_step, wall, n_steps):  # pragma: no co
 
 
 @njit(cache=True)
-def _crossed_bits(bits, r0, c0, cells):  # pragma: no cover (numba)
-    """OR of ``bits`` over the on-map cells before each end cell on its ray from (r0, c0)."""
+def _crossed_bits(bits, r0, c0, cells, stop_bit):  # pragma: no cover (numba)
+    """OR of ``bits`` over the on-map cells before each end cell on its ray from (r0, c0);
+    a ray stops at the first cell with ``stop_bit`` (the caller maps any code with it to one value)."""
     n_rows, n_cols = bits.shape
     out = np.zeros(cells.shape[0], np.int64)
     for i in range(cells.shape[0]):
         sr, sc, steep, major, minor = _ray_params(r0, c0, cells[i, 0], cells[i, 1])
+        lo, hi = _major_steps_on_map(r0, c0, sr, sc, steep, n_rows, n_cols)
         code = np.int64(0)
-        for k in range(major):
+        for k in range(lo, min(hi, major)):
             r, c = _ray_cell(r0, c0, sr, sc, steep, major, minor, k)
             if 0 <= r < n_rows and 0 <= c < n_cols:
                 code |= bits[r, c]
+                if code & stop_bit:
+                    break
         out[i] = code
     return out
 
@@ -521,6 +536,7 @@ class GridMap:
         self.evidence = np.zeros(self.shape + (3,), dtype=np.float32)
         self.camera_xy: np.ndarray | None = None
         self.frames = 0
+        self._work: dict[str, np.ndarray] = {}
 
     # ------------------------------------------------------------------
     # cells and metres
@@ -606,7 +622,8 @@ class GridMap:
         """
         z, valid, geometry, blob_z = self._blob_depth(depth, cam2shelf)
         xy, keep = _nearest_slab_surfaces(z, valid, blob_z, *geometry, self.slab_z_m[0], self.slab_z_m[1],
-                                          self.nearest_quantile, self.min_points_per_column)
+                                          self.nearest_quantile, self.min_points_per_column,
+                                          self._work_array("range", z.shape))
         return xy[keep]
 
     def invalid_blob_points(self, depth: DepthImage, cam2shelf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -621,6 +638,14 @@ class GridMap:
         ray_cam = np.stack(np.broadcast_arrays(ray_x[None, :], ray_y[:, None], 1.0), axis=-1)
         return cam2shelf[:3, 3] + (ray_cam @ cam2shelf[:3, :3].T) * blob_z[..., None], np.isfinite(blob_z)
 
+    def _work_array(self, name: str, shape: tuple[int, int]) -> np.ndarray:
+        """An (h, w) float64 work array of the kernels, kept between frames: a fresh one each
+        frame costs more in page faults than the kernels that fill it."""
+        work = self._work.get(name)
+        if work is None or work.shape != shape:
+            work = self._work[name] = np.empty(shape)
+        return work
+
     def _blob_depth(
         self, depth: DepthImage, cam2shelf: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray, tuple[float, ...]], np.ndarray]:
@@ -632,9 +657,10 @@ class GridMap:
         if self.invalid_min_height_m is None:
             return z, valid, geometry, np.full(z.shape, np.nan)
         shelf = self.shelf
-        blob_z = _invalid_blob_depth(
+        blob_z = self._work_array("blob_z", z.shape)
+        _invalid_blob_depth(
             z, valid, *geometry, float(depth.K[1, 1]), shelf.width_m, shelf.depth_m, shelf.height_m,
-            self.slab_z_m[0], self.slab_z_m[1], self.wall_margin_m, self.invalid_min_height_m,
+            self.slab_z_m[0], self.slab_z_m[1], self.wall_margin_m, self.invalid_min_height_m, blob_z,
         )
         return z, valid, geometry, blob_z
 
@@ -857,7 +883,7 @@ class GridMap:
         start = self._camera_cell()
         at_start = (cells[:, 0] == start[0]) & (cells[:, 1] == start[1])
         cells = cells[~at_start]
-        codes = _crossed_bits(bits, start[0], start[1], cells)
+        codes = _crossed_bits(bits, start[0], start[1], cells, unknown_bit)
         codes = np.where(codes & unknown_bit, 0, codes)
         sets = {
             int(code): frozenset(k for i, k in enumerate(keys) if int(code) >> i & 1)

@@ -3,7 +3,7 @@
 The cycle (clutter_search.localization.Perception): rectify, disparity (in a
 worker thread, beside the features), features of the left image, matching
 against every model view of the database in one k-NN query, instances,
-localisation and obstacle checks. The baseline is cv2.SIFT_create()
+yaw fits, localisation and obstacle checks. The baseline is cv2.SIFT_create()
 .detectAndCompute on the same left image, timed in the same run. Goal: at
 most 2.0. Also the growth of the cycle from 12 models (12 objects x 1 view)
 to 144 (12 x 12); goal: less than 2x.
@@ -69,7 +69,8 @@ def main() -> int:
     rows = {}
     for label, views in (("12 models (12 objects x 1 view)", front_views),
                          ("144 models (12 objects x 12 views)", all_views)):
-        recognizer = Recognizer(views, config, cache, {n: OBJECT_TYPES[n].size_m for n in names})
+        recognizer = Recognizer(views, config, cache, {n: OBJECT_TYPES[n].size_m for n in names},
+                                {n: OBJECT_TYPES[n].shape for n in names})  # shapes: the yaw fit runs
         with Perception(rect, recognizer, cam2shelf, parallel=not args.serial) as perceive:
             perceive(frame)  # warm-up: thread pool, first-call allocations
             stage_runs = []

@@ -8,8 +8,10 @@ taken at 1 m); per scene the full perception cycle
 - precision: detections whose centroid lies on an instance of the detected
   type (segmentation) not already claimed by another detection;
 - recall: of the instances with visible fraction >= 0.5;
-- view-angle error: best view angle against the instance's yaw as the camera
-  sees it (shelf yaw plus the azimuth of the viewing ray), wrapped to +-180;
+- view-angle error: the detection's view angle (the yaw fitted to the stereo
+  points where it could be, else the best view's angle) against the
+  instance's yaw as the camera sees it (shelf yaw plus the azimuth of the
+  viewing ray), wrapped to +-180;
 - position error: localised surface point against the true surface point at
   the same pixel (rendered depth), for instances 0.6-1.2 m away; also the
   top-view error of the object centre (surface point pushed back by half the
@@ -118,6 +120,7 @@ class Tally:
     washed: int = 0
     washed_found: int = 0
     angle_err: list[float] = field(default_factory=list)
+    angle_err_by_shape: dict[str, list[float]] = field(default_factory=dict)
     pos_err: list[float] = field(default_factory=list)
     centre_err: list[float] = field(default_factory=list)
     blocked: dict[tuple[bool, bool], int] = field(default_factory=dict)
@@ -186,6 +189,7 @@ def score_scene(world: SimWorld, result, tally: Tally, loc_cfg: LocalizationConf
         t = truths[key]
         truth_angle = apparent_yaw_deg(t.pose_shelf, cam2shelf)
         tally.angle_err.append(abs(wrap_deg(det.view_angle_deg - truth_angle)))
+        tally.angle_err_by_shape.setdefault(OBJECT_TYPES[t.name].shape, []).append(tally.angle_err[-1])
         if tally.angle_err[-1] > 15:
             tally.other_notes.append(f"{scene_name}: {key} view angle {det.view_angle_deg:.0f}, "
                                      f"truth {truth_angle:.0f} ({det.inliers} inliers)")
@@ -304,7 +308,8 @@ def main() -> int:
     else:
         models = model_images(names, ANGLES_DEG, args.model_scale)
         sizes = {n: OBJECT_TYPES[n].size_m for n in names}
-        recognizer = Recognizer(models, RecognitionConfig(feature=args.feature), cache, sizes)
+        shapes = {n: OBJECT_TYPES[n].shape for n in names}
+        recognizer = Recognizer(models, RecognitionConfig(feature=args.feature), cache, sizes, shapes)
         source = f"{len(names)} objects x {len(ANGLES_DEG)} views rendered at 1 m, model scale {args.model_scale}"
     print(f"database: {source}; feature {args.feature}; built in {time.perf_counter() - t0:.1f} s")
     if args.scenes:
@@ -325,6 +330,10 @@ def main() -> int:
               f"{tally.washed_found}/{tally.washed} (the push exists for these)")
         print(f"  view-angle error     median {np.median(ae):5.1f} deg, p95 {np.percentile(ae, 95):5.1f}, "
               f"max {ae.max():5.1f}; within 15 deg: {np.mean(ae <= 15):.1%}  (goal <= 15 deg)")
+        for shape, errs in sorted(tally.angle_err_by_shape.items()):
+            e = np.array(errs)
+            print(f"    {shape:18s} median {np.median(e):5.1f} deg, p95 {np.percentile(e, 95):5.1f}, "
+                  f"max {e.max():5.1f}; within 15 deg: {np.mean(e <= 15):.1%}  (n={len(e)})")
         print(f"  position error       median {np.median(pe) * 100:5.2f} cm, p95 {np.percentile(pe, 95) * 100:5.2f}, "
               f"max {pe.max() * 100:5.2f}; within 2 cm: {np.mean(pe <= 0.02):.1%}  (n={len(tally.pos_err)}, "
               "surface point, 0.6-1.2 m; goal <= 2 cm)")

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
@@ -40,13 +40,20 @@ class LocalizationConfig:
     """Parameters of localisation and the obstacle check.
 
     centroid_radius_px: half-size of the square window around the centroid
-    whose valid depths give z (widened up to 4x when too few are valid).
+    whose valid depths give z (see :func:`object_depth` when too few are valid).
     min_valid_px: valid pixels needed in that window. obstacle_margin_m:
     a surface nearer than the object's centroid depth by more than this
     counts as in front. obstacle_fraction, obstacle_min_px: how much of the
     quad (share of its valid pixels, and a pixel count) must be in front for
     the object to be blocked. quad_shrink: the quad is shrunk towards its
     centre by this fraction first, since stereo depth bleeds across edges.
+    size_ratio_max: detections whose quad is more than this many times
+    taller or shorter than the object's known height are dropped.
+    min_keypoint_depths: matched keypoints with a valid depth that give the
+    object's depth when its centroid has none (:func:`object_depth`).
+    yaw_*: the yaw fit (:func:`yaw_from_surface`): matches with a valid
+    depth within yaw_depth_radius_px that fit within yaw_residual_m
+    (metres) needed (yaw_min_points).
     """
 
     centroid_radius_px: int = 6
@@ -56,17 +63,22 @@ class LocalizationConfig:
     obstacle_min_px: int = 40
     quad_shrink: float = 0.15
     size_ratio_max: float = 2.0
+    min_keypoint_depths: int = 3
     yaw_min_points: int = 5
     yaw_depth_radius_px: int = 2
     yaw_residual_m: float = 0.006
-    yaw_max_change_deg: float = 45.0
 
 
-def depth_near(depth: DepthImage, u: float, v: float, config: LocalizationConfig) -> float | None:
-    """Median valid depth (metres) in a window around pixel (u, v), or None when there is none."""
+def depth_near(depth: DepthImage, u: float, v: float, config: LocalizationConfig,
+               grows: tuple[int, ...] = (1, 2, 4)) -> float | None:
+    """Median valid depth (metres) in a window around pixel (u, v), or None when there is none.
+
+    The window is centroid_radius_px times each of grows in turn, until one
+    holds min_valid_px valid pixels.
+    """
     h, w = depth.z_m.shape
     ui, vi = int(round(u)), int(round(v))
-    for grow in (1, 2, 4):
+    for grow in grows:
         r = config.centroid_radius_px * grow
         u0, u1 = max(0, ui - r), min(w, ui + r + 1)
         v0, v1 = max(0, vi - r), min(h, vi + r + 1)
@@ -76,6 +88,29 @@ def depth_near(depth: DepthImage, u: float, v: float, config: LocalizationConfig
         if window.size >= config.min_valid_px:
             return float(np.median(window))
     return None
+
+
+def object_depth(detection: Detection, depth: DepthImage, config: LocalizationConfig,
+                 keypoints_px: np.ndarray | None = None) -> float | None:
+    """Depth (metres) of the detection's surface at its centroid, or None when there is none.
+
+    The median valid depth around the centroid; where that window holds too
+    few, the median of the valid depths at the detection's matched keypoints
+    (keypoints_px: Nx2 float64 px) or, without them, of a window widened up
+    to 4x. The keypoints lie on the object, a wider window need not: stereo
+    leaves a band without depth along the left edge of a nearer object (the
+    right camera cannot see behind it), and there a wider window reads the
+    nearer object's depth (a carton 20 cm behind a box, localised on the box).
+    """
+    u, v = detection.centroid_px
+    if keypoints_px is None:
+        return depth_near(depth, u, v, config)
+    z = depth_near(depth, u, v, config, grows=(1,))
+    if z is not None:
+        return z
+    z_kp = _depths_at(depth, keypoints_px, config.yaw_depth_radius_px)
+    z_kp = z_kp[np.isfinite(z_kp)]
+    return float(np.median(z_kp)) if len(z_kp) >= config.min_keypoint_depths else None
 
 
 def point_from_pixel(K: np.ndarray, u: float, v: float, z_m: float) -> np.ndarray:
@@ -113,16 +148,18 @@ def localise(
     depth: DepthImage,
     cam2shelf: np.ndarray,
     config: LocalizationConfig | None = None,
+    keypoints_px: np.ndarray | None = None,
 ) -> ObjectLocation | None:
     """3D location of a detection and the obstacle check; None when no depth is near its centroid.
 
     depth: DepthImage registered to the rectified left image the detection
-    came from. cam2shelf: 4x4 float64 transform. The location is the
-    object's surface point at the descriptor centroid.
+    came from. cam2shelf: 4x4 float64 transform. keypoints_px: Nx2 float64
+    px of its matched keypoints, if known (see :func:`object_depth`). The
+    location is the object's surface point at the descriptor centroid.
     """
     config = config or LocalizationConfig()
     u, v = detection.centroid_px
-    z = depth_near(depth, u, v, config)
+    z = object_depth(detection, depth, config, keypoints_px)
     if z is None:
         logger.info("no valid depth near %s#%d at (%.0f, %.0f); not localised",
                     detection.object_name, detection.instance, u, v)
@@ -148,10 +185,11 @@ def yaw_from_surface(
     pixels in the image depth is registered to; cam2shelf: 4x4 float64. The
     points, back-projected with the median valid depth around each pixel and
     taken to the shelf's x-y plane, are fitted by a rotation and shift of
-    surface_obj_m (least squares, twice without the worst-fitting); the
-    rotation is the shelf yaw, plus the bearing of the camera ray to the
-    fitted centre (as the benchmark's truth and search_state.shelf_yaw_rad).
-    None with fewer than yaw_min_points usable matches.
+    surface_obj_m (two-point hypotheses, then least squares over the points
+    within yaw_residual_m, twice): the rotation is the shelf yaw; plus the
+    bearing of the camera ray to the fitted centre it is the view angle (as
+    in the benchmark's truth; search_state.shelf_yaw_rad undoes it). None
+    with fewer than yaw_min_points such points.
     """
     config = config or LocalizationConfig()
     z = _depths_at(depth, scene_px, config.yaw_depth_radius_px)
@@ -164,17 +202,53 @@ def yaw_from_surface(
     cam2shelf = np.asarray(cam2shelf, dtype=np.float64)
     measured = (point_cam @ cam2shelf[:3, :3].T + cam2shelf[:3, 3])[:, :2]
     model = np.asarray(surface_obj_m, dtype=np.float64)[ok]
-    keep = np.ones(len(model), bool)
-    for _ in range(3):
-        yaw, shift = _rigid_2d(model[keep], measured[keep])
-        c, s = np.cos(yaw), np.sin(yaw)
-        residual = np.linalg.norm(model @ np.array([[c, s], [-s, c]]) + shift - measured, axis=1)
-        keep = residual <= max(config.yaw_residual_m, 2.5 * float(np.median(residual[keep])))
+    yaw, shift = _rigid_2d_ransac(model, measured, config.yaw_residual_m)
+    for _ in range(2):
+        keep = _rigid_residuals(model, measured, yaw, shift) <= config.yaw_residual_m
         if keep.sum() < config.yaw_min_points:
             return None
+        yaw, shift = _rigid_2d(model[keep], measured[keep])
     ray = shift - cam2shelf[:2, 3]
     bearing = np.arctan2(ray[0], ray[1])  # from +y towards +x
     return float(np.degrees(yaw + bearing) % 360.0)
+
+
+def _rigid_2d_ransac(model: np.ndarray, measured: np.ndarray, inlier_m: float,
+                     pairs: int = 300) -> tuple[float, np.ndarray]:
+    """(rotation rad, shift (2,)) of the two-point rigid fit that most Nx2 pairs follow within inlier_m.
+
+    Hypotheses from every pair of points (at most ``pairs`` of them, drawn
+    with a fixed seed, so the same matches give the same yaw) at least
+    2 inlier_m apart on the object; ties go to the smaller residual sum.
+    """
+    n = len(model)
+    i, j = np.triu_indices(n, 1)
+    if len(i) > pairs:
+        pick = np.random.default_rng(0).choice(len(i), pairs, replace=False)
+        i, j = i[pick], j[pick]
+    dm, dq = model[j] - model[i], measured[j] - measured[i]
+    apart = np.linalg.norm(dm, axis=1) >= 2 * inlier_m
+    if not apart.any():
+        return _rigid_2d(model, measured)
+    i, j, dm, dq = i[apart], j[apart], dm[apart], dq[apart]
+    yaws = np.arctan2(dq[:, 1], dq[:, 0]) - np.arctan2(dm[:, 1], dm[:, 0])
+    c, s = np.cos(yaws), np.sin(yaws)
+    turned_i = np.column_stack([c * model[i, 0] - s * model[i, 1], s * model[i, 0] + c * model[i, 1]])
+    shifts = measured[i] - turned_i
+    # M hypotheses x N points
+    px = c[:, None] * model[None, :, 0] - s[:, None] * model[None, :, 1] + shifts[:, :1]
+    py = s[:, None] * model[None, :, 0] + c[:, None] * model[None, :, 1] + shifts[:, 1:]
+    residual = np.hypot(px - measured[None, :, 0], py - measured[None, :, 1])
+    inliers = residual <= inlier_m
+    score = inliers.sum(axis=1) - np.where(inliers, residual, 0.0).sum(axis=1) / (inlier_m * n + 1e-12)
+    best = int(np.argmax(score))
+    return float(yaws[best]), shifts[best]
+
+
+def _rigid_residuals(model: np.ndarray, measured: np.ndarray, yaw: float, shift: np.ndarray) -> np.ndarray:
+    """N: distance of each turned and shifted Nx2 model point from its measured point."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.linalg.norm(model @ np.array([[c, s], [-s, c]]) + shift - measured, axis=1)
 
 
 def _rigid_2d(model: np.ndarray, measured: np.ndarray) -> tuple[float, np.ndarray]:
@@ -210,14 +284,18 @@ def localise_all(
     cam2shelf: np.ndarray,
     config: LocalizationConfig | None = None,
     object_sizes_m: dict[str, tuple[float, float, float]] | None = None,
+    keypoints_px: Sequence[np.ndarray] | None = None,
 ) -> list[ObjectLocation]:
     """:func:`localise` for each detection, dropping those without depth and,
     when object_sizes_m gives (width, depth, height) metres, those whose
-    metric height is implausible."""
+    metric height is implausible. keypoints_px: per detection, its matched
+    keypoints (Nx2 px), if known."""
     config = config or LocalizationConfig()
+    detections = list(detections)
+    keypoints = list(keypoints_px) if keypoints_px is not None else [None] * len(detections)
     out = []
-    for det in detections:
-        loc = localise(det, depth, cam2shelf, config)
+    for det, kp in zip(detections, keypoints, strict=True):
+        loc = localise(det, depth, cam2shelf, config, kp)
         if loc is None:
             continue
         size = (object_sizes_m or {}).get(det.object_name)
@@ -313,12 +391,13 @@ class Perception:
         depth = depth_from_disparity(disp, self.rectifier.K_rect, self.rectifier.baseline_m,
                                      z_min_m=self.z_range_m[0] * 0.5, z_max_m=self.z_range_m[1] * 2.0)
         detections = [self._with_fitted_yaw(m, depth) for m in matched]
+        keypoints = [m.scene_px for m in matched]
         locations = localise_all(detections, depth, self.cam2shelf, self.localization,
-                                 self.recognizer.object_sizes_m)
+                                 self.recognizer.object_sizes_m, keypoints)
         kept = {id(loc.detection) for loc in locations}
         # Detections that failed the size check are dropped; those merely without depth stay.
-        detections = [d for d in detections if id(d) in kept or depth_near(
-            depth, d.centroid_px[0], d.centroid_px[1], self.localization) is None]
+        detections = [d for d, kp in zip(detections, keypoints) if id(d) in kept
+                      or object_depth(d, depth, self.localization, kp) is None]
         t_end = time.perf_counter()
         timings["localise"] = t_end - tl
         timings["total"] = t_end - t0
@@ -326,15 +405,14 @@ class Perception:
         return PerceptionResult(image, disp, depth, detections, locations, timings)
 
     def _with_fitted_yaw(self, match: MatchedDetection, depth: DepthImage) -> Detection:
-        """The detection, its view angle replaced by :func:`yaw_from_surface` where that fit is trusted."""
+        """The detection with the yaw of :func:`yaw_from_surface` as its view angle, where that fit works."""
         det = match.detection
         surface = self.recognizer.surface_points_obj(match)
         if surface is None:
             return det
         yaw = yaw_from_surface(surface, match.scene_px, depth, self.cam2shelf, self.localization)
-        view_deg = float(self.recognizer.views[match.view].angle_deg)
-        if yaw is None or abs((yaw - view_deg + 180.0) % 360.0 - 180.0) > self.localization.yaw_max_change_deg:
-            logger.debug("%s#%d: yaw fit %s not used, view angle %.0f deg", det.object_name, det.instance,
-                         "failed" if yaw is None else f"{yaw:.1f} deg", view_deg)
+        if yaw is None:
+            logger.debug("%s#%d: no yaw fit, view angle %.0f deg", det.object_name, det.instance,
+                         det.view_angle_deg)
             return det
         return replace(det, view_angle_deg=yaw)

@@ -50,6 +50,70 @@ def test_vectorised_bresenham_matches_the_scalar_loop():
         assert (rows[i, end_step[i]], cols[i, end_step[i]]) == (r1, c1)
 
 
+def reference_add_surfaces(gmap, surfaces_xy):
+    """add_surfaces' evidence from the vectorised rays of bresenham_rays (the numpy version)."""
+    from clutter_search.gridmap import HIDDEN, OBSERVED, OBSTACLE
+
+    start = tuple(int(v) for v in gmap.cell_of(gmap.camera_xy))
+    ends = gmap.cell_of(surfaces_xy)
+    moved = (ends[:, 0] != start[0]) | (ends[:, 1] != start[1])
+    surfaces_xy, ends = surfaces_xy[moved], ends[moved]
+    m = gmap.wall_margin_m
+    wall = (surfaces_xy[:, 0] < m) | (surfaces_xy[:, 0] > gmap.shelf.width_m - m) | (surfaces_xy[:, 1] > gmap.shelf.depth_m - m)
+    away = surfaces_xy - gmap.camera_xy
+    away /= np.linalg.norm(away, axis=1, keepdims=True)
+    far = gmap.cell_of(gmap.camera_xy + away * (gmap._steps_to_leave(start) + 2) * gmap.cell_m * 1.5)
+    rows, cols, _ = bresenham_rays(start, far, int(np.abs(far - np.array(start)).max()) + 1)
+    steep = np.abs(far[:, 0] - start[0]) > np.abs(far[:, 1] - start[1])
+    end = np.where(steep, np.abs(ends[:, 0] - start[0]), np.abs(ends[:, 1] - start[1]))[:, None]
+    k, wall = np.arange(rows.shape[1])[None, :], wall[:, None]
+    channel = np.full(rows.shape, -1)
+    channel[(k < end) | ((k == end) & wall)] = OBSERVED
+    channel[(k == end) & ~wall] = OBSTACLE
+    channel[(k > end) & ~wall] = HIDDEN
+    keep = (channel >= 0) & gmap.inside(rows, cols)
+    flat = (rows[keep] * gmap.shape[1] + cols[keep]) * 3 + channel[keep]
+    return np.bincount(flat, minlength=gmap.evidence.size).reshape(gmap.evidence.shape).astype(np.float32)
+
+
+@pytest.mark.parametrize("camera_xy", [(0.30, -0.62), (-0.20, -0.10), (0.31, 0.12), (0.75, 0.45)])
+def test_ray_kernels_match_bresenham_rays(camera_xy):
+    """add_surfaces and occluder_sets walk the rays of bresenham_rays, in front of, beside and inside the map."""
+    from clutter_search.gridmap import _MAX_KNOWN_OCCLUDERS
+
+    rng = np.random.default_rng(3)
+    gmap = GridMap(SHELF)
+    gmap.camera_xy = np.array(camera_xy)
+    surfaces = rng.uniform([0.0, 0.0], [SHELF.width_m, SHELF.depth_m], size=(400, 2))
+    surfaces[:40, 1] = SHELF.depth_m - 0.01  # back wall
+    surfaces[40:50] = gmap.camera_xy + 1e-4  # the camera's own cell: no ray
+    gmap.add_surfaces(surfaces)
+    np.testing.assert_array_equal(gmap.evidence, reference_add_surfaces(gmap, surfaces))
+
+    # Occluders: the OR of the cells' bits before each hidden cell on its ray.
+    gmap.evidence[:] = rng.integers(0, 3, size=gmap.evidence.shape)
+    footprints = {f"box#{i}": gmap.footprint_cells(rng.uniform([0.05, 0.05], [0.55, 0.35]), (0.05, 0.04), 0.3 * i)
+                  for i in range(4)}
+    cells, sets, codes = gmap.occluder_sets(footprints, margin_cells=1)
+    states = gmap.states()
+    bits = np.zeros(gmap.shape, dtype=np.int64)
+    explained = np.zeros(gmap.shape, dtype=bool)
+    for i, (_, mask) in enumerate(sorted(gmap.explained_masks(footprints, 1).items())):
+        bits[mask] |= 1 << i
+        explained |= mask
+    unknown = np.int64(1) << _MAX_KNOWN_OCCLUDERS
+    bits[(states == CellState.OBSTACLE) & ~explained] |= unknown
+    start = tuple(int(v) for v in gmap.cell_of(gmap.camera_xy))
+    assert len(cells) > 100
+    rows, cols, end_step = bresenham_rays(start, cells, int(np.abs(cells - np.array(start)).max()) + 1)
+    on = gmap.inside(rows, cols) & (np.arange(rows.shape[1])[None, :] < end_step[:, None])
+    crossed = np.where(on, bits[np.clip(rows, 0, gmap.shape[0] - 1), np.clip(cols, 0, gmap.shape[1] - 1)], 0)
+    expected = np.bitwise_or.reduce(crossed, axis=1)
+    expected[expected & unknown != 0] = 0
+    np.testing.assert_array_equal(codes, expected)
+    assert set(sets) == set(np.unique(expected).tolist())
+
+
 def test_box_hides_its_shadow_wedge_and_reveals_it_as_v_a():
     cam2shelf = camera_pose()
     gmap = GridMap(SHELF, 0.005)

@@ -55,7 +55,8 @@ class SearchConfig:
     frames: observation frames per step (the grid evidence accumulates over
     them). max_steps: actions before giving up. target: object name to find,
     or None to find all. push_distance_m: how far the arm pushes an unknown
-    segment. track_radius_m: a detection within this distance (shelf x-y) of
+    segment past the first touch (2 cm: an off-centre push turns a box some
+    3-4 deg over it; the simulated arm stops at its push_stop_turn_deg). track_radius_m: a detection within this distance (shelf x-y) of
     a tracked object of the same name is that object. pushed_radius_m: a
     segment whose contact point lies this close to an already pushed one's
     counts as pushed (pushed_overlap_min: or shares this fraction of its
@@ -73,7 +74,7 @@ class SearchConfig:
     frames: int = 3
     max_steps: int = 40
     target: str | None = None
-    push_distance_m: float = 0.01
+    push_distance_m: float = 0.02
     track_radius_m: float = 0.06
     pushed_radius_m: float = 0.05
     pushed_overlap_min: float = 0.3

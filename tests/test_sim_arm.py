@@ -358,7 +358,7 @@ def test_push_at_the_face_centre_shifts_off_centre_and_turns_the_box(make_world,
     world, arm = make_world({"box#0": (0.30, 0.10)}, SimArmConfig(push_offcentre_fraction=fraction))
     yaw0 = world.yaw_deg("box#0")
     centre = world.pose_shelf("box#0")[:3, 3]
-    result = arm.push(centre + [0.0, -BOX_SIZE[1] / 2, 0.0], np.array([0.0, 1.0, 0.0]), 0.01)
+    result = arm.push(centre + [0.0, -BOX_SIZE[1] / 2, 0.0], np.array([0.0, 1.0, 0.0]), 0.02)
     assert result.ok, result.fault
     turn = abs(world.yaw_deg("box#0") - yaw0)
     if fraction > 0:

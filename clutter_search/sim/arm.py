@@ -95,7 +95,10 @@ class SimArmConfig:
     approach_yaws_deg: tuple[float, ...] = (0.0, 15.0, -15.0, 30.0, -30.0)
     approach_check_step_m: float = 0.05
     refuse_colliding_approach: bool = True
-    push_stop_turn_deg: float | None = 2.5
+    #: 3 deg, the top of the thesis's 2-3: a glossy face still washed out
+    #: (within ~1.5 deg of its mirror angle, sim.glossy) leaves the 2 deg lobe
+    #: whichever way it turns; 2.5 deg left it inside when it turned the wrong way
+    push_stop_turn_deg: float | None = 3.0
     push_max_tilt_deg: float = 4.0
     push_height_m: float | None = 0.04
     push_standoff_m: float = 0.04

@@ -262,12 +262,19 @@ def _rigid_2d(model: np.ndarray, measured: np.ndarray) -> tuple[float, np.ndarra
 def _depths_at(depth: DepthImage, px: np.ndarray, radius: int) -> np.ndarray:
     """N float64: median valid depth (metres) within radius px of each Nx2 pixel; NaN with under 3 valid."""
     h, w = depth.z_m.shape
+    if len(px) == 0:
+        return np.zeros(0)
+    offsets = np.arange(-radius, radius + 1)
+    centre = np.rint(px).astype(np.int64)
+    rows = centre[:, 1, None, None] + offsets[None, :, None]
+    cols = centre[:, 0, None, None] + offsets[None, None, :]
+    inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+    rows, cols = np.clip(rows, 0, h - 1), np.clip(cols, 0, w - 1)
+    z = np.where(inside & depth.valid[rows, cols], depth.z_m[rows, cols], np.nan).reshape(len(px), -1)
+    enough = np.count_nonzero(np.isfinite(z), axis=1) >= 3
     out = np.full(len(px), np.nan)
-    for i, (u, v) in enumerate(np.rint(px).astype(np.int64)):
-        v0, v1, u0, u1 = max(0, v - radius), min(h, v + radius + 1), max(0, u - radius), min(w, u + radius + 1)
-        window = depth.z_m[v0:v1, u0:u1][depth.valid[v0:v1, u0:u1]]
-        if window.size >= 3:
-            out[i] = float(np.median(window))
+    if enough.any():
+        out[enough] = np.nanmedian(z[enough], axis=1)
     return out
 
 

@@ -170,14 +170,14 @@ def _major_steps_on_map(r0: int, c0: int, sr: int, sc: int, steep: bool, n_rows:
 
 
 @njit(cache=True, inline="always")
-def _depth_ok(z, valid, r, c):  # pragma: no cover (numba)
+def _depth_ok(z, valid, r, c):
     """A usable depth pixel: ``depth.valid``, finite and z > 0."""
     zr = np.float64(z[r, c])
     return valid[r, c] and np.isfinite(zr) and zr > 0.0
 
 
 @njit(cache=True, inline="always")
-def _shelf_point(ray_x, ray_y, z_m, pose):  # pragma: no cover (numba)
+def _shelf_point(ray_x, ray_y, z_m, pose):
     """Shelf point (x, y, z) of the pixel with normalised coordinates (ray_x, ray_y) at camera z."""
     x_cam, y_cam = ray_x * z_m, ray_y * z_m
     return (
@@ -188,7 +188,7 @@ def _shelf_point(ray_x, ray_y, z_m, pose):  # pragma: no cover (numba)
 
 
 @njit(cache=True, inline="always")
-def _shelf_ray(ray_x, ray_y, pose):  # pragma: no cover (numba)
+def _shelf_ray(ray_x, ray_y, pose):
     """Viewing ray of that pixel in the shelf frame, scaled so that camera z = 1."""
     return (
         ray_x * pose[0] + ray_y * pose[1] + 1.0 * pose[2],
@@ -198,7 +198,8 @@ def _shelf_ray(ray_x, ray_y, pose):  # pragma: no cover (numba)
 
 
 @njit(cache=True)
-def _backproject_kernel(z, valid, ray_x, ray_y, pose):  # pragma: no cover (numba)
+def _backproject_kernel(z, valid, ray_x, ray_y, pose):
+    """``GridMap._backproject``: (h, w, 3) shelf points (the camera's position where invalid), (h, w) validity."""
     h, w = z.shape
     pts = np.empty((h, w, 3))
     ok = np.empty((h, w), np.bool_)
@@ -212,7 +213,7 @@ def _backproject_kernel(z, valid, ray_x, ray_y, pose):  # pragma: no cover (numb
 
 @njit(cache=True, error_model="numpy")
 def _invalid_blob_depth(z, valid, ray_x, ray_y, pose, fy, width_m, depth_m, height_m,
-                        slab_lo, slab_hi, wall_margin_m, min_height_m, blob_z):  # pragma: no cover (numba)
+                        slab_lo, slab_hi, wall_margin_m, min_height_m, blob_z):
     """``GridMap.invalid_blob_points`` into blob_z: (h, w) float64 camera z of the blob pixels (NaN elsewhere).
 
     One bottom-up sweep over the rows (the valid pixel below each invalid one
@@ -248,7 +249,8 @@ def _invalid_blob_depth(z, valid, ray_x, ray_y, pose, fy, width_m, depth_m, heig
                     continue
             enters[c] = True
             y_floor[c] = y_below[c]
-        # Each invalid run between two valid pixels of the row is one face.
+        # Each invalid run between two valid pixels of the row is one face: the mean of its
+        # floor estimates places all of it (ragged per-column ranges would shadow each other).
         c = 0
         while c < w:
             if ok[c]:
@@ -263,6 +265,8 @@ def _invalid_blob_depth(z, valid, ray_x, ray_y, pose, fy, width_m, depth_m, heig
             if c == 0 or end == w:  # image-edge bands (SGBM leaves the leftmost columns invalid)
                 c = end
                 continue
+            # Else its side neighbours, compared in shelf y (exact for the back wall and for faces
+            # turned to the front): the nearer; both on a wall: a texture hole in it.
             lp, rp = row_pts[c - 1], row_pts[end]
             on_wall = (
                 (lp[0] < wall_margin_m or lp[0] > width_m - wall_margin_m or lp[1] > depth_m - wall_margin_m)
@@ -299,7 +303,7 @@ def _invalid_blob_depth(z, valid, ray_x, ray_y, pose, fy, width_m, depth_m, heig
 
 
 @njit(cache=True, inline="always")
-def _slab_xy(z, valid, blob_z, r, c, ray_x, ray_y, pose, slab_lo, slab_hi):  # pragma: no cover (numba)
+def _slab_xy(z, valid, blob_z, r, c, ray_x, ray_y, pose, slab_lo, slab_hi):
     """(in the slab, x, y) of pixel (r, c): its blob estimate if any, else its depth."""
     b = blob_z[r, c]
     if np.isfinite(b):
@@ -313,7 +317,7 @@ def _slab_xy(z, valid, blob_z, r, c, ray_x, ray_y, pose, slab_lo, slab_hi):  # p
 
 @njit(cache=True)
 def _nearest_slab_surfaces(z, valid, blob_z, ray_x, ray_y, pose, slab_lo, slab_hi,
-                           quantile, min_points, rng):  # pragma: no cover (numba)
+                           quantile, min_points, rng):
     """Per column, the slab point at the ``quantile`` of the horizontal ranges (ties: the upper
     row, as a stable sort): (w, 2) float64 shelf x-y and (w,) bool, whether it has ``min_points``.
     rng: (h, w) float64 work array (the horizontal ranges from the camera, NaN outside the slab)."""
@@ -321,7 +325,7 @@ def _nearest_slab_surfaces(z, valid, blob_z, ray_x, ray_y, pose, slab_lo, slab_h
     t0, t1 = pose[3], pose[7]
     count = np.zeros(w, np.int64)
     for r in range(h):
-        for c in range(w):  # _slab_xy written out: numba compiles this loop much faster so
+        for c in range(w):  # _slab_xy written out: numba makes this loop ~4x faster so
             rng[r, c] = np.nan
             b = blob_z[r, c]
             if b == b:
@@ -367,7 +371,7 @@ def _nearest_slab_surfaces(z, valid, blob_z, ray_x, ray_y, pose, slab_lo, slab_h
 
 
 @njit(cache=True)
-def _cast_rays(evidence, r0, c0, far, end_step, wall, n_steps):  # pragma: no cover (numba)
+def _cast_rays(evidence, r0, c0, far, end_step, wall, n_steps):
     """Add one vote per on-map cell of each ray (see ``GridMap.add_surfaces``)."""
     n_rows, n_cols = evidence.shape[0], evidence.shape[1]
     for i in range(far.shape[0]):
@@ -389,7 +393,7 @@ def _cast_rays(evidence, r0, c0, far, end_step, wall, n_steps):  # pragma: no co
 
 
 @njit(cache=True)
-def _crossed_bits(bits, r0, c0, cells, stop_bit):  # pragma: no cover (numba)
+def _crossed_bits(bits, r0, c0, cells, stop_bit):
     """OR of ``bits`` over the on-map cells before each end cell on its ray from (r0, c0);
     a ray stops at the first cell with ``stop_bit`` (the caller maps any code with it to one value)."""
     n_rows, n_cols = bits.shape

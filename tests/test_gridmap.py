@@ -59,7 +59,8 @@ def reference_add_surfaces(gmap, surfaces_xy):
     moved = (ends[:, 0] != start[0]) | (ends[:, 1] != start[1])
     surfaces_xy, ends = surfaces_xy[moved], ends[moved]
     m = gmap.wall_margin_m
-    wall = (surfaces_xy[:, 0] < m) | (surfaces_xy[:, 0] > gmap.shelf.width_m - m) | (surfaces_xy[:, 1] > gmap.shelf.depth_m - m)
+    x, y = surfaces_xy[:, 0], surfaces_xy[:, 1]
+    wall = (x < m) | (x > gmap.shelf.width_m - m) | (y > gmap.shelf.depth_m - m)
     away = surfaces_xy - gmap.camera_xy
     away /= np.linalg.norm(away, axis=1, keepdims=True)
     far = gmap.cell_of(gmap.camera_xy + away * (gmap._steps_to_leave(start) + 2) * gmap.cell_m * 1.5)

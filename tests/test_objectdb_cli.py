@@ -145,6 +145,27 @@ def test_build_sim_on_a_fake_renderer(tmp_path, capsys, fake_sim):
     assert len(db["tea_box"].views) == 12 and f"wrote {out_path}: 2 objects, 24 views" in out
 
 
+def test_build_sim_views_option_and_stale_views_deleted(tmp_path, capsys, fake_sim):
+    """--views N renders N evenly spaced angles; a rebuild with fewer deletes the views nothing lists."""
+    out_path = tmp_path / "object_db.xml"
+    code, out, err = run(capsys, "db", "build-sim", "--out", str(out_path), "--views", "24")
+    assert code == 0, err
+    assert fake_sim[0][1] == tuple(7.5 * k for k in range(0, 48, 2))
+    assert len(load_db(out_path)["tea_box"].views) == 24 and "48 views" in out
+    assert (tmp_path / "models" / "tea_box" / "view_015.png").exists()
+    code, out, err = run(capsys, "db", "build-sim", "--out", str(out_path), "--views", "12")
+    assert code == 0, err
+    db = load_db(out_path)
+    assert [v.angle_deg for v in db["tea_box"].views] == [30.0 * k for k in range(12)]
+    assert sorted(p.name for p in (tmp_path / "models" / "tea_box").iterdir()) == sorted(
+        v.image_path.name for v in db["tea_box"].views)
+    assert validate_db(out_path) == []
+    for bad in ("0", "x"):
+        with pytest.raises(SystemExit) as exc:
+            main(["db", "build-sim", "--out", str(out_path), "--views", bad])
+        assert exc.value.code == 2
+
+
 def test_build_sim_resolution_option(tmp_path, capsys, fake_sim):
     """--resolution WxH reaches the renderer's camera (focal length scaled with width); bad values exit 2."""
     from clutter_search.sim.camera import Bumblebee2Config

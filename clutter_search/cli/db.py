@@ -24,7 +24,7 @@ from clutter_search.objectdb import (
     write_file_atomic,
 )
 
-MODEL_ANGLES_DEG = tuple(range(0, 360, 30))
+MODEL_VIEWS = 12
 MODEL_DISTANCE_M = 1.0
 # Model views at twice the camera's 1024x768: fine label texture survives for SURF
 # (recall 95.1% vs 89.4% at camera resolution, 50 sim scenes); object still at 1.0 m.
@@ -41,6 +41,16 @@ def parse_resolution(text: str) -> tuple[int, int]:
     if w <= 0 or h <= 0:
         raise argparse.ArgumentTypeError(f"width and height must be positive; got {text!r}")
     return w, h
+
+
+def _positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if n <= 0:
+        raise argparse.ArgumentTypeError(f"expected at least 1, got {n}")
+    return n
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -82,11 +92,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_guard(_cmd_remove))
 
     p = actions.add_parser("build-sim", parents=[common],
-                           help="render every simulated object's 12 model views at 1.0 m and write the database",
-                           description="Render each simulated object type's 12 model views (every 30 degrees, "
-                           "1.0 m, by default at twice the camera resolution) and write them as models/<name>/view_XXX.png next to the database, "
-                           "which is replaced by one listing exactly the simulated objects.")
+                           help="render every simulated object's model views at 1.0 m and write the database",
+                           description="Render each simulated object type's model views (--views of them, evenly "
+                           "spaced in yaw, at 1.0 m, by default at twice the camera resolution) and write them as "
+                           "models/<name>/view_XXX.png next to the database, which is replaced by one listing exactly "
+                           "the simulated objects; view files of other angles in those folders are deleted.")
     p.add_argument("--out", type=Path, help="database file to write (default: --db)")
+    p.add_argument("--views", type=_positive_int, default=MODEL_VIEWS,
+                   help=f"views per object, evenly spaced over 360 degrees (default: {MODEL_VIEWS}, every "
+                   f"{360 // MODEL_VIEWS} degrees)")
     p.add_argument("--resolution", type=parse_resolution, default=MODEL_RESOLUTION, metavar="WxH",
                    help=f"camera image size the views are rendered at (default: {MODEL_RESOLUTION[0]}x"
                    f"{MODEL_RESOLUTION[1]}, twice the scene camera's 1024x768: model views at twice the camera "
@@ -191,15 +205,16 @@ def _cmd_build_sim(args: argparse.Namespace) -> int:
     total = len(OBJECT_TYPES)
     width, height = args.resolution
     camera = Bumblebee2Config().at_resolution(width, height)
+    angles_deg = [360.0 * k / args.views for k in range(args.views)]
     # Render everything first: a failed render writes nothing.
     for i, name in enumerate(OBJECT_TYPES, start=1):
-        print(f"[{i:2d}/{total}] rendering {name}: {len(MODEL_ANGLES_DEG)} views at {MODEL_DISTANCE_M:.1f} m, "
+        print(f"[{i:2d}/{total}] rendering {name}: {len(angles_deg)} views at {MODEL_DISTANCE_M:.1f} m, "
               f"{width}x{height}",
               file=sys.stderr, flush=True)
-        images = sim.render_model_views(name, angles_deg=MODEL_ANGLES_DEG, distance_m=MODEL_DISTANCE_M,
+        images = sim.render_model_views(name, angles_deg=angles_deg, distance_m=MODEL_DISTANCE_M,
                                          camera_config=camera)
-        if len(images) != len(MODEL_ANGLES_DEG):
-            raise ObjectDBError(out, name, f"{len(MODEL_ANGLES_DEG)} rendered views", got=str(len(images)))
+        if len(images) != len(angles_deg):
+            raise ObjectDBError(out, name, f"{len(angles_deg)} rendered views", got=str(len(images)))
         rendered.append((name, images))
     entries = []
     n_bytes = 0
@@ -208,7 +223,7 @@ def _cmd_build_sim(args: argparse.Namespace) -> int:
         model_dir = folder / MODELS_DIR / name
         model_dir.mkdir(parents=True, exist_ok=True)
         views = []
-        for angle, image in zip(MODEL_ANGLES_DEG, images, strict=True):
+        for angle, image in zip(angles_deg, images, strict=True):
             fname = view_filename(angle)
             ok, png = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 9])
             if not ok:
@@ -218,6 +233,12 @@ def _cmd_build_sim(args: argparse.Namespace) -> int:
             views.append(ModelView(float(angle), model_dir / fname))
         entries.append(ObjectEntry(name, obj.shape, tuple(obj.size_m), tuple(views), MODEL_DISTANCE_M))
     save_db(ObjectDB(out, tuple(entries)))
+    for entry in entries:
+        # views of a previous build at other angles: nothing refers to them any more
+        keep = {v.image_path.name for v in entry.views}
+        for old in (folder / MODELS_DIR / entry.name).glob("view_*.png"):
+            if old.name not in keep:
+                old.unlink()
     print(f"wrote {out}: {len(entries)} objects, {sum(len(e.views) for e in entries)} views, "
           f"{n_bytes / 2**20:.1f} MiB of PNG")
     return 0

@@ -53,7 +53,10 @@ class LocalizationConfig:
     object's depth when its centroid has none (:func:`object_depth`).
     yaw_*: the yaw fit (:func:`yaw_from_surface`): matches with a valid
     depth within yaw_depth_radius_px that fit within yaw_residual_m
-    (metres) needed (yaw_min_points).
+    (metres) needed (yaw_min_points). polish_*: the keypoints' depths
+    (:func:`keypoint_depths`) are matched again at full resolution with
+    (2 polish_half_px + 1)^2 px patches within polish_search_px of their
+    disparity; a polish that moves one by more than polish_max_m is not taken.
     """
 
     centroid_radius_px: int = 6
@@ -67,6 +70,9 @@ class LocalizationConfig:
     yaw_min_points: int = 5
     yaw_depth_radius_px: int = 2
     yaw_residual_m: float = 0.006
+    polish_half_px: int = 5
+    polish_search_px: int = 3
+    polish_max_m: float = 0.004
 
 
 def depth_near(depth: DepthImage, u: float, v: float, config: LocalizationConfig,
@@ -177,22 +183,25 @@ def yaw_from_surface(
     depth: DepthImage,
     cam2shelf: np.ndarray,
     config: LocalizationConfig | None = None,
+    z_m: np.ndarray | None = None,
 ) -> float | None:
     """Object yaw relative to the line of sight (degrees in [0, 360), as a model view angle), or None.
 
     surface_obj_m: Nx2 float64 object-frame x-y (metres) of matched surface
     points (Recognizer.surface_points_obj); scene_px: Nx2 float64 their
-    pixels in the image depth is registered to; cam2shelf: 4x4 float64. The
-    points, back-projected with the median valid depth around each pixel and
-    taken to the shelf's x-y plane, are fitted by a rotation and shift of
-    surface_obj_m (two-point hypotheses, then least squares over the points
-    within yaw_residual_m, twice): the rotation is the shelf yaw; plus the
-    bearing of the camera ray to the fitted centre it is the view angle (as
-    in the benchmark's truth; search_state.shelf_yaw_rad undoes it). None
-    with fewer than yaw_min_points such points.
+    pixels in the image depth is registered to; cam2shelf: 4x4 float64;
+    z_m: N float64 their depths (metres, NaN unknown), by default
+    :func:`keypoint_depths` without polish. The points, back-projected with
+    these depths and taken to the shelf's x-y plane, are fitted by a
+    rotation and shift of surface_obj_m (two-point hypotheses, then least
+    squares over the points within yaw_residual_m, twice): the rotation is
+    the shelf yaw; plus the bearing of the camera ray to the fitted centre
+    it is the view angle (as in the benchmark's truth;
+    search_state.shelf_yaw_rad undoes it). None with fewer than
+    yaw_min_points such points.
     """
     config = config or LocalizationConfig()
-    z = _depths_at(depth, scene_px, config.yaw_depth_radius_px)
+    z = keypoint_depths(depth, scene_px, config) if z_m is None else np.asarray(z_m, dtype=np.float64)
     ok = np.isfinite(z)
     if ok.sum() < config.yaw_min_points:
         return None
@@ -257,6 +266,47 @@ def _rigid_2d(model: np.ndarray, measured: np.ndarray) -> tuple[float, np.ndarra
     yaw = float(np.arctan2(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]), np.sum(a * b)))
     c, s = np.cos(yaw), np.sin(yaw)
     return yaw, measured.mean(axis=0) - model.mean(axis=0) @ np.array([[c, s], [-s, c]])
+
+
+def keypoint_depths(depth: DepthImage, px: np.ndarray, config: LocalizationConfig | None = None,
+                    rectified: StereoFrame | None = None, baseline_m: float = 0.0) -> np.ndarray:
+    """N float64 depths (metres, NaN where none) at Nx2 float64 pixels px.
+
+    The median valid depth within yaw_depth_radius_px of each. Given the
+    rectified pair the depth came from and its baseline, each is polished
+    at full resolution (the disparity is matched at half): the left patch
+    around the pixel against the right image's row within polish_search_px
+    of its disparity, sub-pixel by a parabola through the squared
+    differences. A polish that moves a depth by more than polish_max_m (a
+    repeated texture's other minimum) or ends at the search's edge is not taken.
+    """
+    config = config or LocalizationConfig()
+    z = _depths_at(depth, px, config.yaw_depth_radius_px)
+    if rectified is None or baseline_m <= 0:
+        return z
+    left, right = (cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) if im.ndim == 3 else im
+                   for im in (rectified.left, rectified.right))
+    left, right = left.astype(np.float32), right.astype(np.float32)
+    fb = depth.K[0, 0] * baseline_m
+    half, search = config.polish_half_px, config.polish_search_px
+    h, w = left.shape
+    out = z.copy()
+    for i in np.flatnonzero(np.isfinite(z)):
+        u, v = (int(c) for c in np.rint(px[i]))
+        x0 = u - int(round(fb / z[i])) - search - half  # first right column the search reads
+        if v < half or v + half >= h or u < half or u + half >= w or x0 < 0 or x0 + 2 * (search + half) >= w:
+            continue
+        ssd = cv2.matchTemplate(right[v - half:v + half + 1, x0:x0 + 2 * (search + half) + 1],
+                                left[v - half:v + half + 1, u - half:u + half + 1], cv2.TM_SQDIFF).ravel()
+        k = int(np.argmin(ssd))
+        if k == 0 or k == len(ssd) - 1:
+            continue
+        curve = ssd[k - 1] - 2 * ssd[k] + ssd[k + 1]
+        shift = 0.5 * (ssd[k - 1] - ssd[k + 1]) / curve if curve > 0 else 0.0
+        disparity = u - (x0 + half + k + shift)
+        if disparity > 0 and abs(fb / disparity - z[i]) <= config.polish_max_m:
+            out[i] = fb / disparity
+    return out
 
 
 def _depths_at(depth: DepthImage, px: np.ndarray, radius: int) -> np.ndarray:
@@ -397,7 +447,7 @@ class Perception:
         tl = time.perf_counter()
         depth = depth_from_disparity(disp, self.rectifier.K_rect, self.rectifier.baseline_m,
                                      z_min_m=self.z_range_m[0] * 0.5, z_max_m=self.z_range_m[1] * 2.0)
-        detections = [self._with_fitted_yaw(m, depth) for m in matched]
+        detections = [self._with_fitted_yaw(m, depth, rect) for m in matched]
         keypoints = [m.scene_px for m in matched]
         locations = localise_all(detections, depth, self.cam2shelf, self.localization,
                                  self.recognizer.object_sizes_m, keypoints)
@@ -411,13 +461,14 @@ class Perception:
         image = rect.left if rect.left.ndim == 3 else cv2.cvtColor(rect.left, cv2.COLOR_GRAY2BGR)
         return PerceptionResult(image, disp, depth, detections, locations, timings)
 
-    def _with_fitted_yaw(self, match: MatchedDetection, depth: DepthImage) -> Detection:
+    def _with_fitted_yaw(self, match: MatchedDetection, depth: DepthImage, rect: StereoFrame) -> Detection:
         """The detection with the yaw of :func:`yaw_from_surface` as its view angle, where that fit works."""
         det = match.detection
         surface = self.recognizer.surface_points_obj(match)
         if surface is None:
             return det
-        yaw = yaw_from_surface(surface, match.scene_px, depth, self.cam2shelf, self.localization)
+        z = keypoint_depths(depth, match.scene_px, self.localization, rect, self.rectifier.baseline_m)
+        yaw = yaw_from_surface(surface, match.scene_px, depth, self.cam2shelf, self.localization, z)
         if yaw is None:
             logger.debug("%s#%d: no yaw fit, view angle %.0f deg", det.object_name, det.instance,
                          det.view_angle_deg)

@@ -253,8 +253,8 @@ class _Candidate:
     quad: np.ndarray
     centroid: tuple[float, float]
     scene_idx: np.ndarray = field(repr=False)
-    model_px: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 2)))
-    scene_px: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 2)))
+    model_px: np.ndarray = field(repr=False)
+    scene_px: np.ndarray = field(repr=False)
 
 
 @dataclass(frozen=True)
@@ -668,7 +668,8 @@ class Recognizer:
         rectangle or cylinder circle, size_m (width, depth)) nearest the
         camera. Views are far enough (1 m against objects of 5-25 cm) for
         that scaling to be parallel. None when the object's shape or size is
-        unknown or the view's silhouette cannot be told from its background.
+        unknown or the view's silhouette cannot be told from its background
+        (no alpha, and no plain background all round the image's border).
         """
         view = self.views[match.view]
         shape = self.object_shapes.get(view.object_name)
@@ -699,9 +700,12 @@ class Recognizer:
             if img.ndim == 3 and img.shape[2] == 4:
                 obj = img[:, :, 3] > 0
             else:
-                grey = img if img.ndim == 2 else img[:, :, :3]
-                diff = np.abs(grey.astype(np.int16) - grey[0, 0].astype(np.int16))
+                colour = img if img.ndim == 2 else img[:, :, :3]
+                diff = np.abs(colour.astype(np.int16) - colour[0, 0].astype(np.int16))
                 obj = (diff.max(axis=2) if diff.ndim == 3 else diff) > _BACKGROUND_TOLERANCE
+                border = np.concatenate([obj[0], obj[-1], obj[:, 0], obj[:, -1]])
+                if border.mean() > 0.1:  # a photo, not an object on a plain background
+                    obj = np.zeros_like(obj)
             cols = np.flatnonzero(obj.any(axis=0))
             self._silhouette_cols[view] = (int(cols[0]), int(cols[-1]) + 1) if len(cols) >= 2 else None
         return self._silhouette_cols[view]

@@ -6,11 +6,19 @@ import math
 from dataclasses import replace
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
 from clutter_search.interfaces import DepthImage, Detection
-from clutter_search.localization import LocalizationConfig, Perception, localise, yaw_from_surface
+from clutter_search.interfaces import StereoFrame
+from clutter_search.localization import (
+    LocalizationConfig,
+    Perception,
+    keypoint_depths,
+    localise,
+    yaw_from_surface,
+)
 from clutter_search.objectdb import load_db
 from clutter_search.recognition import MatchedDetection, ModelFeatureCache, ModelImage, Recognizer
 from clutter_search.search_state import shelf_yaw_rad
@@ -97,6 +105,24 @@ def test_depth_beside_a_nearer_object_comes_from_the_keypoints():
     assert localise(det, depth_img, CAM2SHELF).point_cam[2] == pytest.approx(0.674, abs=1e-3)
     assert localise(det, depth_img, CAM2SHELF, keypoints_px=keypoints).point_cam[2] == pytest.approx(0.87, abs=1e-3)
     assert localise(det, depth_img, CAM2SHELF, keypoints_px=keypoints[3:]) is None  # no keypoint has depth
+
+
+def test_keypoint_depths_are_polished_at_full_resolution():
+    # A textured plane at 0.8 m: disparity f B / z = 122.9 px; the half-resolution depth is half a pixel off.
+    rng = np.random.default_rng(4)
+    h, w = 120, 400
+    left = cv2.GaussianBlur(rng.integers(0, 255, (h, w)).astype(np.uint8), (0, 0), 1.5)
+    fb = K[0, 0] * CAMERA.baseline_m
+    disparity = fb / 0.8
+    right = cv2.warpAffine(left, np.array([[1.0, 0.0, -disparity], [0.0, 1.0, 0.0]]), (w, h), flags=cv2.INTER_CUBIC)
+    z_off = np.full((h, w), fb / (disparity + 0.5), np.float32)
+    depth_img = DepthImage(z_off, np.ones((h, w), bool), K)
+    px = np.array([[200.0, 40.0], [250.0, 60.0], [300.0, 80.0]])
+    raw = keypoint_depths(depth_img, px)
+    polished = keypoint_depths(depth_img, px, rectified=StereoFrame(left, right, 0.0, True),
+                               baseline_m=CAMERA.baseline_m)
+    np.testing.assert_allclose(raw, fb / (disparity + 0.5))
+    np.testing.assert_allclose(polished, 0.8, atol=0.0005)
 
 
 def test_surface_points_of_box_and_cylinder_views():

@@ -286,26 +286,35 @@ def keypoint_depths(depth: DepthImage, px: np.ndarray, config: LocalizationConfi
         return z
     left, right = (cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) if im.ndim == 3 else im
                    for im in (rectified.left, rectified.right))
-    left, right = left.astype(np.float32), right.astype(np.float32)
     fb = depth.K[0, 0] * baseline_m
     half, search = config.polish_half_px, config.polish_search_px
     h, w = left.shape
+    todo = np.flatnonzero(np.isfinite(z))
+    centre = np.rint(px[todo]).astype(np.int64)
+    first = centre[:, 0] - np.rint(fb / z[todo]).astype(np.int64) - search  # leftmost right-image centre tried
+    fits = ((centre[:, 1] >= half) & (centre[:, 1] + half < h) & (centre[:, 0] >= half) & (centre[:, 0] + half < w)
+            & (first >= half) & (first + 2 * search + half < w))
+    todo, centre, first = todo[fits], centre[fits], first[fits]
     out = z.copy()
-    for i in np.flatnonzero(np.isfinite(z)):
-        u, v = (int(c) for c in np.rint(px[i]))
-        x0 = u - int(round(fb / z[i])) - search - half  # first right column the search reads
-        if v < half or v + half >= h or u < half or u + half >= w or x0 < 0 or x0 + 2 * (search + half) >= w:
-            continue
-        ssd = cv2.matchTemplate(right[v - half:v + half + 1, x0:x0 + 2 * (search + half) + 1],
-                                left[v - half:v + half + 1, u - half:u + half + 1], cv2.TM_SQDIFF).ravel()
-        k = int(np.argmin(ssd))
-        if k == 0 or k == len(ssd) - 1:
-            continue
-        curve = ssd[k - 1] - 2 * ssd[k] + ssd[k + 1]
-        shift = 0.5 * (ssd[k - 1] - ssd[k + 1]) / curve if curve > 0 else 0.0
-        disparity = u - (x0 + half + k + shift)
-        if disparity > 0 and abs(fb / disparity - z[i]) <= config.polish_max_m:
-            out[i] = fb / disparity
+    if len(todo) == 0:
+        return out
+    offsets = np.arange(-half, half + 1)
+    rows = centre[:, 1, None, None] + offsets[None, :, None]
+    patch_left = left[rows, centre[:, 0, None, None] + offsets[None, None, :]].astype(np.float32)
+    shifts = np.arange(2 * search + 1)
+    cols = first[:, None, None] + shifts[None, :, None] + offsets[None, None, :]  # N x shifts x patch columns
+    patch_right = right[rows[:, None, :, :], cols[:, :, None, :]].astype(np.float32)  # N x shifts x rows x cols
+    ssd = ((patch_right - patch_left[:, None]) ** 2).sum(axis=(2, 3))
+    k = np.argmin(ssd, axis=1)
+    inner = (k > 0) & (k < 2 * search)
+    n = np.arange(len(k))
+    below, at, above = ssd[n, np.maximum(k - 1, 0)], ssd[n, k], ssd[n, np.minimum(k + 1, 2 * search)]
+    curve = below - 2 * at + above
+    sub = np.where(curve > 0, 0.5 * (below - above) / np.where(curve > 0, curve, 1.0), 0.0)
+    disparity = centre[:, 0] - (first + k + sub)
+    z_new = fb / np.where(disparity > 0, disparity, np.nan)
+    take = inner & (np.abs(z_new - z[todo]) <= config.polish_max_m)
+    out[todo[take]] = z_new[take]
     return out
 
 
@@ -447,7 +456,9 @@ class Perception:
         tl = time.perf_counter()
         depth = depth_from_disparity(disp, self.rectifier.K_rect, self.rectifier.baseline_m,
                                      z_min_m=self.z_range_m[0] * 0.5, z_max_m=self.z_range_m[1] * 2.0)
-        detections = [self._with_fitted_yaw(m, depth, rect) for m in matched]
+        grey = StereoFrame(*(cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) if im.ndim == 3 else im
+                             for im in (rect.left, rect.right)), rect.stamp_s, True) if matched else rect
+        detections = [self._with_fitted_yaw(m, depth, grey) for m in matched]
         keypoints = [m.scene_px for m in matched]
         locations = localise_all(detections, depth, self.cam2shelf, self.localization,
                                  self.recognizer.object_sizes_m, keypoints)

@@ -121,7 +121,11 @@ class Detection:
 
     quad_px: 4x2 float64 image corners of the matched model view (pixels,
     rectified left image). centroid_px: (u, v) mean of the inlier keypoints.
-    view_angle_deg: angle of the best-matching model view (object yaw).
+    view_angle_deg: the object's yaw relative to the camera's line of sight
+    to it, degrees, in the model views' convention: from the recogniser, the
+    best-matching view's angle (interpolated between neighbouring views);
+    after localisation (``localization.Perception``) the yaw fitted to the
+    stereo points of the matched keypoints wherever that fit succeeds.
     """
 
     object_name: str

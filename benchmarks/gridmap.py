@@ -38,7 +38,8 @@ import numpy as np
 from clutter_search.gridmap import GridMap
 from clutter_search.interfaces import DepthImage, ShelfGeometry
 from clutter_search.sim import OBJECT_TYPES, SimWorld, random_scene, scene_by_name
-from clutter_search.stereo import StereoRectifier, compute_disparity, depth_from_disparity
+from clutter_search.localization import loop_depth
+from clutter_search.stereo import StereoRectifier, compute_disparity
 from _timing import best_of  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 
@@ -63,12 +64,12 @@ def capture(scene, rendered: bool) -> list[Frame]:
         truth = world.ground_truth()
     rectifier = StereoRectifier(calibration, source="sim")
     rect = rectifier.rectify(frame)
-    config = rectifier.config_for_depth_range(0.4, 2.0, downscale=2)  # as localization.Perception
+    config = rectifier.config_for_depth_range(0.4, 2.0, downscale=2)  # the loop's, as loop_depth
 
     def disparity():
         return compute_disparity(rect.left, rect.right, config)
 
-    depth = depth_from_disparity(disparity(), rectifier.K_rect, rectifier.baseline_m, z_min_m=0.2, z_max_m=4.0)
+    depth = loop_depth(rectifier, frame)
     out = [Frame(f"{scene.name} stereo", depth, cam2shelf, shelf, truth, disparity)]
     if rendered:
         true_depth = DepthImage(z_m=z_truth, valid=z_truth < 0.99 * float(z_truth.max()), K=depth.K)

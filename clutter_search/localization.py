@@ -399,6 +399,23 @@ class PerceptionResult:
     timings_s: dict[str, float]
 
 
+def depth_in_range(disparity: np.ndarray, rectifier: StereoRectifier, z_min_m: float, z_max_m: float) -> DepthImage:
+    """Metric depth of an HxW disparity (px) computed for z_min_m..z_max_m (``config_for_depth_range``).
+
+    Depths are kept from half the near bound to twice the far one (beyond
+    them the disparity search cannot be right), in the rectified left camera.
+    """
+    return depth_from_disparity(disparity, rectifier.K_rect, rectifier.baseline_m,
+                                z_min_m=z_min_m * 0.5, z_max_m=z_max_m * 2.0)
+
+
+def loop_depth(rectifier: StereoRectifier, frame: StereoFrame, z_min_m: float = 0.4, z_max_m: float = 2.0) -> DepthImage:
+    """The depth the search loop sees in a raw stereo frame: rectified, half-resolution SGBM, as Perception."""
+    rect = rectifier.rectify(frame)
+    disparity = compute_disparity(rect.left, rect.right, rectifier.config_for_depth_range(z_min_m, z_max_m, downscale=2))
+    return depth_in_range(disparity, rectifier, z_min_m, z_max_m)
+
+
 class Perception:
     """Frame -> PerceptionResult, with disparity computed beside recognition.
 
@@ -454,8 +471,7 @@ class Perception:
         if future is not None:
             disp = future.result()
         tl = time.perf_counter()
-        depth = depth_from_disparity(disp, self.rectifier.K_rect, self.rectifier.baseline_m,
-                                     z_min_m=self.z_range_m[0] * 0.5, z_max_m=self.z_range_m[1] * 2.0)
+        depth = depth_in_range(disp, self.rectifier, *self.z_range_m)
         grey = StereoFrame(*(cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) if im.ndim == 3 else im
                              for im in (rect.left, rect.right)), rect.stamp_s, True) if matched else rect
         detections = [self._with_fitted_yaw(m, depth, grey) for m in matched]

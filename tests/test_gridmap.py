@@ -366,19 +366,16 @@ def test_footprint_entirely_off_the_map_is_empty():
 def sim_frame():
     """fridge-default as the loop sees it: noisy stereo depth, the rendered depth, ground truth."""
     from clutter_search.interfaces import DepthImage
+    from clutter_search.localization import loop_depth
     from clutter_search.sim import OBJECT_TYPES, SimWorld, scene_by_name
-    from clutter_search.stereo import StereoRectifier, compute_disparity, depth_from_disparity
+    from clutter_search.stereo import StereoRectifier
 
     with SimWorld(scene_by_name("fridge-default"), noise=True) as world:
         frame = world.camera.capture()
         calibration, cam2shelf, shelf = world.camera.calibration, world.cam2shelf, world.shelf
         z_truth = world.depth_truth()
         truth = world.ground_truth()
-    # As localization.Perception: half-resolution SGBM for 0.4-2 m, depths kept in 0.2-4 m.
-    rectifier = StereoRectifier(calibration, source="sim")
-    rect = rectifier.rectify(frame)
-    disparity = compute_disparity(rect.left, rect.right, rectifier.config_for_depth_range(0.4, 2.0, downscale=2))
-    depth = depth_from_disparity(disparity, rectifier.K_rect, rectifier.baseline_m, z_min_m=0.2, z_max_m=4.0)
+    depth = loop_depth(StereoRectifier(calibration, source="sim"), frame)
     rendered = DepthImage(z_m=z_truth, valid=z_truth < 0.99 * float(np.max(z_truth)), K=depth.K)
     gmap = GridMap(shelf)
     footprints = {}

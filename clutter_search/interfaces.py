@@ -166,7 +166,9 @@ class Segment:
     on its camera-facing side to push. push_dir_shelf: (3,) unit vector of the
     push in the shelf frame. area_m2: its area in the top view. blocked_by:
     keys of the known objects in the arm's approach to the contact point
-    (pushing now would shove them; see ``search_state``).
+    (pushing now would shove them; see ``search_state``). face_shelf: (3,)
+    metres, the camera-facing edge of the segment on the push line (where a
+    removal's cup meets the thing), None if unknown.
     """
 
     segment_id: int
@@ -175,6 +177,7 @@ class Segment:
     push_dir_shelf: np.ndarray
     area_m2: float
     blocked_by: frozenset[str] = frozenset()
+    face_shelf: np.ndarray | None = None
 
 
 # --------------------------------------------------------------------------
@@ -220,13 +223,16 @@ class SearchState:
     objects: the recognised, not yet removed objects. regions: the hidden
     area, grouped by occluder set. segments: unknown segments with their
     ids; pushed: ids of segments already pushed without revealing a known
-    object. target: the object name searched for, or None to find all.
+    object; cleared: ids of segments whose removal was already tried (a
+    segment left after that is not tried again). target: the object name
+    searched for, or None to find all.
     """
 
     objects: tuple[PlanObject, ...]
     regions: tuple[HiddenRegion, ...] = ()
     segments: tuple[Segment, ...] = ()
     pushed: frozenset[int] = frozenset()
+    cleared: frozenset[int] = frozenset()
     target: str | None = None
     target_found: bool = False
     push_time_s: float = 8.0
@@ -243,11 +249,27 @@ class Push:
 
 
 @dataclass(frozen=True)
+class Clear:
+    """Take the unknown thing of a segment out of the shelf: it stands in front of known objects."""
+
+    segment_id: int
+
+
+#: Object name of the location handed to ``Arm.remove`` for a ``Clear``: nothing the database knows.
+UNKNOWN_OBJECT = "unknown"
+
+
+def segment_key(segment_id: int) -> str:
+    """The blocker key of an unknown segment in ``PlanObject.blocked_by``: ``segment#<id>``."""
+    return f"segment#{segment_id}"
+
+
+@dataclass(frozen=True)
 class Done:
     reason: str = "nothing hidden remains"
 
 
-Action = Remove | Push | Done
+Action = Remove | Push | Clear | Done
 
 
 @dataclass

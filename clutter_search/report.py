@@ -54,7 +54,7 @@ def removal_rows(episode: Episode) -> list[dict[str, Any]]:
             what = action.get("key", "?")
             det = next((d for d in rec.get("detections", []) if d.get("key") == what), None)
             truth = det.get("truth_key") if det else None
-        elif kind == "push":
+        elif kind in ("push", "clear"):
             what = f"segment {action.get('segment_id')}"
             truth = None
         else:
@@ -111,7 +111,8 @@ def summary_line(episode: Episode) -> str:
     seq = " -> ".join(end.get("removal_sequence") or []) or "none"
     text = (f"{'SUCCESS' if end.get('success') else 'FAILURE'} ({end.get('status')}): "
             f"{end.get('steps')} steps, {end.get('removals')} removals, {end.get('pushes')} pushes, "
-            f"{end.get('wall_time_s', 0.0):.1f} s; removal sequence: {seq}")
+            + (f"{end['clears']} unknown things cleared, " if end.get("clears") else "")
+            + f"{end.get('wall_time_s', 0.0):.1f} s; removal sequence: {seq}")
     if end.get("removals") and end.get("shelf_contact_free_removals") is not None:
         text += (f"; removals touching nothing on the shelf: "
                  f"{end['shelf_contact_free_removals']}/{end['removals']}")
@@ -200,6 +201,6 @@ def _action_text(action: dict[str, Any]) -> str:
     kind = action.get("kind")
     if kind == "remove":
         return f"remove {action.get('key')}"
-    if kind == "push":
-        return f"push segment {action.get('segment_id')}"
+    if kind in ("push", "clear"):
+        return f"{kind} segment {action.get('segment_id')}"
     return f"done ({action.get('reason')})"

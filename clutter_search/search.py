@@ -29,11 +29,14 @@ import numpy as np
 
 from clutter_search.episode_log import EpisodeLog
 from clutter_search.interfaces import (
+    UNKNOWN_OBJECT,
     Action,
     ActionResult,
     Arm,
     ArmFault,
+    Clear,
     DepthImage,
+    Detection,
     Done,
     ObjectLocation,
     Push,
@@ -68,7 +71,9 @@ class SearchConfig:
     visible), known_names (names the DB knows; None: every truth instance).
     shelf: the compartment searched; detections located more than
     scope_margin_m outside it (the level above, a reflection behind the back
-    wall) are logged and ignored. None: no such filter.
+    wall) are logged and ignored. None: no such filter. clear_height_m:
+    height above the floor at which the arm takes hold of an unknown thing it
+    clears (its height is unknown; every packet stands taller than 4 cm).
     """
 
     frames: int = 3
@@ -85,6 +90,7 @@ class SearchConfig:
     known_names: tuple[str, ...] | None = None
     shelf: ShelfGeometry | None = None
     scope_margin_m: float = 0.05
+    clear_height_m: float = 0.03
 
     def __post_init__(self) -> None:
         if self.frames < 1:
@@ -148,8 +154,9 @@ class EpisodeResult:
     """Summary of one episode (also the ``end`` record).
 
     status: why it ended (done, target found, step limit, arm fault,
-    camera ended, interrupted, error: ...). steps: actions executed (removals and pushes,
-    failed ones included). found: tracked keys of every object recognised.
+    camera ended, interrupted, error: ...). steps: actions executed (removals,
+    pushes and clears, failed ones included). clears: unknown things taken
+    out of the way (planners.common, rule 4). found: tracked keys of every object recognised.
     contact_free_removals: removals whose result lists no contact;
     shelf_contact_free_removals (with ground truth): removals that touched
     no object standing in the shelf (contacts with removed objects, e.g. in
@@ -166,6 +173,7 @@ class EpisodeResult:
     removals: int
     pushes: int
     wall_time_s: float
+    clears: int = 0
     target: str | None = None
     failed_actions: int = 0
     contact_free_removals: int = 0
@@ -344,9 +352,11 @@ def action_record(action: Action) -> dict[str, Any]:
         return {"kind": "remove", "key": action.key}
     if isinstance(action, Push):
         return {"kind": "push", "segment_id": action.segment_id}
+    if isinstance(action, Clear):
+        return {"kind": "clear", "segment_id": action.segment_id}
     if isinstance(action, Done):
         return {"kind": "done", "reason": action.reason}
-    raise TypeError(f"planner returned {action!r}, expected Remove, Push or Done")
+    raise TypeError(f"planner returned {action!r}, expected Remove, Push, Clear or Done")
 
 
 def _location_record(loc: ObjectLocation, truth_key: str | None) -> dict[str, Any]:
@@ -365,6 +375,17 @@ def _location_record(loc: ObjectLocation, truth_key: str | None) -> dict[str, An
         "quad_px": det.quad_px,
         "truth_key": truth_key,
     }
+
+
+def clear_location(seg: Segment, height_m: float) -> ObjectLocation:
+    """What ``Arm.remove`` gets for a Clear: the segment's face (its contact point if unknown) at height_m.
+
+    The detection is named ``UNKNOWN_OBJECT`` with the segment id as instance;
+    it has no image position and no camera-frame point (NaN).
+    """
+    face = np.asarray(seg.face_shelf if seg.face_shelf is not None else seg.contact_shelf, dtype=np.float64)
+    det = Detection(UNKNOWN_OBJECT, seg.segment_id, 0.0, 0, np.full((4, 2), np.nan), (float("nan"), float("nan")))
+    return ObjectLocation(det, np.full(3, np.nan), np.array([face[0], face[1], height_m]), blocked=False)
 
 
 def _segment_record(seg: Segment, pushed: bool) -> dict[str, Any]:
@@ -462,6 +483,7 @@ def run_episode(
 
     tracker = ObjectTracker(config.track_radius_m)
     pushed_history: list[Segment] = []
+    cleared_history: list[Segment] = []
     found: dict[str, int] = {}
     removal_sequence: list[str] = []
     removal_sequence_truth: list[str | None] = []
@@ -469,7 +491,7 @@ def run_episode(
     false_keys: set[str] = set()
     truth_known: set[str] | None = None
     remove_failures: dict[str, int] = {}
-    counts = {"steps": 0, "removals": 0, "pushes": 0, "failed": 0, "contact_free": 0,
+    counts = {"steps": 0, "removals": 0, "pushes": 0, "clears": 0, "failed": 0, "contact_free": 0,
               "shelf_contact_free": 0}
     status = "step limit"
     fault: str | None = None
@@ -499,6 +521,7 @@ def run_episode(
             removals=counts["removals"],
             pushes=counts["pushes"],
             wall_time_s=time.monotonic() - t_start,
+            clears=counts["clears"],
             target=config.target,
             failed_actions=counts["failed"],
             contact_free_removals=counts["contact_free"],
@@ -562,17 +585,18 @@ def run_episode(
             # --- plan --------------------------------------------------------
             tp = time.monotonic()
             state = mapper.state(locations, config.target)
-            pushed_ids = frozenset(
+            pushed_ids, cleared_ids = (frozenset(
                 s.segment_id
                 for s in state.segments
-                if _segment_pushed(s, pushed_history, config.pushed_radius_m, config.pushed_overlap_min)
-            )
+                if _segment_pushed(s, history, config.pushed_radius_m, config.pushed_overlap_min)
+            ) for history in (pushed_history, cleared_history))
             unreachable = {k for k, n in remove_failures.items() if n >= config.max_remove_attempts}
             objects = tuple(
                 dataclasses.replace(o, blocked_by=o.blocked_by | {UNREACHABLE}) if o.key in unreachable else o
                 for o in state.objects
             )
-            state = dataclasses.replace(state, objects=objects, pushed=pushed_ids, target_found=target_seen)
+            state = dataclasses.replace(state, objects=objects, pushed=pushed_ids, cleared=cleared_ids,
+                                        target_found=target_seen)
             timings["state_s"] = time.monotonic() - tp
             record["map"] = mapper.stats()
             record["segments"] = [_segment_record(s, s.segment_id in pushed_ids) for s in state.segments]
@@ -639,28 +663,30 @@ def run_episode(
                 elif result is not None:
                     counts["failed"] += 1
                     remove_failures[action.key] = remove_failures.get(action.key, 0) + 1
-            elif isinstance(action, Push):
+            elif isinstance(action, (Push, Clear)):
                 seg_by_id = {s.segment_id: s for s in state.segments}
                 if action.segment_id not in seg_by_id:
                     raise ValueError(
-                        f"planner chose Push({action.segment_id}), which is not among the segments "
-                        f"{sorted(seg_by_id)}"
+                        f"planner chose {action!r}, which is not among the segments {sorted(seg_by_id)}"
                     )
                 seg = seg_by_id[action.segment_id]
                 counts["steps"] += 1
                 try:
-                    result = arm.push(np.asarray(seg.contact_shelf), np.asarray(seg.push_dir_shelf),
-                                      config.push_distance_m)
+                    if isinstance(action, Push):
+                        result = arm.push(np.asarray(seg.contact_shelf), np.asarray(seg.push_dir_shelf),
+                                          config.push_distance_m)
+                    else:
+                        result = arm.remove(clear_location(seg, config.clear_height_m))
                 except ArmFault as exc:
                     fault = f"{exc.code}: {exc.reason}"
                     record["result"] = {"ok": False, "fault": fault}
-                pushed_history.append(seg)
+                (pushed_history if isinstance(action, Push) else cleared_history).append(seg)
                 if result is not None and result.ok:
-                    counts["pushes"] += 1
+                    counts["pushes" if isinstance(action, Push) else "clears"] += 1
                 elif result is not None:
                     counts["failed"] += 1
             else:
-                raise TypeError(f"planner returned {action!r}, expected Remove, Push or Done")
+                raise TypeError(f"planner returned {action!r}, expected Remove, Push, Clear or Done")
             timings["act_s"] = time.monotonic() - ta
             if result is not None:
                 record["result"] = _result_record(result)
@@ -709,6 +735,8 @@ def _describe(action: Action) -> str:
         return f"remove {action.key}"
     if isinstance(action, Push):
         return f"push segment {action.segment_id}"
+    if isinstance(action, Clear):
+        return f"clear segment {action.segment_id} (an unknown thing in the way)"
     return f"done ({action.reason})"
 
 

@@ -11,8 +11,9 @@ from its base towards the object's front. The approach corridor is the
 object's width plus ``corridor_clearance_m`` on each side, from the base to
 the object's front face. Any other known footprint with cells in that
 corridor blocks it; so does an unknown segment there (as the key
-``segment#<id>``, which the planners cannot remove: see
-``planners.expected_time``) when ``segments_block`` is set. A push's
+``segment#<id>``, which the planners' removal orders cannot take, see
+``planners.expected_time``; once pushed, ``planners.common`` clears it when
+nothing else is reachable) when ``segments_block`` is set. A push's
 corridor is ``push_corridor_half_m`` either side of the line from the base
 to the segment's contact point: the known footprints in it are the segment's
 ``blocked_by`` (the planners push only unblocked segments). The perception's
@@ -35,7 +36,7 @@ from typing import Any
 import numpy as np
 
 from clutter_search.gridmap import GridMap
-from clutter_search.interfaces import ObjectLocation, PlanObject, SearchState, Segment, ShelfGeometry
+from clutter_search.interfaces import ObjectLocation, PlanObject, SearchState, Segment, ShelfGeometry, segment_key
 from clutter_search.segments import find_segments
 
 logger = logging.getLogger(__name__)
@@ -174,7 +175,7 @@ def approach_blockers(
         return {loc.key: frozenset() for loc in locations}
     others: list[tuple[str, np.ndarray]] = [(k, gmap.xy_of(c)) for k, c in footprints.items()]
     if config.segments_block:
-        others += [(f"segment#{s.segment_id}", gmap.xy_of(s.cells)) for s in segments]
+        others += [(segment_key(s.segment_id), gmap.xy_of(s.cells)) for s in segments]
     for loc in locations:
         ahead = np.asarray(loc.point_shelf, dtype=np.float64)[:2] - base
         length = float(np.linalg.norm(ahead))

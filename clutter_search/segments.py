@@ -17,6 +17,8 @@ edge as seen from the camera (0, the default: the centre of its visible
 face; off centre, the push turns the object rather than sliding it), moved
 ``push_depth_m`` further along the push, at ``push_height_m`` above the
 floor. The push goes horizontally away from the camera through that point.
+``face_shelf`` is the same point before ``push_depth_m``: where the cup of a
+removal (``Clear``) meets the thing.
 """
 
 from __future__ import annotations
@@ -81,7 +83,8 @@ def find_segments(
         hit = xy[int(np.argmin(dist))]
         away = hit - gmap.camera_xy
         away /= max(float(np.linalg.norm(away)), 1e-12)
-        contact = hit + away * (push_depth_m - gmap.cell_m / 2.0)
+        face = hit - away * (gmap.cell_m / 2.0)
+        contact = face + away * push_depth_m
         found.append(
             (
                 float(contact[1]),
@@ -89,10 +92,12 @@ def find_segments(
                 np.array([contact[0], contact[1], push_height_m]),
                 np.array([away[0], away[1], 0.0]),
                 len(cells) * gmap.cell_area_m2,
+                np.array([face[0], face[1], push_height_m]),
             )
         )
     found.sort(key=lambda f: f[0])
     return tuple(
-        Segment(segment_id=i, cells=cells, contact_shelf=contact, push_dir_shelf=direction, area_m2=area)
-        for i, (_, cells, contact, direction, area) in enumerate(found)
+        Segment(segment_id=i, cells=cells, contact_shelf=contact, push_dir_shelf=direction, area_m2=area,
+                face_shelf=face)
+        for i, (_, cells, contact, direction, area, face) in enumerate(found)
     )

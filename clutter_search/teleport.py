@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from clutter_search.interfaces import ActionResult, ObjectLocation
+from clutter_search.interfaces import UNKNOWN_OBJECT, ActionResult, ObjectLocation
 
 logger = logging.getLogger(__name__)
 
@@ -58,7 +58,9 @@ class TeleportArm:
         return best
 
     def remove(self, location: ObjectLocation) -> ActionResult:
-        key = self._nearest(location.point_shelf, location.detection.object_name)
+        """Teleport out the nearest body of the detected type (of any type for an UNKNOWN_OBJECT clear)."""
+        name = location.detection.object_name
+        key = self._nearest(location.point_shelf, None if name == UNKNOWN_OBJECT else name)
         if key is None:
             return ActionResult(ok=False, fault=f"no {location.detection.object_name} at "
                                 f"{np.round(location.point_shelf, 3).tolist()}")

@@ -12,14 +12,19 @@ thesis's loop rules around that choice:
    (``Segment.blocked_by``): Push the front-most one (smallest shelf y of
    its contact point, i.e. nearest the open front); rule 2's Push also
    takes only such segments;
-4. otherwise Done, saying whether known objects remain unreachable.
+4. known objects remain, none reachable, and unknown segments that were
+   pushed without revealing anything block them (``segment#<id>`` in their
+   ``blocked_by``): Clear the front-most such segment that is itself
+   reachable and not tried before (``SearchState.cleared``): the arm takes
+   the unknown thing out of the way, as it would a known object;
+5. otherwise Done, saying whether known objects remain unreachable.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
-from clutter_search.interfaces import Action, Done, Push, Remove, SearchState
+from clutter_search.interfaces import Action, Clear, Done, Push, Remove, SearchState, segment_key
 
 from planners.expected_time import accessible_keys, revealable_regions
 
@@ -41,6 +46,15 @@ def decide(state: SearchState, choose: Chooser) -> Action:
         return Remove(choose(state, accessible))
     if unpushed:
         return Push(unpushed[0].segment_id)
+    blocking = {key for o in state.objects for key in o.blocked_by}
+    clearable = sorted(
+        (s for s in state.segments
+         if segment_key(s.segment_id) in blocking and s.segment_id in state.pushed
+         and s.segment_id not in state.cleared and not s.blocked_by),
+        key=lambda s: (float(s.contact_shelf[1]), s.segment_id),
+    )
+    if clearable:
+        return Clear(clearable[0].segment_id)
     if state.objects:
         return Done("remaining known objects are inaccessible")
     if state.target is not None:

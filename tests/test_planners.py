@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from clutter_search.interfaces import Done, HiddenRegion, PlanObject, Push, Remove, SearchState, Segment
+from clutter_search.interfaces import Clear, Done, HiddenRegion, PlanObject, Push, Remove, SearchState, Segment
 from planners import PLANNERS
 from planners.expected_time import (
     after_removal,
@@ -184,6 +184,31 @@ def test_every_planner_removes_every_removable_object(name):
         order = rollout(PLANNERS[name], state)
         expected_time(state, order)  # raises unless complete and feasible
         assert set(order) == removable_keys(state)
+
+
+@pytest.mark.parametrize("name", sorted(PLANNERS))
+def test_every_planner_clears_a_pushed_unknown_thing_in_front_of_a_known_object(name):
+    plan = PLANNERS[name]
+    behind = obj("milk#0", blocked_by={"segment#3"})
+    segments = (segment(3, 0.1), segment(5, 0.05))
+    # first the thesis's push of every segment, front-most first
+    assert plan(SearchState(objects=(behind,), segments=segments)) == Push(5)
+    assert plan(SearchState(objects=(behind,), segments=segments, pushed=frozenset({5}))) == Push(3)
+    # both pushed, nothing revealed: the one in front of the milk goes (not segment 5, which blocks nothing)
+    pushed = SearchState(objects=(behind,), segments=segments, pushed=frozenset({3, 5}))
+    assert plan(pushed) == Clear(3)
+    # tried once already: not again
+    tried = SearchState(objects=(behind,), segments=segments, pushed=frozenset({3, 5}), cleared=frozenset({3}))
+    assert plan(tried) == Done("remaining known objects are inaccessible")
+    # a segment the arm cannot reach without shoving a known object is left alone
+    walled = SearchState(objects=(behind,), segments=(Segment(3, np.zeros((1, 2), int), np.array([0.3, 0.1, 0.05]),
+                                                              np.array([0.0, 1.0, 0.0]), 1e-3,
+                                                              blocked_by=frozenset({"jam#0"})),),
+                         pushed=frozenset({3}))
+    assert isinstance(plan(walled), Done)
+    # a reachable known object still goes first
+    free = SearchState(objects=(behind, obj("jam#0")), segments=segments, pushed=frozenset({3, 5}))
+    assert plan(free) == Remove("jam#0")
 
 
 def test_target_mode_pushes_before_useless_removals():

@@ -49,3 +49,29 @@ def test_replay_and_report_of_the_episode(hidden_tea_episode):
     html = write_report(run_dir).read_text()
     assert "images/step001_left.png" in html and "images/step001_grid.png" in html
     assert (run_dir / "images" / "step001_grid.png").is_file()
+
+
+def test_an_unknown_thing_in_front_of_a_known_object_is_pushed_then_cleared(tmp_path):
+    """A coffee can the database does not know stands in front of a cereal box that hides a tea box.
+
+    The thesis's loop pushes the unknown segment and, nothing revealed, would stop with the cereal
+    box unreachable and the tea box never seen; the loop clears the can and goes on.
+    """
+    from clutter_search.objectdb import ObjectDB, default_db_path, load_db
+
+    full = load_db(default_db_path())
+    db = ObjectDB(full.path, tuple(e for e in full if e.name != "coffee_can"))
+    scene = SceneSpec("unknown-in-front", (
+        ObjectPlacement("cereal_box", 0, 0.30, 0.25),
+        ObjectPlacement("coffee_can", 0, 0.30, 0.10),
+        ObjectPlacement("tea_box", 0, 0.30, 0.35),
+    ))
+    spec = SimulationSpec(scene=scene, planner="closest-first", resolution="full",
+                          config=SearchConfig(frames=1, max_steps=8, save_images=False))
+    result, run_dir = simulate_episode(spec, tmp_path, run_id="clear", db=db)
+    kinds = [s["action"]["kind"] for s in read_episode(run_dir).steps]
+    assert "push" in kinds and kinds.index("clear") > kinds.index("push"), kinds
+    assert kinds.index("clear") < kinds.index("remove")
+    assert result.clears == 1 and result.success, result
+    assert result.removal_sequence_truth == ["cereal_box#0", "tea_box#0"]
+    assert result.truth_missed == [] and result.shelf_contact_free_removals == 2

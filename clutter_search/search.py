@@ -4,7 +4,8 @@ Each step: capture k frames, perceive each (depth, recognition, localisation,
 obstacle check), accumulate them in a fresh grid map, build the planner's
 SearchState, ask the planner, command the arm, feed the result back. The
 loop ends when the planner says Done (no known object remains and every
-unknown segment was pushed once without revealing a known object), when the
+unknown segment was pushed, ``pushes_per_segment`` times, without revealing a
+known object), when the
 target is seen (target mode), when the step limit is hit, or on an arm fault.
 
 Decisions come only from perception. Ground truth (``truth``), when given,
@@ -59,11 +60,15 @@ class SearchConfig:
     them). max_steps: actions before giving up. target: object name to find,
     or None to find all. push_distance_m: how far the arm pushes an unknown
     segment past the first touch (2 cm: an off-centre push turns a box some
-    3-4 deg over it; the simulated arm stops at its push_stop_turn_deg). track_radius_m: a detection within this distance (shelf x-y) of
-    a tracked object of the same name is that object. pushed_radius_m: a
-    segment whose contact point lies this close to an already pushed one's
-    counts as pushed (pushed_overlap_min: or shares this fraction of its
-    cells with one). max_remove_attempts: after this many failed removals of
+    3-4 deg over it; the simulated arm stops at its push_stop_turn_deg).
+    pushes_per_segment: pushes of one segment before it counts as pushed
+    without result (the thesis pushed once; a second push turns the thing
+    on: one push can turn a face into the lamp's reflection, or leave a small
+    face just between two model views). track_radius_m: a detection within
+    this distance (shelf x-y) of a tracked object of the same name is that
+    object. pushed_radius_m, pushed_bearing_deg, pushed_depth_m,
+    pushed_overlap_min: when a segment is an earlier pushed one again
+    (``_times_handled``). max_remove_attempts: after this many failed removals of
     one object the planner is told it cannot be removed (blocked by
     ``UNREACHABLE``) instead of retrying forever. save_images: per-step PNGs
     (left image with detections, grid map). Truth matching and scoring: truth_radius_m,
@@ -80,9 +85,12 @@ class SearchConfig:
     max_steps: int = 40
     target: str | None = None
     push_distance_m: float = 0.02
+    pushes_per_segment: int = 2
     track_radius_m: float = 0.06
     pushed_radius_m: float = 0.05
     pushed_overlap_min: float = 0.3
+    pushed_bearing_deg: float = 2.5
+    pushed_depth_m: float = 0.10
     max_remove_attempts: int = 2
     save_images: bool = True
     truth_radius_m: float = 0.10
@@ -97,6 +105,8 @@ class SearchConfig:
             raise ValueError(f"frames must be at least 1, got {self.frames}")
         if self.max_steps < 1:
             raise ValueError(f"max_steps must be at least 1, got {self.max_steps}")
+        if self.pushes_per_segment < 1:
+            raise ValueError(f"pushes_per_segment must be at least 1, got {self.pushes_per_segment}")
 
 
 @dataclass
@@ -294,16 +304,33 @@ def in_compartment(location: ObjectLocation, shelf: ShelfGeometry, margin_m: flo
             and -margin_m <= z <= shelf.height_m + margin_m)
 
 
-def _segment_pushed(seg: Segment, history: Sequence[Segment], radius_m: float, overlap_min: float) -> bool:
+def _bearing_deg(seg: Segment) -> float:
+    """Direction of the push (away from the camera) in the shelf's top view, degrees from +y."""
+    d = np.asarray(seg.push_dir_shelf, dtype=np.float64)
+    return float(np.degrees(np.arctan2(d[0], d[1])))
+
+
+def _times_handled(seg: Segment, history: Sequence[Segment], config: SearchConfig) -> int:
+    """How many segments of ``history`` (earlier pushes or clears) are ``seg`` again.
+
+    The same thing: contact points within ``pushed_radius_m``, or at most
+    ``pushed_bearing_deg`` apart as seen from the camera and ``pushed_depth_m``
+    apart in depth (a washed-out face's segment starts wherever the valid
+    depth below it ends, so its contact point wanders along the ray), or
+    ``pushed_overlap_min`` of the cells shared.
+    """
     cells = {tuple(c) for c in np.asarray(seg.cells).reshape(-1, 2).tolist()}
+    times = 0
     for old in history:
-        if np.linalg.norm(_xy(seg.contact_shelf) - _xy(old.contact_shelf)) <= radius_m:
-            return True
-        if cells:
+        near = np.linalg.norm(_xy(seg.contact_shelf) - _xy(old.contact_shelf)) <= config.pushed_radius_m
+        on_ray = (abs(_bearing_deg(seg) - _bearing_deg(old)) <= config.pushed_bearing_deg
+                  and abs(float(seg.contact_shelf[1]) - float(old.contact_shelf[1])) <= config.pushed_depth_m)
+        if near or on_ray:
+            times += 1
+        elif cells:
             old_cells = {tuple(c) for c in np.asarray(old.cells).reshape(-1, 2).tolist()}
-            if len(cells & old_cells) >= overlap_min * len(cells):
-                return True
-    return False
+            times += len(cells & old_cells) >= config.pushed_overlap_min * len(cells)
+    return times
 
 
 @dataclass
@@ -588,8 +615,8 @@ def run_episode(
             pushed_ids, cleared_ids = (frozenset(
                 s.segment_id
                 for s in state.segments
-                if _segment_pushed(s, history, config.pushed_radius_m, config.pushed_overlap_min)
-            ) for history in (pushed_history, cleared_history))
+                if _times_handled(s, history, config) >= enough
+            ) for history, enough in ((pushed_history, config.pushes_per_segment), (cleared_history, 1)))
             unreachable = {k for k, n in remove_failures.items() if n >= config.max_remove_attempts}
             objects = tuple(
                 dataclasses.replace(o, blocked_by=o.blocked_by | {UNREACHABLE}) if o.key in unreachable else o

@@ -255,16 +255,18 @@ def test_glossy_object_is_found_only_after_one_push(tmp_path):
     assert ep.steps[push_step]["segments"][0]["pushed"] is False
 
 
-def test_unknown_segment_is_pushed_once_then_episode_ends(tmp_path):
+@pytest.mark.parametrize("pushes", [1, 2])
+def test_unknown_segment_is_pushed_pushes_per_segment_times_then_episode_ends(tmp_path, pushes):
     world = fridge()
     world.objects["box#0"] = ToyObject("box", 0.30, 0.30, known=False)
-    # Tea goes first, then the unknown box becomes visible and is pushed once.
-    result, ep = run(world, tmp_path)
+    # Tea goes first, then the unknown box becomes visible and is pushed (twice by default; the thesis once).
+    result, ep = run(world, tmp_path, pushes_per_segment=pushes)
     assert result.status == "done" and result.success
-    assert result.pushes == 1
-    last = ep.steps[-1]
-    assert last["action"]["kind"] == "done"
-    assert [s["pushed"] for s in last["segments"]] == [True]
+    assert result.pushes == pushes
+    kinds = [s["action"]["kind"] for s in ep.steps]
+    assert kinds[-1 - pushes:] == ["push"] * pushes + ["done"]
+    assert [s["pushed"] for s in ep.steps[-2]["segments"]] == [False]  # before its last push
+    assert [s["pushed"] for s in ep.steps[-1]["segments"]] == [True]
 
 
 def test_missed_hidden_object_is_scored_as_failure(tmp_path):

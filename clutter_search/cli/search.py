@@ -21,6 +21,9 @@ def _search_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("runs"), help="where run directories go (default: runs)")
     parser.add_argument("--max-steps", type=int, default=SearchConfig.max_steps, help="actions before giving up")
     parser.add_argument("--frames", type=int, default=SearchConfig.frames, help="observation frames per step")
+    parser.add_argument("--pushes-per-segment", type=int, default=SearchConfig.pushes_per_segment,
+                        help=f"pushes of an unknown segment before it counts as pushed without result "
+                        f"(default: {SearchConfig.pushes_per_segment}; the thesis pushed once)")
     parser.add_argument("--no-images", action="store_true", help="do not write per-step images")
     parser.add_argument("--no-report", action="store_true", help="do not write report.html at the end")
     parser.add_argument("--db", type=Path, default=None, help="object database (default: the shipped one)")
@@ -77,7 +80,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def _config(args: argparse.Namespace) -> SearchConfig:
     return SearchConfig(frames=args.frames, max_steps=args.max_steps, target=args.target,
-                        save_images=not args.no_images)
+                        pushes_per_segment=args.pushes_per_segment, save_images=not args.no_images)
 
 
 def _scene(args: argparse.Namespace) -> Any:

@@ -20,13 +20,19 @@ taken at 1 m); per scene the full perception cycle
   mirror reflection washes out (over half their visible pixels changed):
   no texture, nothing to recognise until a push turns them;
 - obstacle check: blocked against truth (>= 4 % of the instance's silhouette
-  covered by something more than the margin nearer).
+  covered by something more than the margin nearer);
+- with ``--unknown K``, K object types (every n-th of the sorted names, see
+  :func:`unknown_types`) are left out of the database but still placed in
+  the scenes, as the things on a real shelf the database does not know: a
+  detection on one of them is a false positive (``--details`` lists which
+  known type it was taken for), recall counts the known types only.
 
 Part 2, thesis 5.1.1: one object, database of a single view (1 m, 0 deg),
 camera moved 0.2-1.6 m away (Table 5.1) and object turned -60..60 deg at
 1 m (Table 5.2); inliers and found, printed beside the thesis's numbers.
 
     .venv/bin/python benchmarks/recognition.py [--scenes 50] [--feature surf|sift] [--model-scale 2]
+        [--db object_db.xml] [--unknown 4]
 """
 
 from __future__ import annotations
@@ -128,6 +134,17 @@ class Tally:
     fp_notes: list[str] = field(default_factory=list)
     miss_notes: list[str] = field(default_factory=list)
     other_notes: list[str] = field(default_factory=list)
+    fp_on_unknown: int = 0
+    #: detected type -> how often an instance of an unknown type was taken for it
+    taken_for: dict[str, int] = field(default_factory=dict)
+
+
+def unknown_types(names: list[str], k: int) -> tuple[str, ...]:
+    """k of the sorted type names, evenly spread (every len/k-th from the first): left out of the database."""
+    names = sorted(names)
+    if not 0 <= k < len(names):
+        raise ValueError(f"--unknown must be in 0..{len(names) - 1}, got {k}")
+    return tuple(names[i * len(names) // k] for i in range(k))
 
 
 def truly_blocked(world: SimWorld, key: str, seg: np.ndarray, z_true: np.ndarray, margin_m: float) -> bool:
@@ -160,7 +177,8 @@ def washed_out(world: SimWorld, seg: np.ndarray) -> dict[str, float]:
     return out
 
 
-def score_scene(world: SimWorld, result, tally: Tally, loc_cfg: LocalizationConfig, scene_name: str) -> None:
+def score_scene(world: SimWorld, result, tally: Tally, loc_cfg: LocalizationConfig, scene_name: str,
+                unknown: frozenset[str] = frozenset()) -> None:
     truths = {t.key: t for t in world.ground_truth()}
     seg = world.segmentation()
     washed = washed_out(world, seg)
@@ -181,8 +199,14 @@ def score_scene(world: SimWorld, result, tally: Tally, loc_cfg: LocalizationConf
                         and k not in claimed), None)
         if key is None or key in claimed:
             tally.fp += 1
+            under = world.key_of_body(int(seg[vi, ui]))
+            note = ""
+            if under is not None and truths[under].name in unknown:
+                tally.fp_on_unknown += 1
+                tally.taken_for[det.object_name] = tally.taken_for.get(det.object_name, 0) + 1
+                note = f", unknown {truths[under].name} taken for {det.object_name}"
             tally.fp_notes.append(f"{scene_name}: {det.object_name}#{det.instance} at ({u:.0f},{v:.0f}) "
-                                  f"on {world.key_of_body(int(seg[vi, ui]))} ({det.inliers} inliers)")
+                                  f"on {under} ({det.inliers} inliers{note})")
             continue
         claimed.add(key)
         tally.tp += 1
@@ -209,7 +233,7 @@ def score_scene(world: SimWorld, result, tally: Tally, loc_cfg: LocalizationConf
         truth_b = truly_blocked(world, key, seg, z_true, loc_cfg.obstacle_margin_m)
         tally.blocked[(truth_b, loc.blocked)] = tally.blocked.get((truth_b, loc.blocked), 0) + 1
     for key, t in truths.items():
-        if t.visible_fraction >= 0.5:
+        if t.visible_fraction >= 0.5 and t.name not in unknown:
             tally.relevant += 1
             found = key in claimed
             tally.found_relevant += found
@@ -221,7 +245,7 @@ def score_scene(world: SimWorld, result, tally: Tally, loc_cfg: LocalizationConf
                                         f"washed out {washed.get(key, 0.0):.0%})")
 
 
-def run_scenes(args, recognizer: Recognizer) -> Tally:
+def run_scenes(args, recognizer: Recognizer, unknown: frozenset[str] = frozenset()) -> Tally:
     tally = Tally()
     loc_cfg = LocalizationConfig()
     for i in range(args.scenes):
@@ -235,7 +259,7 @@ def run_scenes(args, recognizer: Recognizer) -> Tally:
                 t0 = time.perf_counter()
                 result = perceive(frame)
                 tally.times.append(time.perf_counter() - t0)
-            score_scene(world, result, tally, loc_cfg, scene.name)
+            score_scene(world, result, tally, loc_cfg, scene.name, unknown)
         logging.getLogger("bench").info("%s: %d detections, tp %d fp %d", scene.name, len(result.detections),
                                         tally.tp, tally.fp)
     return tally
@@ -293,17 +317,23 @@ def main() -> int:
                         "rendering model views at --model-scale")
     parser.add_argument("--no-tables", action="store_true", help="skip the thesis tables")
     parser.add_argument("--details", action="store_true", help="list every false positive and miss")
+    parser.add_argument("--unknown", type=int, default=0, metavar="K",
+                        help="leave K object types (every n-th sorted name) out of the database but keep them in "
+                        "the scenes; detections on them are false positives, recall is over the known types")
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s")
 
     cache = ModelFeatureCache(default_cache_dir())
-    names = sorted(OBJECT_TYPES)
+    unknown = frozenset(unknown_types(list(OBJECT_TYPES), args.unknown))
+    names = sorted(set(OBJECT_TYPES) - unknown)
     t0 = time.perf_counter()
     if args.db:
-        from clutter_search.objectdb import load_db
+        from clutter_search.objectdb import ObjectDB, load_db
 
-        recognizer = Recognizer.from_db(load_db(args.db), RecognitionConfig(feature=args.feature), cache)
+        db = load_db(args.db)
+        db = ObjectDB(db.path, tuple(o for o in db.objects if o.name not in unknown))
+        recognizer = Recognizer.from_db(db, RecognitionConfig(feature=args.feature), cache)
         source = args.db
     else:
         models = model_images(names, ANGLES_DEG, args.model_scale)
@@ -312,8 +342,10 @@ def main() -> int:
         recognizer = Recognizer(models, RecognitionConfig(feature=args.feature), cache, sizes, shapes)
         source = f"{len(names)} objects x {len(ANGLES_DEG)} views rendered at 1 m, model scale {args.model_scale}"
     print(f"database: {source}; feature {args.feature}; built in {time.perf_counter() - t0:.1f} s")
+    if unknown:
+        print(f"unknown (left out of the database, kept in the scenes): {', '.join(sorted(unknown))}")
     if args.scenes:
-        tally = run_scenes(args, recognizer)
+        tally = run_scenes(args, recognizer, unknown)
         det = tally.tp + tally.fp
         precision = tally.tp / det if det else 1.0
         recall = tally.found_relevant / tally.relevant if tally.relevant else 1.0
@@ -323,7 +355,11 @@ def main() -> int:
         print(f"{args.scenes} random scenes, {tally.relevant} instances with visible fraction >= 0.5, "
               f"{det} detections")
         print(f"  precision            {precision:7.2%}  (goal >= 99%)   tp {tally.tp}, fp {tally.fp}")
-        print(f"  recall (vis >= 0.5)  {recall:7.2%}  (goal >= 95%)   {tally.found_relevant}/{tally.relevant}")
+        if unknown:
+            taken = ", ".join(f"{n} {c}" for n, c in sorted(tally.taken_for.items(), key=lambda x: -x[1]))
+            print(f"    on unknown objects fp {tally.fp_on_unknown}" + (f"; taken for: {taken}" if taken else ""))
+        print(f"  recall (vis >= 0.5)  {recall:7.2%}  (goal >= 95%)   {tally.found_relevant}/{tally.relevant}"
+              + ("  (known types only)" if unknown else ""))
         readable = tally.relevant - tally.washed
         print(f"    without glossy washout {(tally.found_relevant - tally.washed_found) / max(1, readable):7.2%}  "
               f"{tally.found_relevant - tally.washed_found}/{readable}; washed-out (>50% of pixels) found "

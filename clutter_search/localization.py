@@ -49,6 +49,12 @@ class LocalizationConfig:
     centre by this fraction first, since stereo depth bleeds across edges.
     size_ratio_max: detections whose quad is more than this many times
     taller or shorter than the object's known height are dropped.
+    scale_depth_tolerance: where the model view's metric extent is known
+    (Recognizer.view_extent_m), the quad's pixel size gives the depth of the
+    object's centre; the surface depth must lie between that less the
+    footprint's radius and that, each widened by this fraction (stereo and
+    the model views' parallel-projection approximation), or the detection is
+    dropped: another object of a similar look but another size, taken for it.
     min_keypoint_depths: matched keypoints with a valid depth that give the
     object's depth when its centroid has none (:func:`object_depth`).
     yaw_*: the yaw fit (:func:`yaw_from_surface`): matches with a valid
@@ -66,6 +72,7 @@ class LocalizationConfig:
     obstacle_min_px: int = 40
     quad_shrink: float = 0.15
     size_ratio_max: float = 2.0
+    scale_depth_tolerance: float = 0.06
     min_keypoint_depths: int = 3
     yaw_min_points: int = 5
     yaw_depth_radius_px: int = 2
@@ -344,6 +351,45 @@ def quad_height_m(detection: Detection, K: np.ndarray, z_m: float) -> float:
     return float(px * z_m / K[1, 1])
 
 
+def centre_depth_from_quad(detection: Detection, K: np.ndarray, view_extent_m: tuple[float, float]) -> float:
+    """Depth (metres) at which a model view spanning view_extent_m (width, height) appears as the quad."""
+    q = detection.quad_px
+    w_px = 0.5 * (np.linalg.norm(q[1] - q[0]) + np.linalg.norm(q[2] - q[3]))
+    h_px = 0.5 * (np.linalg.norm(q[3] - q[0]) + np.linalg.norm(q[2] - q[1]))
+    return float(0.5 * (K[0, 0] * view_extent_m[0] / w_px + K[1, 1] * view_extent_m[1] / h_px))
+
+
+def scale_agrees_with_depth(detection: Detection, K: np.ndarray, z_m: float, view_extent_m: tuple[float, float],
+                            size_m: tuple[float, float, float], config: LocalizationConfig) -> bool:
+    """Whether surface depth z_m (metres) fits the object's centre depth implied by the quad's size.
+
+    The surface seen at the keypoints lies between the centre's depth less
+    the footprint's radius (size_m: width, depth, height) and the centre's
+    depth; both bounds widened by scale_depth_tolerance of the depth.
+    """
+    z_c = centre_depth_from_quad(detection, K, view_extent_m)
+    radius = 0.5 * float(np.hypot(size_m[0], size_m[1]))
+    tol = config.scale_depth_tolerance * z_m
+    ok = z_c - radius - tol <= z_m <= z_c + tol
+    if not ok:
+        logger.info("dropped %s#%d: surface at %.3f m, its quad's size puts its centre at %.3f m",
+                    detection.object_name, detection.instance, z_m, z_c)
+    return ok
+
+
+def _surface_depth(depth: DepthImage, keypoints_px: np.ndarray | None, z_centroid_m: float,
+                   config: LocalizationConfig) -> float:
+    """Median depth (metres) at the matched keypoints (Nx2 px), which lie on the object; else z_centroid_m.
+
+    The centroid's window may read a nearer object that covers the middle of a partly hidden one.
+    """
+    if keypoints_px is None:
+        return z_centroid_m
+    z = _depths_at(depth, keypoints_px, config.yaw_depth_radius_px)
+    z = z[np.isfinite(z)]
+    return float(np.median(z)) if len(z) >= config.min_keypoint_depths else z_centroid_m
+
+
 def localise_all(
     detections: Iterable[Detection],
     depth: DepthImage,
@@ -351,25 +397,34 @@ def localise_all(
     config: LocalizationConfig | None = None,
     object_sizes_m: dict[str, tuple[float, float, float]] | None = None,
     keypoints_px: Sequence[np.ndarray] | None = None,
+    view_extents_m: Sequence[tuple[float, float] | None] | None = None,
 ) -> list[ObjectLocation]:
     """:func:`localise` for each detection, dropping those without depth and,
     when object_sizes_m gives (width, depth, height) metres, those whose
-    metric height is implausible. keypoints_px: per detection, its matched
-    keypoints (Nx2 px), if known."""
+    metric height is implausible and, where view_extents_m gives the metric
+    (width, height) of the detection's model view (Recognizer.view_extent_m),
+    those whose quad's size disagrees with their depth
+    (:func:`scale_agrees_with_depth`). keypoints_px: per detection, its
+    matched keypoints (Nx2 px), if known."""
     config = config or LocalizationConfig()
     detections = list(detections)
     keypoints = list(keypoints_px) if keypoints_px is not None else [None] * len(detections)
+    extents = list(view_extents_m) if view_extents_m is not None else [None] * len(detections)
     out = []
-    for det, kp in zip(detections, keypoints, strict=True):
+    for det, kp, extent in zip(detections, keypoints, extents, strict=True):
         loc = localise(det, depth, cam2shelf, config, kp)
         if loc is None:
             continue
         size = (object_sizes_m or {}).get(det.object_name)
         if size is not None:
-            ratio = quad_height_m(det, depth.K, float(loc.point_cam[2])) / float(size[2])
+            z = float(loc.point_cam[2])
+            ratio = quad_height_m(det, depth.K, z) / float(size[2])
             if not 1.0 / config.size_ratio_max <= ratio <= config.size_ratio_max:
                 logger.info("dropped %s#%d: %.2fx its known height at %.2f m", det.object_name, det.instance,
                             ratio, loc.point_cam[2])
+                continue
+            if extent is not None and not scale_agrees_with_depth(det, depth.K, _surface_depth(depth, kp, z, config),
+                                                                  extent, size, config):
                 continue
         out.append(loc)
     return out
@@ -476,8 +531,9 @@ class Perception:
                              for im in (rect.left, rect.right)), rect.stamp_s, True) if matched else rect
         detections = [self._with_fitted_yaw(m, depth, grey) for m in matched]
         keypoints = [m.scene_px for m in matched]
+        extents = [self.recognizer.view_extent_m(m.view) for m in matched]
         locations = localise_all(detections, depth, self.cam2shelf, self.localization,
-                                 self.recognizer.object_sizes_m, keypoints)
+                                 self.recognizer.object_sizes_m, keypoints, extents)
         kept = {id(loc.detection) for loc in locations}
         # Detections that failed the size check are dropped; those merely without depth stay.
         detections = [d for d, kp in zip(detections, keypoints) if id(d) in kept

@@ -693,6 +693,29 @@ class Recognizer:
         # The camera-aligned points turned back by the view angle: object frame.
         return np.column_stack([x, y]) @ turn
 
+    def view_extent_m(self, view: int) -> tuple[float, float] | None:
+        """(width, height) in metres that the whole image of model view ``view`` spans at the object.
+
+        From the object's known width seen at the view's angle (box: its
+        rectangle's extent across the line of sight; cylinder: the diameter)
+        over its silhouette's columns, as in :meth:`surface_points_obj`. A
+        detection's quad spans as much at the object's centre, so its pixel
+        size and the stereo depth must agree. None where the shape, the size
+        or the silhouette is unknown.
+        """
+        m = self.views[view]
+        shape = self.object_shapes.get(m.object_name)
+        size = self.object_sizes_m.get(m.object_name)
+        cols = self._silhouette(view)
+        if shape not in ("box", "cylinder") or size is None or cols is None:
+            return None
+        theta = math.radians(m.angle_deg)
+        across = (float(size[0]) if shape == "cylinder"
+                  else abs(size[0] * math.cos(theta)) + abs(size[1] * math.sin(theta)))
+        m_per_px = across / (cols[1] - cols[0])
+        h, w = m.image.shape[:2]
+        return w * m_per_px, h * m_per_px
+
     def _silhouette(self, view: int) -> tuple[int, int] | None:
         """(first, last + 1) image column of the object in a model view, from its alpha or plain background."""
         if view not in self._silhouette_cols:

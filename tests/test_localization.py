@@ -190,3 +190,60 @@ def test_detection_with_implausible_metric_size_is_dropped():
     assert len(localise_all([det], depth_image(z), np.eye(4), object_sizes_m={"tea": (0.1, 0.1, 0.3)})) == 1
     assert localise_all([det], depth_image(z), np.eye(4), object_sizes_m={"tea": (0.1, 0.1, 0.1)}) == []
     assert len(localise_all([det], depth_image(z), np.eye(4))) == 1
+
+
+def test_quad_whose_size_disagrees_with_its_depth_is_dropped():
+    z = np.full((H, W), 1.0)
+    det = detection()  # quad 80 x 100 px; with f = 300 px a model view 0.28 x 0.35 m wide puts the centre at 1.05 m
+    sizes = {"tea": (0.1, 0.1, 0.3)}
+    cfg = LocalizationConfig(scale_depth_tolerance=0.05)
+
+    def kept(extent) -> int:
+        return len(localise_all([det], depth_image(z), np.eye(4), cfg, sizes, view_extents_m=[extent]))
+
+    # Surface at 1 m: within the footprint's radius (7 cm) of the centre at 1.05 m, give or take 5 %.
+    assert kept((0.28, 0.35)) == 1
+    # From a model view spanning 12 % less the centre would be at 0.924 m, nearer than the surface ...
+    assert kept((0.2464, 0.308)) == 0
+    # ... and from one spanning 20 % more at 1.26 m, the surface in front of the object.
+    assert kept((0.336, 0.42)) == 0
+    assert kept(None) == 1
+
+
+# --------------------------------------------------------------------------
+# Objects the database does not know, in a rendered frame
+# --------------------------------------------------------------------------
+
+SHIPPED_DB = Path(__file__).resolve().parent.parent / "object_db.xml"
+
+
+def test_unknown_box_in_front_of_a_cereal_box_is_not_taken_for_the_cheese_pack(tmp_path):
+    """random-1010-4 with the types of benchmarks/recognition.py --unknown 4 left out of the database: the
+    butter box's label panel corners and colour bands (a layout every box shares) match the cheese pack's and
+    place a cheese pack whose quad's size puts it 8 % nearer than its surface."""
+    from clutter_search.sim import SimWorld, random_scene
+
+    unknown = ("butter_box", "coffee_can", "juice_carton", "soda_can")
+    db = load_db(SHIPPED_DB)
+    rec = Recognizer.from_db(ObjectDB(db.path, tuple(o for o in db.objects if o.name not in unknown)),
+                             cache=ModelFeatureCache(tmp_path))
+    with SimWorld(random_scene(1010, 4), noise=True) as world:
+        frame = world.camera.capture()
+        seg = world.segmentation()
+        known = {k for k in world.instance_keys() if k.split("#")[0] not in unknown}
+        rect = StereoRectifier(world.camera.calibration, source="sim")
+        with Perception(rect, rec, world.cam2shelf) as perceive:
+            result = perceive(frame)
+        raw = rec.detect(rect.rectify(frame).left)
+
+        def on(det) -> str | None:
+            u, v = (int(round(c)) for c in det.centroid_px)
+            return world.key_of_body(int(seg[v, u]))
+
+    # The recogniser alone takes the butter box for the cheese pack; localisation drops it.
+    assert [d.object_name for d in raw if on(d) == "butter_box#0"] == ["cheese_pack"]
+    assert all(on(d) != "butter_box#0" for d in result.detections)
+    assert all(on(loc.detection) != "butter_box#0" for loc in result.locations)
+    # The known objects are still found, each where it is.
+    assert sorted(on(d) for d in result.detections) == sorted(known)
+    assert all(on(d).split("#")[0] == d.object_name for d in result.detections)

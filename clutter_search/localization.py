@@ -55,6 +55,11 @@ class LocalizationConfig:
     footprint's radius and that, each widened by this fraction (stereo and
     the model views' parallel-projection approximation), or the detection is
     dropped: another object of a similar look but another size, taken for it.
+    Only detections with fewer than scale_check_max_inliers inliers are
+    checked: more matches are evidence enough, and the scale of a model
+    view up to 15 deg off the object's turn, fitted to matches that may lie
+    on one face, can be off by more than the tolerance (12 % for a fully
+    visible cheese pack with 14 inliers in benchmarks/recognition.py).
     min_keypoint_depths: matched keypoints with a valid depth that give the
     object's depth when its centroid has none (:func:`object_depth`).
     yaw_*: the yaw fit (:func:`yaw_from_surface`): matches with a valid
@@ -73,6 +78,7 @@ class LocalizationConfig:
     quad_shrink: float = 0.15
     size_ratio_max: float = 2.0
     scale_depth_tolerance: float = 0.06
+    scale_check_max_inliers: int = 10
     min_keypoint_depths: int = 3
     yaw_min_points: int = 5
     yaw_depth_radius_px: int = 2
@@ -403,7 +409,7 @@ def localise_all(
     when object_sizes_m gives (width, depth, height) metres, those whose
     metric height is implausible and, where view_extents_m gives the metric
     (width, height) of the detection's model view (Recognizer.view_extent_m),
-    those whose quad's size disagrees with their depth
+    those with few inliers whose quad's size disagrees with their depth
     (:func:`scale_agrees_with_depth`). keypoints_px: per detection, its
     matched keypoints (Nx2 px), if known."""
     config = config or LocalizationConfig()
@@ -423,8 +429,9 @@ def localise_all(
                 logger.info("dropped %s#%d: %.2fx its known height at %.2f m", det.object_name, det.instance,
                             ratio, loc.point_cam[2])
                 continue
-            if extent is not None and not scale_agrees_with_depth(det, depth.K, _surface_depth(depth, kp, z, config),
-                                                                  extent, size, config):
+            weak = det.inliers < config.scale_check_max_inliers
+            if weak and extent is not None and not scale_agrees_with_depth(
+                    det, depth.K, _surface_depth(depth, kp, z, config), extent, size, config):
                 continue
         out.append(loc)
     return out

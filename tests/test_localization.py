@@ -194,11 +194,12 @@ def test_detection_with_implausible_metric_size_is_dropped():
 
 def test_quad_whose_size_disagrees_with_its_depth_is_dropped():
     z = np.full((H, W), 1.0)
-    det = detection()  # quad 80 x 100 px; with f = 300 px a model view 0.28 x 0.35 m wide puts the centre at 1.05 m
+    # quad 80 x 100 px; with f = 300 px a model view 0.28 x 0.35 m wide puts the centre at 1.05 m
+    weak = replace(detection(), inliers=6)
     sizes = {"tea": (0.1, 0.1, 0.3)}
-    cfg = LocalizationConfig(scale_depth_tolerance=0.05)
+    cfg = LocalizationConfig(scale_depth_tolerance=0.05, scale_check_max_inliers=10)
 
-    def kept(extent) -> int:
+    def kept(extent, det=weak) -> int:
         return len(localise_all([det], depth_image(z), np.eye(4), cfg, sizes, view_extents_m=[extent]))
 
     # Surface at 1 m: within the footprint's radius (7 cm) of the centre at 1.05 m, give or take 5 %.
@@ -208,6 +209,8 @@ def test_quad_whose_size_disagrees_with_its_depth_is_dropped():
     # ... and from one spanning 20 % more at 1.26 m, the surface in front of the object.
     assert kept((0.336, 0.42)) == 0
     assert kept(None) == 1
+    # With many inliers the matches are evidence enough.
+    assert kept((0.336, 0.42), replace(weak, inliers=10)) == 1
 
 
 # --------------------------------------------------------------------------

@@ -69,13 +69,13 @@ def all_objects(args, db, recognizer, out: Path) -> None:
             rows[name].append(result)
             print(f"  {scene.name:14s} {name:13s} {'ok  ' if result.success else 'FAIL'} {result.status:12s} "
                   f"steps {result.steps:2d} removals {result.removals:2d} pushes {result.pushes:2d} "
-                  f"failed {result.failed_actions:2d} missed {','.join(result.truth_missed or []) or '-'}",
+                  f"clears {result.clears} failed {result.failed_actions:2d} missed {','.join(result.truth_missed or []) or '-'}",
                   flush=True)
     wall = time.perf_counter() - t0
     print(f"\nall-objects mode: {args.scenes} random scenes (4-10 objects, seed {args.seed}), "
           f"{'teleport' if args.teleport else 'simulated UR5e'}, {args.resolution} resolution, "
           f"{args.frames} frame(s) per step; {wall:.0f} s")
-    print(f"{'planner':13s} {'success':>8s} {'steps':>6s} {'removals':>8s} {'pushes':>6s} {'failed':>6s} "
+    print(f"{'planner':13s} {'success':>8s} {'steps':>6s} {'removals':>8s} {'pushes':>6s} {'clears':>6s} {'failed':>6s} "
           f"{'contact-free':>12s} {'(any body)':>10s} {'missed objects':>14s}")
     for name in planners:
         rs = rows[name]
@@ -88,6 +88,7 @@ def all_objects(args, db, recognizer, out: Path) -> None:
         success = 100.0 * sum(r.success for r in rs) / max(1, n_runs)
         print(f"{name:13s} {success:7.1f}% {np.mean([r.steps for r in rs]):6.2f} "
               f"{np.mean([r.removals for r in rs]):8.2f} {np.mean([r.pushes for r in rs]):6.2f} "
+              f"{np.mean([r.clears for r in rs]):6.2f} "
               f"{np.mean([r.failed_actions for r in rs]):6.2f} {cf:>12s} {af:>10s} "
               f"{sum(len(r.truth_missed or []) for r in rs):14d}"
               + (f"  ({errors[name]} crashed, counted as failures)" if errors[name] else ""))

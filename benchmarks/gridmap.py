@@ -2,7 +2,7 @@
 
 Frames: fridge-default, thesis-c (a washed-out glossy face), random_scene(3, 8)
 and random_scene(7, 8) at the camera's full resolution (1024x768), each with
-the search loop's depth (noisy stereo, as ``localization.Perception``
+the search loop's depth (noisy stereo, as ``perception_cycle.Perception``
 computes it) and, with ``--rendered``, also with the rendered (true) depth.
 Per frame, best of ``--repeat``:
 
@@ -38,7 +38,7 @@ import numpy as np
 from clutter_search.gridmap import GridMap
 from clutter_search.interfaces import DepthImage, ShelfGeometry
 from clutter_search.sim import OBJECT_TYPES, SimWorld, random_scene, scene_by_name
-from clutter_search.localization import loop_depth
+from clutter_search.perception_cycle import loop_depth
 from clutter_search.stereo import StereoRectifier, compute_disparity
 from _timing import best_of  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 

@@ -1,6 +1,6 @@
 """Speed of one full perception cycle at 1024x768, as a ratio to one OpenCV SIFT detectAndCompute.
 
-The cycle (clutter_search.localization.Perception): rectify, disparity (in a
+The cycle (clutter_search.perception_cycle.Perception): rectify, disparity (in a
 worker thread, beside the features), features of the left image, matching
 against every model view of the database in one k-NN query, instances,
 yaw fits, localisation and obstacle checks. The baseline is cv2.SIFT_create()
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import cv2
 
-from clutter_search.localization import Perception
+from clutter_search.perception_cycle import Perception
 from clutter_search.recognition import ModelFeatureCache, RecognitionConfig, Recognizer, default_cache_dir
 from clutter_search.sim import OBJECT_TYPES, SimWorld, random_scene
 from clutter_search.stereo import StereoRectifier

@@ -3,7 +3,7 @@
 Part 1, random scenes (``random_scene(seed, n)``, sensor noise on): every
 object type of the simulator in the database with 12 views (every 30 deg,
 taken at 1 m); per scene the full perception cycle
-(clutter_search.localization.Perception) against the simulator's truth.
+(clutter_search.perception_cycle.Perception) against the simulator's truth.
 
 - precision: detections whose centroid lies on an instance of the detected
   type (segmentation) not already claimed by another detection;
@@ -47,7 +47,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from clutter_search.localization import LocalizationConfig, Perception, point_from_pixel
+from clutter_search.localization import LocalizationConfig, point_from_pixel
+from clutter_search.perception_cycle import Perception
 from clutter_search.recognition import ModelFeatureCache, ModelImage, RecognitionConfig, Recognizer, default_cache_dir
 from clutter_search.sim import OBJECT_TYPES, Bumblebee2Config, ObjectPlacement, SceneSpec, SimWorld, random_scene
 from clutter_search.sim.models import render_model_views

@@ -124,7 +124,7 @@ class Detection:
     view_angle_deg: the object's yaw relative to the camera's line of sight
     to it, degrees, in the model views' convention: from the recogniser, the
     best-matching view's angle (interpolated between neighbouring views);
-    after localisation (``localization.Perception``) the yaw fitted to the
+    after localisation (``perception_cycle.Perception``) the yaw fitted to the
     stereo points of the matched keypoints wherever that fit succeeds.
     """
 

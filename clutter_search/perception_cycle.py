@@ -1,23 +1,165 @@
-"""One frame's perception for the search loop: stereo -> features -> recognition -> localisation.
+"""One frame's perception: stereo -> features -> recognition -> localisation and yaw fit.
 
 Only wiring: the work is done by ``stereo``, ``recognition`` and
-``localization`` (their :class:`~clutter_search.localization.Perception`
-runs disparity beside feature matching). This module turns its result into
-the loop's :class:`~clutter_search.search.Observation`, which also carries
-the ``cam2shelf`` the grid map needs.
+``localization``. :class:`Perception` runs the disparity beside feature
+matching and returns a :class:`PerceptionResult`; :class:`PerceptionCycle`
+turns that into the loop's :class:`~clutter_search.search.Observation`,
+which also carries the ``cam2shelf`` the grid map needs.
 """
 
 from __future__ import annotations
 
 import logging
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, replace
 from typing import Any
 
+import cv2
 import numpy as np
 
-from clutter_search.interfaces import StereoCalibration, StereoFrame
+from clutter_search.interfaces import DepthImage, Detection, ObjectLocation, StereoCalibration, StereoFrame
+from clutter_search.localization import (
+    LocalizationConfig,
+    keypoint_depths,
+    localise_all,
+    object_depth,
+    yaw_from_surface,
+)
+from clutter_search.recognition import MatchedDetection, Recognizer
 from clutter_search.search import Observation
+from clutter_search.stereo import StereoConfig, StereoRectifier, compute_disparity, depth_from_disparity
 
 logger = logging.getLogger(__name__)
+
+
+# --------------------------------------------------------------------------
+# One perception cycle: rectify, disparity, features, match, localise, fit the yaw
+# --------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PerceptionResult:
+    """Everything one stereo frame yields.
+
+    image: HxWx3 uint8 rectified left image (pixel frame of the detections).
+    disparity_px: HxW float32, NaN invalid. depth: metric depth.
+    locations: the detections that got a depth, localised and obstacle-checked.
+    timings_s: seconds per stage ("rectify", "disparity", "recognise",
+    "localise", "total"); with parallel stages the sum exceeds "total".
+    """
+
+    image: np.ndarray
+    disparity_px: np.ndarray
+    depth: DepthImage
+    detections: list[Detection]
+    locations: list[ObjectLocation]
+    timings_s: dict[str, float]
+
+
+def depth_in_range(disparity: np.ndarray, rectifier: StereoRectifier, z_min_m: float, z_max_m: float) -> DepthImage:
+    """Metric depth of an HxW disparity (px) computed for z_min_m..z_max_m (``config_for_depth_range``).
+
+    Depths are kept from half the near bound to twice the far one (beyond
+    them the disparity search cannot be right), in the rectified left camera.
+    """
+    return depth_from_disparity(disparity, rectifier.K_rect, rectifier.baseline_m,
+                                z_min_m=z_min_m * 0.5, z_max_m=z_max_m * 2.0)
+
+
+def loop_depth(rectifier: StereoRectifier, frame: StereoFrame, z_min_m: float = 0.4, z_max_m: float = 2.0) -> DepthImage:
+    """The depth the search loop sees in a raw stereo frame: rectified, half-resolution SGBM, as Perception."""
+    rect = rectifier.rectify(frame)
+    disparity = compute_disparity(rect.left, rect.right, rectifier.config_for_depth_range(z_min_m, z_max_m, downscale=2))
+    return depth_in_range(disparity, rectifier, z_min_m, z_max_m)
+
+
+class Perception:
+    """Frame -> PerceptionResult, with disparity computed beside recognition.
+
+    rectifier: clutter_search.stereo.StereoRectifier; recognizer:
+    clutter_search.recognition.Recognizer; cam2shelf: 4x4 float64.
+    stereo_config: None derives the disparity range from the depth range
+    z_min_m..z_max_m (metres) at half resolution. parallel: run the disparity
+    in a worker thread while the features are extracted and matched (both
+    release the GIL inside OpenCV).
+    """
+
+    def __init__(self, rectifier: StereoRectifier, recognizer: Recognizer, cam2shelf: np.ndarray, *,
+                 stereo_config: StereoConfig | None = None, localization: LocalizationConfig | None = None,
+                 z_min_m: float = 0.4, z_max_m: float = 2.0, parallel: bool = True) -> None:
+        self.rectifier = rectifier
+        self.recognizer = recognizer
+        self.cam2shelf = np.asarray(cam2shelf, dtype=np.float64)
+        self.stereo_config = stereo_config or rectifier.config_for_depth_range(z_min_m, z_max_m, downscale=2)
+        self.localization = localization or LocalizationConfig()
+        self.z_range_m = (z_min_m, z_max_m)
+        self._pool: ThreadPoolExecutor | None = None
+        if parallel:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="disparity")
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def __enter__(self) -> Perception:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __call__(self, frame: StereoFrame) -> PerceptionResult:
+        t0 = time.perf_counter()
+        rect = self.rectifier.rectify(frame)
+        t1 = time.perf_counter()
+        timings: dict[str, float] = {"rectify": t1 - t0}
+
+        def disparity() -> np.ndarray:
+            ts = time.perf_counter()
+            d = compute_disparity(rect.left, rect.right, self.stereo_config)
+            timings["disparity"] = time.perf_counter() - ts
+            return d
+
+        future = self._pool.submit(disparity) if self._pool is not None else None
+        disp = disparity() if future is None else None
+        tr = time.perf_counter()
+        matched = self.recognizer.detect_matched(rect.left)
+        timings["recognise"] = time.perf_counter() - tr
+        if future is not None:
+            disp = future.result()
+        tl = time.perf_counter()
+        depth = depth_in_range(disp, self.rectifier, *self.z_range_m)
+        grey = StereoFrame(*(cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) if im.ndim == 3 else im
+                             for im in (rect.left, rect.right)), rect.stamp_s, True) if matched else rect
+        detections = [self._with_fitted_yaw(m, depth, grey) for m in matched]
+        keypoints = [m.scene_px for m in matched]
+        extents = [self.recognizer.view_extent_m(m.view) for m in matched]
+        locations = localise_all(detections, depth, self.cam2shelf, self.localization,
+                                 self.recognizer.object_sizes_m, keypoints, extents)
+        kept = {id(loc.detection) for loc in locations}
+        # Detections that failed the size check are dropped; those merely without depth stay.
+        detections = [d for d, kp in zip(detections, keypoints) if id(d) in kept
+                      or object_depth(d, depth, self.localization, kp) is None]
+        t_end = time.perf_counter()
+        timings["localise"] = t_end - tl
+        timings["total"] = t_end - t0
+        image = rect.left if rect.left.ndim == 3 else cv2.cvtColor(rect.left, cv2.COLOR_GRAY2BGR)
+        return PerceptionResult(image, disp, depth, detections, locations, timings)
+
+    def _with_fitted_yaw(self, match: MatchedDetection, depth: DepthImage, rect: StereoFrame) -> Detection:
+        """The detection with the yaw of :func:`yaw_from_surface` as its view angle, where that fit works."""
+        det = match.detection
+        surface = self.recognizer.surface_points_obj(match)
+        if surface is None:
+            return det
+        z = keypoint_depths(depth, match.scene_px, self.localization, rect, self.rectifier.baseline_m)
+        yaw = yaw_from_surface(surface, match.scene_px, depth, self.cam2shelf, self.localization, z)
+        if yaw is None:
+            logger.debug("%s#%d: no yaw fit, view angle %.0f deg", det.object_name, det.instance,
+                         det.view_angle_deg)
+            return det
+        return replace(det, view_angle_deg=yaw)
 
 
 class PerceptionCycle:
@@ -26,15 +168,12 @@ class PerceptionCycle:
     calibration: the camera's StereoCalibration. cam2shelf: 4x4 float64
     rectified left camera -> shelf. recognizer: a built
     ``recognition.Recognizer`` (build it once per database and reuse it).
-    perception_kwargs: passed to ``localization.Perception`` (stereo_config,
+    perception_kwargs: passed to :class:`Perception` (stereo_config,
     localization, z_min_m, z_max_m, parallel).
     """
 
     def __init__(self, calibration: StereoCalibration, cam2shelf: np.ndarray, recognizer: Any,
                  **perception_kwargs: Any) -> None:
-        from clutter_search.localization import Perception
-        from clutter_search.stereo import StereoRectifier
-
         self.cam2shelf = np.asarray(cam2shelf, dtype=np.float64)
         self.rectifier = StereoRectifier(calibration)
         self._perception = Perception(self.rectifier, recognizer, self.cam2shelf, **perception_kwargs)

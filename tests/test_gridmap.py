@@ -366,7 +366,7 @@ def test_footprint_entirely_off_the_map_is_empty():
 def sim_frame():
     """fridge-default as the loop sees it: noisy stereo depth, the rendered depth, ground truth."""
     from clutter_search.interfaces import DepthImage
-    from clutter_search.localization import loop_depth
+    from clutter_search.perception_cycle import loop_depth
     from clutter_search.sim import OBJECT_TYPES, SimWorld, scene_by_name
     from clutter_search.stereo import StereoRectifier
 

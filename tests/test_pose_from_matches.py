@@ -14,12 +14,12 @@ from clutter_search.interfaces import DepthImage, Detection
 from clutter_search.interfaces import StereoFrame
 from clutter_search.localization import (
     LocalizationConfig,
-    Perception,
     keypoint_depths,
     localise,
     yaw_from_surface,
 )
 from clutter_search.objectdb import load_db
+from clutter_search.perception_cycle import Perception
 from clutter_search.recognition import MatchedDetection, ModelFeatureCache, ModelImage, Recognizer
 from clutter_search.search_state import shelf_yaw_rad
 from clutter_search.sim import Bumblebee2Config, ObjectPlacement, SceneSpec, SimWorld

@@ -136,7 +136,8 @@ def _read_cam2shelf(path: Path | None, calib_path: Path) -> np.ndarray:
 
 
 def _cmd_detect(args: argparse.Namespace) -> int:
-    from clutter_search.localization import LocalizationConfig, Perception
+    from clutter_search.localization import LocalizationConfig
+    from clutter_search.perception_cycle import Perception
     from clutter_search.objectdb import ObjectDBError, default_db_path, load_db
     from clutter_search.recognition import RecognitionConfig, RecognitionError, Recognizer, draw_detections
 

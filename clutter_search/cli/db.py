@@ -7,6 +7,7 @@ import os
 import sys
 from pathlib import Path
 
+from clutter_search.cli.arguments import image_size, positive_int
 from clutter_search.objectdb import (
     DB_ENV_VAR,
     MODELS_DIR,
@@ -29,28 +30,6 @@ MODEL_DISTANCE_M = 1.0
 # Model views at twice the camera's 1024x768: fine label texture survives for SURF
 # (recall 95.1% vs 89.4% at camera resolution, 50 sim scenes); object still at 1.0 m.
 MODEL_RESOLUTION = (2048, 1536)
-
-
-def parse_resolution(text: str) -> tuple[int, int]:
-    """``"WxH"`` -> (width, height) in pixels, both positive."""
-    try:
-        w_text, h_text = text.lower().split("x")
-        w, h = int(w_text), int(h_text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT in pixels, e.g. 2048x1536; got {text!r}") from None
-    if w <= 0 or h <= 0:
-        raise argparse.ArgumentTypeError(f"width and height must be positive; got {text!r}")
-    return w, h
-
-
-def _positive_int(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if n <= 0:
-        raise argparse.ArgumentTypeError(f"expected at least 1, got {n}")
-    return n
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -98,10 +77,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                            "models/<name>/view_XXX.png next to the database, which is replaced by one listing exactly "
                            "the simulated objects; view files of other angles in those folders are deleted.")
     p.add_argument("--out", type=Path, help="database file to write (default: --db)")
-    p.add_argument("--views", type=_positive_int, default=MODEL_VIEWS,
+    p.add_argument("--views", type=positive_int, default=MODEL_VIEWS,
                    help=f"views per object, evenly spaced over 360 degrees (default: {MODEL_VIEWS}, every "
                    f"{360 // MODEL_VIEWS} degrees)")
-    p.add_argument("--resolution", type=parse_resolution, default=MODEL_RESOLUTION, metavar="WxH",
+    p.add_argument("--resolution", type=image_size, default=MODEL_RESOLUTION, metavar="WxH",
                    help=f"camera image size the views are rendered at (default: {MODEL_RESOLUTION[0]}x"
                    f"{MODEL_RESOLUTION[1]}, twice the scene camera's 1024x768: model views at twice the camera "
                    "resolution keep fine label texture that SURF needs; the object still stands at 1.0 m, "

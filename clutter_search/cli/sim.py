@@ -11,6 +11,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from clutter_search.cli.arguments import image_size
+
 log = logging.getLogger(__name__)
 
 
@@ -22,7 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     snap = sub.add_parser("snapshot", help="render a stereo snapshot of a scene with ground truth")
     _scene_args(snap)
     snap.add_argument("--noise", action="store_true", help="add sensor noise to the images")
-    snap.add_argument("--size", type=_size, default=None, metavar="WxH", help="image size (default 1024x768; focal length scales)")
+    snap.add_argument("--size", type=image_size, default=None, metavar="WxH", help="image size (default 1024x768; focal length scales)")
     snap.add_argument("--out", required=True, type=Path, help="output directory (created)")
     snap.set_defaults(func=_snapshot)
 
@@ -39,16 +41,6 @@ def _scene_args(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scene", default="fridge-default", help="scene name, or 'random' (with --seed)")
     parser.add_argument("--seed", type=int, default=None, help="seed of a random scene")
     parser.add_argument("--objects", type=int, default=6, help="object count of a random scene")
-
-
-def _size(text: str) -> tuple[int, int]:
-    try:
-        w, h = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected WIDTHxHEIGHT, got {text!r}") from None
-    if w <= 0 or h <= 0:
-        raise argparse.ArgumentTypeError(f"image size must be positive, got {text!r}")
-    return w, h
 
 
 def _scene(args):

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from clutter_search.gridmap import GridMap
+from clutter_search.gridmap_occlusion import explained_masks, footprint_cells, hidden_regions
 from clutter_search.interfaces import DepthImage, ShelfGeometry
 from clutter_search.sim import OBJECT_TYPES, SimWorld, random_scene, scene_by_name
 from clutter_search.perception_cycle import loop_depth
@@ -85,7 +86,7 @@ def true_footprints(gmap: GridMap, truth) -> dict[str, np.ndarray]:
         if not (0.0 <= pose[0, 3] <= gmap.shelf.width_m and 0.0 <= pose[1, 3] <= gmap.shelf.depth_m):
             continue
         front = pose[:2, 3] + pose[:2, :2] @ np.array([0.0, -size[1] / 2.0])
-        out[t.key] = gmap.footprint_cells(front, size[:2], float(np.arctan2(pose[1, 0], pose[0, 0])))
+        out[t.key] = footprint_cells(gmap, front, size[:2], float(np.arctan2(pose[1, 0], pose[0, 0])))
     return out
 
 
@@ -112,8 +113,8 @@ def time_frame(frame: Frame, repeat: int) -> dict[str, float]:
         "update": update,
         "floor_corrected_pose": lambda: ransac.floor_corrected_pose(d, pose),
         "states": gmap.states,
-        "explained_masks": lambda: gmap.explained_masks(footprints, 2),
-        "hidden_regions": lambda: gmap.hidden_regions(footprints, (0.07, 0.07), 1),
+        "explained_masks": lambda: explained_masks(gmap, footprints, 2),
+        "hidden_regions": lambda: hidden_regions(gmap, footprints, (0.07, 0.07), 1),
         "find_segments": lambda: find_segments(gmap, footprints, explain_margin_cells=2),
     }
     # Interleave the stages so that every one sees the same machine load.
@@ -156,7 +157,7 @@ def main() -> int:
         profiler.enable()
         for _ in range(10):
             gmap.update(f.depth, f.cam2shelf)
-            gmap.hidden_regions(footprints, (0.07, 0.07), 1)
+            hidden_regions(gmap, footprints, (0.07, 0.07), 1)
         profiler.disable()
         pstats.Stats(profiler).sort_stats("tottime").print_stats(15)
 

@@ -15,9 +15,9 @@ Images put the open front at the bottom, as the thesis's figure 4.7.
 
 The camera may stand outside the map (in front of the shelf): rays are
 clipped to it. Heights for the slab come from the configured cam2shelf
-(``floor="nominal"``) or, after seed 004's table removal, from the shelf
-floor plane fitted by RANSAC to the depth points near the nominal floor
-(``floor="ransac"``), which absorbs errors in the camera's height and tilt.
+(``floor="nominal"``) or from the shelf floor plane fitted by RANSAC to the
+depth points near the nominal floor (``floor="ransac"``), which absorbs
+errors in the camera's height and tilt.
 
 A surface within ``wall_margin_m`` of the compartment's back
 or side walls is the wall: the ray is observed up to it, nothing is hidden.
@@ -42,31 +42,33 @@ Columns where such pixels, placed at their estimate, cover at least
 the blob becomes an obstacle like any surface (and, unless a known
 footprint explains it, an unknown segment).
 
-Speed: the per-pixel work (back-projection, the invalid-depth estimates,
-the nearest slab surface per column) and the rays (evidence, occluders)
-are numba kernels, one pass over the pixels or cells each instead of a few
-dozen full-image numpy temporaries; they compute the same floating-point
-expressions in the same order as the vectorised formulas they replaced
-(``benchmarks/gridmap.py`` times them, ``tests/test_gridmap.py`` pins the
-rays against :func:`bresenham_rays`).
+The per-pixel work and the rays are numba kernels
+(:mod:`clutter_search.gridmap_kernels`); what the map knows of known objects
+(footprints, occluders, hidden regions) is :mod:`clutter_search.gridmap_occlusion`.
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Mapping
 from enum import IntEnum
 from pathlib import Path
 
 import cv2
 import numpy as np
-from numba import njit
 
-from clutter_search.interfaces import DepthImage, HiddenRegion, ObjectLocation, ShelfGeometry
+from clutter_search.gridmap_kernels import (
+    HIDDEN,
+    OBSERVED,
+    OBSTACLE,
+    backproject,
+    cast_rays,
+    invalid_blob_depth,
+    nearest_slab_surfaces,
+    pixel_geometry,
+)
+from clutter_search.interfaces import DepthImage, ShelfGeometry
 
 logger = logging.getLogger(__name__)
-
-OBSTACLE, OBSERVED, HIDDEN = 0, 1, 2  # evidence channels (R, G, B as in the thesis)
 
 
 class CellState(IntEnum):
@@ -83,333 +85,6 @@ STATE_COLOURS_BGR = {
     CellState.OBSTACLE: (0, 0, 230),
     CellState.HIDDEN: (230, 0, 0),
 }
-
-_MAX_KNOWN_OCCLUDERS = 62  # one bit each in an int64, plus one for "unknown"
-
-
-def bresenham_rays(
-    start_rc: tuple[int, int], end_rc: np.ndarray, n_steps: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Bresenham lines from one start cell through many end cells, continued past them.
-
-    The integer error recursion of the thesis's 4.0.4 in closed form, for all
-    rays at once (stepping one cell per step along the major axis, in the
-    direction of the end cell, no endpoint swap so the continuation is right).
-
-    Parameters
-    ----------
-    start_rc: (row, col) of the start cell; may lie outside any map.
-    end_rc: Nx2 int (row, col) of the end cells, none equal to the start.
-    n_steps: steps per ray (columns of the output).
-
-    Returns
-    -------
-    rows, cols: N x n_steps int64 cells, step k in column k (k = 0 is the start).
-    end_step: (N,) int64, the step index at which each ray reaches its end cell.
-    """
-    end_rc = np.asarray(end_rc, dtype=np.int64).reshape(-1, 2)
-    r0, c0 = int(start_rc[0]), int(start_rc[1])
-    dr = end_rc[:, 0] - r0
-    dc = end_rc[:, 1] - c0
-    adr, adc = np.abs(dr), np.abs(dc)
-    if np.any((adr == 0) & (adc == 0)):
-        raise ValueError("bresenham_rays: an end cell equals the start cell")
-    sr = np.where(dr < 0, -1, 1)
-    sc = np.where(dc < 0, -1, 1)
-    steep = adr > adc
-    major = np.where(steep, adr, adc)[:, None]
-    minor = np.where(steep, adc, adr)[:, None]
-    k = np.arange(n_steps, dtype=np.int64)[None, :]
-    # error_k = major//2 - k*minor + m_k*major stays in [0, major): m_k = ceil((k*minor - major//2) / major)
-    m = -((major // 2 - k * minor) // major)
-    rows = np.where(steep[:, None], r0 + sr[:, None] * k, r0 + sr[:, None] * m)
-    cols = np.where(steep[:, None], c0 + sc[:, None] * m, c0 + sc[:, None] * k)
-    return rows, cols, major[:, 0]
-
-
-# ----------------------------------------------------------------------
-# numba kernels (see the module docstring); arrays as in the methods that call them
-# ----------------------------------------------------------------------
-
-
-@njit(cache=True, inline="always")
-def _ray_cell(r0: int, c0: int, sr: int, sc: int, steep: bool, major: int, minor: int, k: int) -> tuple[int, int]:
-    """Step k of a ray of :func:`bresenham_rays` (same closed form), as (row, col)."""
-    m = -((major // 2 - k * minor) // major)
-    if steep:
-        return r0 + sr * k, c0 + sc * m
-    return r0 + sr * m, c0 + sc * k
-
-
-@njit(cache=True, inline="always")
-def _ray_params(r0: int, c0: int, r1: int, c1: int) -> tuple[int, int, bool, int, int]:
-    """(sr, sc, steep, major, minor) of the ray from (r0, c0) towards (r1, c1)."""
-    dr, dc = r1 - r0, c1 - c0
-    sr = -1 if dr < 0 else 1
-    sc = -1 if dc < 0 else 1
-    adr, adc = abs(dr), abs(dc)
-    steep = adr > adc
-    if steep:
-        return sr, sc, steep, adr, adc
-    return sr, sc, steep, adc, adr
-
-
-@njit(cache=True, inline="always")
-def _major_steps_on_map(r0: int, c0: int, sr: int, sc: int, steep: bool, n_rows: int, n_cols: int) -> tuple[int, int]:
-    """Steps [lo, hi) of a ray at which its major-axis coordinate lies on the map (outside them
-    the ray is off the map, so the kernels skip them)."""
-    start, sign, size = (r0, sr, n_rows) if steep else (c0, sc, n_cols)
-    if sign > 0:
-        return max(0, -start), max(0, size - start)
-    return max(0, start - (size - 1)), max(0, start + 1)
-
-
-# Pixel geometry: ray_x (w,) = (u - cx) / fx and ray_y (h,) = (v - cy) / fy of the columns and
-# rows used, and pose = cam2shelf[:3] row-major as a 12-tuple, so that the kernels keep them in
-# registers and divide by no focal length per pixel.
-
-
-@njit(cache=True, inline="always")
-def _depth_ok(z, valid, r, c):
-    """A usable depth pixel: ``depth.valid``, finite and z > 0."""
-    zr = np.float64(z[r, c])
-    return valid[r, c] and np.isfinite(zr) and zr > 0.0
-
-
-@njit(cache=True, inline="always")
-def _shelf_point(ray_x, ray_y, z_m, pose):
-    """Shelf point (x, y, z) of the pixel with normalised coordinates (ray_x, ray_y) at camera z."""
-    x_cam, y_cam = ray_x * z_m, ray_y * z_m
-    return (
-        pose[0] * x_cam + pose[1] * y_cam + pose[2] * z_m + pose[3],
-        pose[4] * x_cam + pose[5] * y_cam + pose[6] * z_m + pose[7],
-        pose[8] * x_cam + pose[9] * y_cam + pose[10] * z_m + pose[11],
-    )
-
-
-@njit(cache=True, inline="always")
-def _shelf_ray(ray_x, ray_y, pose):
-    """Viewing ray of that pixel in the shelf frame, scaled so that camera z = 1."""
-    return (
-        ray_x * pose[0] + ray_y * pose[1] + 1.0 * pose[2],
-        ray_x * pose[4] + ray_y * pose[5] + 1.0 * pose[6],
-        ray_x * pose[8] + ray_y * pose[9] + 1.0 * pose[10],
-    )
-
-
-@njit(cache=True)
-def _backproject_kernel(z, valid, ray_x, ray_y, pose):
-    """``GridMap._backproject``: (h, w, 3) shelf points (the camera's position where invalid), (h, w) validity."""
-    h, w = z.shape
-    pts = np.empty((h, w, 3))
-    ok = np.empty((h, w), np.bool_)
-    for r in range(h):
-        for c in range(w):
-            ok[r, c] = _depth_ok(z, valid, r, c)
-            zz = np.float64(z[r, c]) if ok[r, c] else 0.0
-            pts[r, c, 0], pts[r, c, 1], pts[r, c, 2] = _shelf_point(ray_x[c], ray_y[r], zz, pose)
-    return pts, ok
-
-
-@njit(cache=True, error_model="numpy")
-def _invalid_blob_depth(z, valid, ray_x, ray_y, pose, fy, width_m, depth_m, height_m,
-                        slab_lo, slab_hi, wall_margin_m, min_height_m, blob_z):
-    """``GridMap.invalid_blob_points`` into blob_z: (h, w) float64 camera z of the blob pixels (NaN elsewhere).
-
-    One bottom-up sweep over the rows (the valid pixel below each invalid one
-    is seen first), then the columns' slab cover.
-    """
-    h, w = z.shape
-    t0, t1, t2 = pose[3], pose[7], pose[11]
-    blob_z[:] = np.nan  # the candidates' camera z, then the blobs'
-    y_below = np.full(w, np.nan)  # per column: shelf y of the nearest valid pixel below if floor, else NaN
-    y_floor = np.empty(w)
-    ok = np.empty(w, np.bool_)
-    enters = np.empty(w, np.bool_)
-    row_pts = np.empty((w, 3))
-    ray = np.empty((w, 3))
-    for r in range(h - 1, -1, -1):
-        for c in range(w):
-            ok[c] = _depth_ok(z, valid, r, c)
-            enters[c] = False
-            y_floor[c] = np.nan
-            if ok[c]:
-                x, y, zz = _shelf_point(ray_x[c], ray_y[r], np.float64(z[r, c]), pose)
-                row_pts[c, 0], row_pts[c, 1], row_pts[c, 2] = x, y, zz
-                floor = zz < slab_lo and x >= 0.0 and x <= width_m and y >= 0.0 and y <= depth_m - wall_margin_m
-                y_below[c] = y if floor else np.nan
-                continue
-            ray[c, 0], ray[c, 1], ray[c, 2] = _shelf_ray(ray_x[c], ray_y[r], pose)
-            if t1 < 0.0:  # in front of the shelf: the ray must pass the open front
-                if not ray[c, 1] > 0.0:
-                    continue
-                s0 = -t1 / ray[c, 1]
-                x0, z0 = t0 + s0 * ray[c, 0], t2 + s0 * ray[c, 2]
-                if not (x0 >= 0.0 and x0 <= width_m and z0 >= 0.0 and z0 <= height_m):
-                    continue
-            enters[c] = True
-            y_floor[c] = y_below[c]
-        # Each invalid run between two valid pixels of the row is one face: the mean of its
-        # floor estimates places all of it (ragged per-column ranges would shadow each other).
-        c = 0
-        while c < w:
-            if ok[c]:
-                c += 1
-                continue
-            end, total, count = c, 0.0, 0
-            while end < w and not ok[end]:
-                if np.isfinite(y_floor[end]):  # its floor estimates, summed left to right
-                    total += y_floor[end]
-                    count += 1
-                end += 1
-            if c == 0 or end == w:  # image-edge bands (SGBM leaves the leftmost columns invalid)
-                c = end
-                continue
-            # Else its side neighbours, compared in shelf y (exact for the back wall and for faces
-            # turned to the front): the nearer; both on a wall: a texture hole in it.
-            lp, rp = row_pts[c - 1], row_pts[end]
-            on_wall = (
-                (lp[0] < wall_margin_m or lp[0] > width_m - wall_margin_m or lp[1] > depth_m - wall_margin_m)
-                and (rp[0] < wall_margin_m or rp[0] > width_m - wall_margin_m or rp[1] > depth_m - wall_margin_m)
-            )
-            if count > 0:
-                y_est = total / count
-            elif on_wall:
-                y_est = np.nan
-            else:
-                y_est = min(lp[1], rp[1])
-            for j in range(c, end):
-                if not enters[j] or not ray[j, 1] > 0.0:
-                    continue
-                scale = (y_est - t1) / ray[j, 1]  # camera z
-                if not np.isfinite(scale):
-                    continue
-                x, y, zz = t0 + ray[j, 0] * scale, t1 + ray[j, 1] * scale, t2 + ray[j, 2] * scale
-                if zz >= slab_lo and zz <= slab_hi and x >= 0.0 and x <= width_m and y >= 0.0 and y <= depth_m:
-                    blob_z[r, j] = scale
-            c = end
-    # Metres of slab the candidates cover at their range (camera z / fy), summed top-down per column.
-    column_height_m = np.zeros(w)
-    for r in range(h):
-        for c in range(w):
-            if blob_z[r, c] == blob_z[r, c]:
-                column_height_m[c] += blob_z[r, c] / fy
-    low = column_height_m < min_height_m
-    for r in range(h):
-        for c in range(w):
-            if low[c]:
-                blob_z[r, c] = np.nan
-    return blob_z
-
-
-@njit(cache=True, inline="always")
-def _slab_xy(z, valid, blob_z, r, c, ray_x, ray_y, pose, slab_lo, slab_hi):
-    """(in the slab, x, y) of pixel (r, c): its blob estimate if any, else its depth."""
-    b = blob_z[r, c]
-    if np.isfinite(b):
-        rx, ry, _ = _shelf_ray(ray_x[c], ray_y[r], pose)
-        return True, pose[3] + rx * b, pose[7] + ry * b
-    if not _depth_ok(z, valid, r, c):
-        return False, 0.0, 0.0
-    x, y, zz = _shelf_point(ray_x[c], ray_y[r], np.float64(z[r, c]), pose)
-    return zz >= slab_lo and zz <= slab_hi, x, y
-
-
-@njit(cache=True)
-def _nearest_slab_surfaces(z, valid, blob_z, ray_x, ray_y, pose, slab_lo, slab_hi,
-                           quantile, min_points, rng):
-    """Per column, the slab point at the ``quantile`` of the horizontal ranges (ties: the upper
-    row, as a stable sort): (w, 2) float64 shelf x-y and (w,) bool, whether it has ``min_points``.
-    rng: (h, w) float64 work array (the horizontal ranges from the camera, NaN outside the slab)."""
-    h, w = z.shape
-    t0, t1 = pose[3], pose[7]
-    count = np.zeros(w, np.int64)
-    for r in range(h):
-        for c in range(w):  # _slab_xy written out: numba makes this loop ~4x faster so
-            rng[r, c] = np.nan
-            b = blob_z[r, c]
-            if b == b:
-                rx, ry, _ = _shelf_ray(ray_x[c], ray_y[r], pose)
-                rng[r, c] = np.hypot(pose[3] + rx * b - t0, pose[7] + ry * b - t1)
-                count[c] += 1
-            elif _depth_ok(z, valid, r, c):
-                x, y, zz = _shelf_point(ray_x[c], ray_y[r], np.float64(z[r, c]), pose)
-                if zz >= slab_lo and zz <= slab_hi:
-                    rng[r, c] = np.hypot(x - t0, y - t1)
-                    count[c] += 1
-    pick = np.zeros(w, np.int64)
-    for c in range(w):
-        pick[c] = int(np.floor(quantile * max(count[c] - 1, 0)))
-    # Per column the pick + 1 nearest so far, sorted; rows arrive in order, so ties stay stable.
-    best_rng = np.empty((w, pick.max() + 1))
-    best_row = np.zeros((w, pick.max() + 1), np.int64)
-    size = np.zeros(w, np.int64)
-    for r in range(h):
-        for c in range(w):
-            v = rng[r, c]
-            k = pick[c]
-            if np.isnan(v) or (size[c] == k + 1 and not v < best_rng[c, k]):
-                continue
-            j = size[c] if size[c] < k + 1 else k
-            while j > 0 and v < best_rng[c, j - 1]:
-                best_rng[c, j] = best_rng[c, j - 1]
-                best_row[c, j] = best_row[c, j - 1]
-                j -= 1
-            best_rng[c, j] = v
-            best_row[c, j] = r
-            if size[c] < k + 1:
-                size[c] += 1
-    xy = np.zeros((w, 2))
-    for c in range(w):
-        r = best_row[c, pick[c]]  # row 0 in an empty column, as argsort of all-inf ranges
-        inside, x, y = _slab_xy(z, valid, blob_z, r, c, ray_x, ray_y, pose, slab_lo, slab_hi)
-        if not inside:  # an empty column (kept only when min_points < 1): row 0's back-projection
-            zz = np.float64(z[r, c]) if _depth_ok(z, valid, r, c) else 0.0
-            x, y, _ = _shelf_point(ray_x[c], ray_y[r], zz, pose)
-        xy[c, 0], xy[c, 1] = x, y
-    return xy, count >= min_points
-
-
-@njit(cache=True)
-def _cast_rays(evidence, r0, c0, far, end_step, wall, n_steps):
-    """Add one vote per on-map cell of each ray (see ``GridMap.add_surfaces``)."""
-    n_rows, n_cols = evidence.shape[0], evidence.shape[1]
-    for i in range(far.shape[0]):
-        sr, sc, steep, major, minor = _ray_params(r0, c0, far[i, 0], far[i, 1])
-        lo, hi = _major_steps_on_map(r0, c0, sr, sc, steep, n_rows, n_cols)
-        e = end_step[i]
-        for k in range(lo, min(hi, n_steps)):
-            if k < e or (k == e and wall[i]):
-                channel = OBSERVED
-            elif k == e:
-                channel = OBSTACLE
-            elif wall[i]:
-                break
-            else:
-                channel = HIDDEN
-            r, c = _ray_cell(r0, c0, sr, sc, steep, major, minor, k)
-            if 0 <= r < n_rows and 0 <= c < n_cols:
-                evidence[r, c, channel] += 1.0
-
-
-@njit(cache=True)
-def _crossed_bits(bits, r0, c0, cells, stop_bit):
-    """OR of ``bits`` over the on-map cells before each end cell on its ray from (r0, c0);
-    a ray stops at the first cell with ``stop_bit`` (the caller maps any code with it to one value)."""
-    n_rows, n_cols = bits.shape
-    out = np.zeros(cells.shape[0], np.int64)
-    for i in range(cells.shape[0]):
-        sr, sc, steep, major, minor = _ray_params(r0, c0, cells[i, 0], cells[i, 1])
-        lo, hi = _major_steps_on_map(r0, c0, sr, sc, steep, n_rows, n_cols)
-        code = np.int64(0)
-        for k in range(lo, min(hi, major)):
-            r, c = _ray_cell(r0, c0, sr, sc, steep, major, minor, k)
-            if 0 <= r < n_rows and 0 <= c < n_cols:
-                code |= bits[r, c]
-                if code & stop_bit:
-                    break
-        out[i] = code
-    return out
 
 
 def fit_floor_plane(
@@ -491,7 +166,7 @@ class GridMap:
     column_step: use every n-th image column.
     explain_range_m: how far in front of a known object's footprint along
         the viewing ray its surface may appear (depth noise); see
-        :meth:`explained_masks`.
+        :func:`clutter_search.gridmap_occlusion.explained_masks`.
     invalid_min_height_m: per image column, invalid-depth pixels placed at
         their estimated range (see the module docstring) must cover this much
         of the slab, metres, to count as a surface; None: invalid depth is
@@ -573,7 +248,8 @@ class GridMap:
         mask[cells[keep, 0], cells[keep, 1]] = True
         return mask
 
-    def _camera_cell(self) -> tuple[int, int]:
+    def camera_cell(self) -> tuple[int, int]:
+        """(row, col) of the camera's position (possibly off the map); ValueError before the first update."""
         if self.camera_xy is None:
             raise ValueError("the grid map has no camera position yet: call update() first")
         r, c = self.cell_of(self.camera_xy)
@@ -597,18 +273,8 @@ class GridMap:
         self.frames = 0
 
     @staticmethod
-    def _pixel_geometry(
-        K: np.ndarray, cam2shelf: np.ndarray, shape: tuple[int, int], col_step: int, row_step: int
-    ) -> tuple[np.ndarray, np.ndarray, tuple[float, ...]]:
-        """The kernels' pixel geometry (see above the kernels) of an (h, w) subsampled image."""
-        K = np.asarray(K, dtype=np.float64)
-        ray_x = (np.arange(shape[1], dtype=np.float64) * col_step - K[0, 2]) / K[0, 0]
-        ray_y = (np.arange(shape[0], dtype=np.float64) * row_step - K[1, 2]) / K[1, 1]
-        return ray_x, ray_y, tuple(float(v) for v in np.asarray(cam2shelf, dtype=np.float64)[:3].ravel())
-
-    @classmethod
     def _backproject(
-        cls, depth: DepthImage, cam2shelf: np.ndarray, col_step: int, row_step: int
+        depth: DepthImage, cam2shelf: np.ndarray, col_step: int, row_step: int
     ) -> tuple[np.ndarray, np.ndarray]:
         """Shelf-frame points of the depth pixels: (h, w, 3) float64 metres and (h, w) validity.
 
@@ -617,7 +283,7 @@ class GridMap:
         """
         z = np.asarray(depth.z_m)[::row_step, ::col_step]
         valid = np.asarray(depth.valid, dtype=bool)[::row_step, ::col_step]
-        return _backproject_kernel(z, valid, *cls._pixel_geometry(depth.K, cam2shelf, z.shape, col_step, row_step))
+        return backproject(z, valid, *pixel_geometry(depth.K, cam2shelf, z.shape, col_step, row_step))
 
     def surface_points(self, depth: DepthImage, cam2shelf: np.ndarray) -> np.ndarray:
         """Per image column, the nearest slab surface: Mx2 float64 shelf x-y, metres.
@@ -625,9 +291,9 @@ class GridMap:
         depth: metric depth registered to ``depth.K``. cam2shelf: 4x4 float64.
         """
         z, valid, geometry, blob_z = self._blob_depth(depth, cam2shelf)
-        xy, keep = _nearest_slab_surfaces(z, valid, blob_z, *geometry, self.slab_z_m[0], self.slab_z_m[1],
-                                          self.nearest_quantile, self.min_points_per_column,
-                                          self._work_array("range", z.shape))
+        xy, keep = nearest_slab_surfaces(z, valid, blob_z, *geometry, self.slab_z_m[0], self.slab_z_m[1],
+                                         self.nearest_quantile, self.min_points_per_column,
+                                         self._work_array("range", z.shape))
         return xy[keep]
 
     def invalid_blob_points(self, depth: DepthImage, cam2shelf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -657,12 +323,12 @@ class GridMap:
         the (h, w) float64 camera z of its invalid-depth blob pixels (NaN elsewhere, or all when off)."""
         z = np.asarray(depth.z_m)[:, :: self.column_step]
         valid = np.asarray(depth.valid, dtype=bool)[:, :: self.column_step]
-        geometry = self._pixel_geometry(depth.K, cam2shelf, z.shape, self.column_step, 1)
+        geometry = pixel_geometry(depth.K, cam2shelf, z.shape, self.column_step, 1)
         if self.invalid_min_height_m is None:
             return z, valid, geometry, np.full(z.shape, np.nan)
         shelf = self.shelf
         blob_z = self._work_array("blob_z", z.shape)
-        _invalid_blob_depth(
+        invalid_blob_depth(
             z, valid, *geometry, float(depth.K[1, 1]), shelf.width_m, shelf.depth_m, shelf.height_m,
             self.slab_z_m[0], self.slab_z_m[1], self.wall_margin_m, self.invalid_min_height_m, blob_z,
         )
@@ -709,7 +375,7 @@ class GridMap:
 
         surfaces_xy: Mx2 float64 shelf x-y of the nearest surface per column, metres.
         """
-        start = self._camera_cell()
+        start = self.camera_cell()
         surfaces_xy = np.asarray(surfaces_xy, dtype=np.float64).reshape(-1, 2)
         ends = self.cell_of(surfaces_xy)
         moved = (ends[:, 0] != start[0]) | (ends[:, 1] != start[1])
@@ -732,7 +398,7 @@ class GridMap:
         steep = np.abs(far[:, 0] - start[0]) > np.abs(far[:, 1] - start[1])
         end_step = np.where(steep, np.abs(ends[:, 0] - start[0]), np.abs(ends[:, 1] - start[1]))
         # Observed before the surface, obstacle at it (observed at a wall), hidden behind it (not behind a wall).
-        _cast_rays(self.evidence, start[0], start[1], far, end_step, wall, n_steps)
+        cast_rays(self.evidence, start[0], start[1], far, end_step, wall, n_steps)
 
     # ------------------------------------------------------------------
     # states and statistics
@@ -776,173 +442,3 @@ class GridMap:
         if not cv2.imwrite(str(path), self.to_image(scale)):
             raise OSError(f"could not write the grid map image {path}")
         return path
-
-    # ------------------------------------------------------------------
-    # known objects and what-if questions
-    # ------------------------------------------------------------------
-
-    def footprint_cells(
-        self,
-        location: ObjectLocation | np.ndarray,
-        size_m: tuple[float, float] | tuple[float, float, float],
-        yaw_rad: float = 0.0,
-    ) -> np.ndarray:
-        """Cells under a located object's base rectangle: Nx2 int64 (row, col), on the map.
-
-        location: an ObjectLocation (its point_shelf) or a (3,) / (2,) shelf
-        point, metres: the centre of the object's front face. size_m: (width,
-        depth[, height]) of the base, metres: width along the object's own x,
-        depth along its own y. yaw_rad: rotation about z in the shelf frame,
-        counter-clockwise from above; at 0 the front faces the open front
-        (-y), as ``sim.scenes.ObjectPlacement.yaw_deg``. The centre is the
-        point moved half the depth back along the object's own y. A cell is
-        in when its centre is.
-        """
-        point = location.point_shelf if isinstance(location, ObjectLocation) else location
-        p = np.asarray(point, dtype=np.float64)[:2]
-        half = np.array([size_m[0], size_m[1]], dtype=np.float64) / 2.0
-        c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-        rot = np.array([[c, -s], [s, c]])  # object -> shelf
-        centre = p + rot @ np.array([0.0, half[1]])
-        radius = float(np.hypot(*half))
-        lo = np.maximum(self.cell_of(centre - radius), 0)
-        hi = np.minimum(self.cell_of(centre + radius), np.array(self.shape) - 1)
-        if np.any(hi < lo):  # entirely off the map
-            return np.zeros((0, 2), dtype=np.int64)
-        rr, cc = np.mgrid[lo[0] : hi[0] + 1, lo[1] : hi[1] + 1]
-        cells = np.stack([rr.ravel(), cc.ravel()], axis=1)
-        local = (self.xy_of(cells) - centre) @ rot  # each row is rot.T @ (cell - centre)
-        inside = (np.abs(local[:, 0]) <= half[0] + 1e-9) & (np.abs(local[:, 1]) <= half[1] + 1e-9)
-        return cells[inside].astype(np.int64)
-
-    def explained_masks(
-        self, footprints: Mapping[str, np.ndarray], margin_cells: int = 1
-    ) -> dict[str, np.ndarray]:
-        """key -> (rows, cols) bool: the cells whose evidence each known object explains.
-
-        Its footprint dilated by ``margin_cells``, plus, since stereo depth errs
-        mostly along the viewing ray, the cells seen in the footprint's bearing
-        interval from the camera (widened by one cell) whose range lies from
-        ``explain_range_m`` before the footprint's nearest cell to its farthest.
-        """
-        start = self._camera_cell()
-        cam = self.xy_of(np.array(start))
-        rows, cols = np.mgrid[0 : self.shape[0], 0 : self.shape[1]]
-        d = self.xy_of(np.stack([rows, cols], axis=-1)) - cam
-        bearing = np.arctan2(d[..., 0], d[..., 1])
-        distance = np.hypot(d[..., 0], d[..., 1])
-        kernel = np.ones((2 * margin_cells + 1,) * 2, np.uint8)
-        out = {}
-        for key, cells in footprints.items():
-            mask = self.mask_of(cells)
-            if margin_cells:
-                mask = cv2.dilate(mask.astype(np.uint8), kernel).astype(bool)
-            if mask.any():
-                b, r = bearing[mask], distance[mask]
-                widen = self.cell_m / max(float(r.min()), self.cell_m)
-                mask |= (
-                    (bearing >= b.min() - widen) & (bearing <= b.max() + widen)
-                    & (distance >= r.min() - self.explain_range_m) & (distance <= r.max())
-                )
-            out[key] = mask
-        return out
-
-    def occluder_sets(
-        self, footprints: Mapping[str, np.ndarray], margin_cells: int = 1
-    ) -> tuple[np.ndarray, dict[int, frozenset[str]], np.ndarray]:
-        """Which known objects stand between the camera and each hidden free cell.
-
-        footprints: key -> Nx2 int (row, col) cells of each known object.
-        A cell's occluders are the objects whose explained cells
-        (:meth:`explained_masks`: the footprint with a margin for the
-        discretisation and the depth noise) the straight line from the
-        camera's cell to it crosses. A line that crosses an obstacle cell no
-        object explains is hidden by something unknown: empty occluders, as
-        is a hidden cell with no obstacle in front of it at all.
-
-        Returns
-        -------
-        cells: Nx2 int64 (row, col) hidden cells outside every footprint.
-        sets: code -> occluder keys; codes: (N,) int64 code of each cell.
-        """
-        keys = sorted(footprints)
-        if len(keys) > _MAX_KNOWN_OCCLUDERS:
-            raise ValueError(f"at most {_MAX_KNOWN_OCCLUDERS} known objects per map, got {len(keys)}")
-        st = self.states()
-        occupied = np.zeros(self.shape, dtype=bool)
-        for k in keys:
-            occupied |= self.mask_of(footprints[k])
-        bits = np.zeros(self.shape, dtype=np.int64)
-        explained = np.zeros(self.shape, dtype=bool)
-        for i, (k, grown) in enumerate(sorted(self.explained_masks(footprints, margin_cells).items())):
-            bits[grown] |= np.int64(1) << i
-            explained |= grown
-        unknown_bit = np.int64(1) << _MAX_KNOWN_OCCLUDERS
-        bits[(st == CellState.OBSTACLE) & ~explained] |= unknown_bit
-
-        hidden = (st == CellState.HIDDEN) & ~occupied
-        cells = np.argwhere(hidden).astype(np.int64)
-        if len(cells) == 0:
-            return cells, {}, np.zeros(0, dtype=np.int64)
-        start = self._camera_cell()
-        at_start = (cells[:, 0] == start[0]) & (cells[:, 1] == start[1])
-        cells = cells[~at_start]
-        codes = _crossed_bits(bits, start[0], start[1], cells, unknown_bit)
-        codes = np.where(codes & unknown_bit, 0, codes)
-        sets = {
-            int(code): frozenset(k for i, k in enumerate(keys) if int(code) >> i & 1)
-            for code in np.unique(codes)
-        }
-        return cells, sets, codes
-
-    def hidden_regions(
-        self,
-        footprints: Mapping[str, np.ndarray],
-        target_size_m: tuple[float, float] | None = None,
-        margin_cells: int = 1,
-    ) -> tuple[HiddenRegion, ...]:
-        """The hidden free area grouped by the set of known objects hiding it.
-
-        footprints: key -> Nx2 int (row, col) cells of each known object;
-        their own cells are occupied, not hidden area. A region with occluders
-        S becomes visible once every object in S is gone; empty S: hidden by
-        something unknown (or nothing identifiable), no known removal reveals it.
-        target_size_m: (width, depth) of the target's base: a cell counts
-        towards ``target_capacity_m2`` when a square of the base's smaller
-        side centred on it fits in the hidden free area (a cv2 erosion); None:
-        capacity equals area. Regions are sorted by occluder keys.
-        """
-        self._camera_cell()  # fail early without a camera
-        cells, sets, codes = self.occluder_sets(footprints, margin_cells)
-        if len(cells) == 0:
-            return ()
-        if target_size_m is not None:
-            free = np.zeros(self.shape, dtype=np.uint8)
-            free[cells[:, 0], cells[:, 1]] = 1
-            side = max(1, int(round(min(target_size_m[0], target_size_m[1]) / self.cell_m)))
-            fits = cv2.erode(free, np.ones((side, side), np.uint8), borderValue=0).astype(bool)
-            holds = fits[cells[:, 0], cells[:, 1]]
-        else:
-            holds = np.ones(len(cells), dtype=bool)
-        regions = []
-        for code, occluders in sets.items():
-            sel = codes == code
-            area = float(np.count_nonzero(sel)) * self.cell_area_m2
-            capacity = float(np.count_nonzero(sel & holds)) * self.cell_area_m2
-            regions.append(HiddenRegion(area, occluders, capacity))
-        # Several codes can map to the same set (unknown bit): merge them.
-        merged: dict[frozenset[str], list[float]] = {}
-        for r in regions:
-            acc = merged.setdefault(r.occluders, [0.0, 0.0])
-            acc[0] += r.area_m2
-            acc[1] += r.target_capacity_m2 or 0.0
-        return tuple(
-            HiddenRegion(a, occ, c) for occ, (a, c) in sorted(merged.items(), key=lambda kv: sorted(kv[0]))
-        )
-
-    def revealed_area(self, footprints: Mapping[str, np.ndarray], key: str) -> float:
-        """V_A in m2: the hidden free area that comes into view if only ``key`` is removed."""
-        if key not in footprints:
-            raise KeyError(f"no footprint for {key!r}; known: {sorted(footprints)}")
-        only = frozenset((key,))
-        return sum(r.area_m2 for r in self.hidden_regions(footprints) if r.occluders == only)

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from clutter_search.gridmap import GridMap
+from clutter_search.gridmap_occlusion import footprint_cells, hidden_regions
 from clutter_search.interfaces import ObjectLocation, PlanObject, SearchState, Segment, ShelfGeometry, segment_key
 from clutter_search.segments import find_segments
 
@@ -79,7 +80,7 @@ class StateConfig:
     a contact more than ~1.5 cm short of the face, but stops at the touch
     when the contact lies beyond it: so push_depth_m is 3 cm. push_offset
     stays 0: at 0.5 the teleport benchmark (seed 0, 10 scenes) lost 2 scenes.
-    occluder_margin_cells: passed to ``GridMap.hidden_regions``.
+    occluder_margin_cells: passed to ``gridmap_occlusion.hidden_regions``.
     push_time_s: arm time of one push.
     push_corridor_half_m: half-width of a push's approach corridor, metres
     (the pushing tool's radius plus clearance).
@@ -118,7 +119,8 @@ def object_footprints(
     the view angle minus the bearing of the camera ray to the object.
     """
     return {
-        loc.key: gmap.footprint_cells(
+        loc.key: footprint_cells(
+            gmap,
             loc,
             _size_of(loc.detection.object_name, sizes, default_size_m)[:2],
             shelf_yaw_rad(loc, gmap.camera_xy),
@@ -278,7 +280,7 @@ def build_search_state(
     target_size = None
     if target is not None:
         target_size = _size_of(target, sizes, config.default_size_m)[:2]
-    regions = gmap.hidden_regions(footprints, target_size, config.occluder_margin_cells)
+    regions = hidden_regions(gmap, footprints, target_size, config.occluder_margin_cells)
     found = target is not None and any(loc.detection.object_name == target for loc in locations)
     return SearchState(
         objects=objects,

@@ -9,8 +9,8 @@ thing, so the default minimum here is 6 cells (3 cm of face).
 
 Obstacle cells within ``explain_margin_cells`` of a known object's footprint,
 or just in front of it along the viewing ray (depth noise), are explained by
-it (``GridMap.explained_masks``). The rest are grouped 8-connected with
-``cv2.connectedComponentsWithStats``. Each segment's contact point is on
+it (``gridmap_occlusion.explained_masks``). The rest are grouped 8-connected
+with ``cv2.connectedComponentsWithStats``. Each segment's contact point is on
 the camera-facing edge of its cell nearest the point ``push_offset`` of the
 way from the middle of its width (across the viewing direction) to its right
 edge as seen from the camera (0, the default: the centre of its visible
@@ -29,15 +29,16 @@ import cv2
 import numpy as np
 
 from clutter_search.gridmap import CellState, GridMap
+from clutter_search.gridmap_occlusion import explained_masks
 from clutter_search.interfaces import Segment
 
 
 def unexplained_obstacles(
     gmap: GridMap, footprints: Mapping[str, np.ndarray], explain_margin_cells: int = 2
 ) -> np.ndarray:
-    """(rows, cols) bool: obstacle cells no known object explains (``GridMap.explained_masks``)."""
+    """(rows, cols) bool: obstacle cells no known object explains (``gridmap_occlusion.explained_masks``)."""
     explained = np.zeros(gmap.shape, dtype=bool)
-    for mask in gmap.explained_masks(footprints, explain_margin_cells).values():
+    for mask in explained_masks(gmap, footprints, explain_margin_cells).values():
         explained |= mask
     return (gmap.states() == CellState.OBSTACLE) & ~explained
 

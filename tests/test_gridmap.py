@@ -3,7 +3,15 @@
 import numpy as np
 import pytest
 
-from clutter_search.gridmap import CellState, GridMap, bresenham_rays
+from clutter_search.gridmap import CellState, GridMap
+from clutter_search.gridmap_kernels import bresenham_rays
+from clutter_search.gridmap_occlusion import (
+    explained_masks,
+    footprint_cells,
+    hidden_regions,
+    occluder_sets,
+    revealed_area,
+)
 from clutter_search.interfaces import ShelfGeometry
 from shelf_scene import BOX, SHELF, camera_pose, render_depth
 
@@ -52,7 +60,7 @@ def test_vectorised_bresenham_matches_the_scalar_loop():
 
 def reference_add_surfaces(gmap, surfaces_xy):
     """add_surfaces' evidence from the vectorised rays of bresenham_rays (the numpy version)."""
-    from clutter_search.gridmap import HIDDEN, OBSERVED, OBSTACLE
+    from clutter_search.gridmap_kernels import HIDDEN, OBSERVED, OBSTACLE
 
     start = tuple(int(v) for v in gmap.cell_of(gmap.camera_xy))
     ends = gmap.cell_of(surfaces_xy)
@@ -80,7 +88,7 @@ def reference_add_surfaces(gmap, surfaces_xy):
 @pytest.mark.parametrize("camera_xy", [(0.30, -0.62), (-0.20, -0.10), (0.31, 0.12), (0.75, 0.45)])
 def test_ray_kernels_match_bresenham_rays(camera_xy):
     """add_surfaces and occluder_sets walk the rays of bresenham_rays, in front of, beside and inside the map."""
-    from clutter_search.gridmap import _MAX_KNOWN_OCCLUDERS
+    from clutter_search.gridmap_occlusion import _MAX_KNOWN_OCCLUDERS
 
     rng = np.random.default_rng(3)
     gmap = GridMap(SHELF)
@@ -93,13 +101,13 @@ def test_ray_kernels_match_bresenham_rays(camera_xy):
 
     # Occluders: the OR of the cells' bits before each hidden cell on its ray.
     gmap.evidence[:] = rng.integers(0, 3, size=gmap.evidence.shape)
-    footprints = {f"box#{i}": gmap.footprint_cells(rng.uniform([0.05, 0.05], [0.55, 0.35]), (0.05, 0.04), 0.3 * i)
+    footprints = {f"box#{i}": footprint_cells(gmap, rng.uniform([0.05, 0.05], [0.55, 0.35]), (0.05, 0.04), 0.3 * i)
                   for i in range(4)}
-    cells, sets, codes = gmap.occluder_sets(footprints, margin_cells=1)
+    cells, sets, codes = occluder_sets(gmap, footprints, margin_cells=1)
     states = gmap.states()
     bits = np.zeros(gmap.shape, dtype=np.int64)
     explained = np.zeros(gmap.shape, dtype=bool)
-    for i, (_, mask) in enumerate(sorted(gmap.explained_masks(footprints, 1).items())):
+    for i, (_, mask) in enumerate(sorted(explained_masks(gmap, footprints, 1).items())):
         bits[mask] |= 1 << i
         explained |= mask
     unknown = np.int64(1) << _MAX_KNOWN_OCCLUDERS
@@ -129,12 +137,12 @@ def test_box_hides_its_shadow_wedge_and_reveals_it_as_v_a():
     assert np.all(states[front_row, 52:64] == CellState.OBSTACLE)
     assert np.all(states[5:front_row - 2, 55:65] == CellState.OBSERVED)
 
-    footprint = gmap.footprint_cells(np.array([0.29, 0.12, 0.07]), (0.08, 0.06), 0.0)
+    footprint = footprint_cells(gmap, np.array([0.29, 0.12, 0.07]), (0.08, 0.06), 0.0)
     fp_mask = gmap.mask_of(footprint)
     assert np.count_nonzero(fp_mask & inside) / np.count_nonzero(fp_mask | inside) > 0.85
-    v_a = gmap.revealed_area({"box#0": footprint}, "box#0")
+    v_a = revealed_area(gmap, {"box#0": footprint}, "box#0")
     assert v_a == pytest.approx(np.count_nonzero(wedge) * gmap.cell_area_m2, rel=0.05)
-    regions = gmap.hidden_regions({"box#0": footprint})
+    regions = hidden_regions(gmap, {"box#0": footprint})
     assert {r.occluders for r in regions} <= {frozenset({"box#0"}), frozenset()}
 
 
@@ -208,22 +216,22 @@ def test_joint_occlusion_groups_cells_behind_both_objects():
     gmap = GridMap(SHELF)
     gmap.update(render_depth(cam2shelf, [near, far]), cam2shelf)
     footprints = {
-        "near#0": gmap.footprint_cells(np.array([0.28, 0.08]), (0.04, 0.04)),
-        "far#0": gmap.footprint_cells(np.array([0.32, 0.20]), (0.06, 0.04)),
+        "near#0": footprint_cells(gmap, np.array([0.28, 0.08]), (0.04, 0.04)),
+        "far#0": footprint_cells(gmap, np.array([0.32, 0.20]), (0.06, 0.04)),
     }
-    regions = {r.occluders: r for r in gmap.hidden_regions(footprints)}
+    regions = {r.occluders: r for r in hidden_regions(gmap, footprints)}
     assert regions[frozenset({"near#0", "far#0"})].area_m2 > 0.002
     assert regions[frozenset({"near#0"})].area_m2 > 0.001
     assert regions[frozenset({"far#0"})].area_m2 > 0.001
     # Only the area behind one object alone is its V_A.
-    assert gmap.revealed_area(footprints, "far#0") == pytest.approx(regions[frozenset({"far#0"})].area_m2)
+    assert revealed_area(gmap, footprints, "far#0") == pytest.approx(regions[frozenset({"far#0"})].area_m2)
 
 
 def test_unknown_obstacle_hides_area_no_removal_reveals():
     cam2shelf = camera_pose()
     gmap = GridMap(SHELF)
     gmap.update(render_depth(cam2shelf, [BOX]), cam2shelf)
-    regions = gmap.hidden_regions({})
+    regions = hidden_regions(gmap, {})
     assert len(regions) == 1 and regions[0].occluders == frozenset()
     assert regions[0].area_m2 > 0.01
 
@@ -232,10 +240,10 @@ def test_target_capacity_counts_only_where_the_target_fits():
     cam2shelf = camera_pose()
     gmap = GridMap(SHELF)
     gmap.update(render_depth(cam2shelf, [BOX]), cam2shelf)
-    footprints = {"box#0": gmap.footprint_cells(np.array([0.29, 0.12]), (0.08, 0.06))}
-    (region,) = [r for r in gmap.hidden_regions(footprints) if r.occluders]
-    small = gmap.hidden_regions(footprints, target_size_m=(0.02, 0.02))
-    big = gmap.hidden_regions(footprints, target_size_m=(0.5, 0.5))
+    footprints = {"box#0": footprint_cells(gmap, np.array([0.29, 0.12]), (0.08, 0.06))}
+    (region,) = [r for r in hidden_regions(gmap, footprints) if r.occluders]
+    small = hidden_regions(gmap, footprints, target_size_m=(0.02, 0.02))
+    big = hidden_regions(gmap, footprints, target_size_m=(0.5, 0.5))
     assert region.target_capacity_m2 == region.area_m2
     (small_r,) = [r for r in small if r.occluders]
     (big_r,) = [r for r in big if r.occluders]
@@ -249,7 +257,7 @@ def test_bad_arguments_are_rejected():
     with pytest.raises(ValueError, match="slab_z_m"):
         GridMap(SHELF, slab_z_m=(0.2, 0.1))
     with pytest.raises(ValueError, match="update"):
-        GridMap(SHELF).hidden_regions({})
+        hidden_regions(GridMap(SHELF), {})
     gmap = GridMap(SHELF)
     with pytest.raises(ValueError, match="4x4"):
         gmap.update(render_depth(camera_pose(), []), np.eye(3))
@@ -326,7 +334,7 @@ def test_washed_out_face_without_floor_below_takes_the_nearer_side_neighbour():
     gmap.update(render_depth(cam2shelf, [glossy, low, left], washed_out=(0,)), cam2shelf)
     states = gmap.states()
     # Columns through the glossy face right of the low box's view: nothing observed inside the glossy box.
-    cells = gmap.footprint_cells(np.array([0.29, 0.20]), (0.08, 0.06))
+    cells = footprint_cells(gmap, np.array([0.29, 0.20]), (0.08, 0.06))
     assert not np.any(states[cells[:, 0], cells[:, 1]] == CellState.OBSERVED)
     # The face is placed no farther than the left box's range (the nearer neighbour).
     obstacle_xy = gmap.xy_of(np.argwhere(states == CellState.OBSTACLE))
@@ -352,9 +360,9 @@ def test_texture_hole_in_the_back_wall_changes_nothing():
 def test_footprint_entirely_off_the_map_is_empty():
     gmap = GridMap(SHELF)
     for point in ([-0.5, 0.1], [0.3, -0.4], [0.9, 0.2], [0.3, 0.9]):
-        cells = gmap.footprint_cells(np.array(point), (0.06, 0.05), 0.3)
+        cells = footprint_cells(gmap, np.array(point), (0.06, 0.05), 0.3)
         assert cells.shape == (0, 2) and cells.dtype == np.int64
-    assert len(gmap.footprint_cells(np.array([-0.02, 0.1]), (0.06, 0.05))) > 0  # partly on
+    assert len(footprint_cells(gmap, np.array([-0.02, 0.1]), (0.06, 0.05))) > 0  # partly on
 
 
 # ----------------------------------------------------------------------
@@ -383,7 +391,7 @@ def sim_frame():
         size = OBJECT_TYPES[t.name].size_m
         pose = t.pose_shelf
         front = pose[:2, 3] + pose[:2, :2] @ np.array([0.0, -size[1] / 2.0])
-        footprints[t.key] = gmap.footprint_cells(front, size[:2], float(np.arctan2(pose[1, 0], pose[0, 0])))
+        footprints[t.key] = footprint_cells(gmap, front, size[:2], float(np.arctan2(pose[1, 0], pose[0, 0])))
     return depth, rendered, cam2shelf, shelf, truth, footprints
 
 
@@ -423,18 +431,18 @@ def test_sim_frame_hidden_objects_are_behind_their_occluders(sim_frame):
     gmap = GridMap(shelf)
     gmap.update(depth, cam2shelf)
     known = {k: footprints[k] for k in ("cereal_box#0", "milk_carton#0", "juice_carton#0")}
-    cells, sets, codes = gmap.occluder_sets(known)
+    cells, sets, codes = occluder_sets(gmap, known)
     where = {(int(r), int(c)): sets[int(code)] for (r, c), code in zip(cells, codes)}
     for hidden_key, occluder in (("tea_box#0", "cereal_box#0"), ("soda_can#0", "milk_carton#0")):
         behind = [where.get((int(r), int(c))) for r, c in footprints[hidden_key]]
         assert np.mean([s is not None and occluder in s for s in behind]) > 0.8
-    regions = {r.occluders: r for r in gmap.hidden_regions(known, target_size_m=(0.06, 0.06))}
+    regions = {r.occluders: r for r in hidden_regions(gmap, known, target_size_m=(0.06, 0.06))}
     tea_m2 = len(footprints["tea_box#0"]) * gmap.cell_area_m2
     assert regions[frozenset({"cereal_box#0"})].target_capacity_m2 > tea_m2
-    assert gmap.revealed_area(known, "cereal_box#0") == pytest.approx(regions[frozenset({"cereal_box#0"})].area_m2)
+    assert revealed_area(gmap, known, "cereal_box#0") == pytest.approx(regions[frozenset({"cereal_box#0"})].area_m2)
     # Segments see nothing unknown on the front objects' faces.
     explained = np.zeros(gmap.shape, dtype=bool)
-    for mask in gmap.explained_masks(known, 2).values():
+    for mask in explained_masks(gmap, known, 2).values():
         explained |= mask
     front_faces = gmap.states() == CellState.OBSTACLE
     assert np.count_nonzero(front_faces & explained) > 0.5 * np.count_nonzero(front_faces)

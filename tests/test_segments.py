@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from clutter_search.gridmap import GridMap
+from clutter_search.gridmap_occlusion import footprint_cells, hidden_regions
 from clutter_search.segments import find_segments
 from shelf_scene import SHELF, camera_pose, render_depth
 
@@ -16,7 +17,7 @@ def scene():
     cam2shelf = camera_pose()
     gmap = GridMap(SHELF)
     gmap.update(render_depth(cam2shelf, [KNOWN, UNKNOWN]), cam2shelf)
-    known = {"box#0": gmap.footprint_cells(np.array([0.16, 0.10]), (0.08, 0.06))}
+    known = {"box#0": footprint_cells(gmap, np.array([0.16, 0.10]), (0.08, 0.06))}
     return gmap, known
 
 
@@ -45,7 +46,7 @@ def test_without_footprints_both_boxes_are_segments_front_most_first(scene):
 
 def test_footprints_explain_everything_and_size_filter(scene):
     gmap, known = scene
-    both = dict(known, unknown=gmap.footprint_cells(np.array([0.41, 0.20]), (0.06, 0.05)))
+    both = dict(known, unknown=footprint_cells(gmap, np.array([0.41, 0.20]), (0.06, 0.05)))
     assert find_segments(gmap, both) == ()
     (seg,) = find_segments(gmap, known)
     assert find_segments(gmap, known, min_cells=len(seg.cells) + 1) == ()
@@ -65,9 +66,9 @@ def test_surface_just_in_front_of_a_footprint_is_explained_by_it():
     for explain_range_m, expected in ((0.03, 0), (0.0, 1)):
         gmap = GridMap(SHELF, explain_range_m=explain_range_m)
         gmap.update(depth, cam2shelf)
-        deep["box#0"] = gmap.footprint_cells(np.array([0.16, 0.12]), (0.08, 0.06))
+        deep["box#0"] = footprint_cells(gmap, np.array([0.16, 0.12]), (0.08, 0.06))
         assert len(find_segments(gmap, deep)) == expected
-        regions = gmap.hidden_regions(deep)
+        regions = hidden_regions(gmap, deep)
         if expected == 0:
             assert [r.occluders for r in regions] == [frozenset({"box#0"})]
 
@@ -77,13 +78,13 @@ def test_washed_out_box_is_a_segment_unless_a_footprint_explains_it():
     cam2shelf = camera_pose()
     gmap = GridMap(SHELF)
     gmap.update(render_depth(cam2shelf, [KNOWN, UNKNOWN], washed_out=(1,)), cam2shelf)
-    known = {"box#0": gmap.footprint_cells(np.array([0.16, 0.10]), (0.08, 0.06))}
+    known = {"box#0": footprint_cells(gmap, np.array([0.16, 0.10]), (0.08, 0.06))}
     (seg,) = find_segments(gmap, known)
     (x0, x1), (y0, _), _ = UNKNOWN
     assert x0 <= seg.contact_shelf[0] <= x1
     assert seg.contact_shelf[1] == pytest.approx(y0, abs=0.011)  # the floor in front of its base
     assert seg.push_dir_shelf[1] > 0.9
-    explained = dict(known, glossy=gmap.footprint_cells(np.array([0.41, 0.20]), (0.06, 0.05)))
+    explained = dict(known, glossy=footprint_cells(gmap, np.array([0.41, 0.20]), (0.06, 0.05)))
     assert find_segments(gmap, explained) == ()
     # The thesis's map (invalid depth ignored) sees no obstacle there at all.
     thesis = GridMap(SHELF, invalid_min_height_m=None)
@@ -96,7 +97,7 @@ def test_washed_out_known_box_makes_no_segment():
     gmap = GridMap(SHELF)
     gmap.update(render_depth(cam2shelf, [KNOWN], washed_out=(0,)), cam2shelf)
     assert len(find_segments(gmap, {})) == 1
-    assert find_segments(gmap, {"box#0": gmap.footprint_cells(np.array([0.16, 0.10]), (0.08, 0.06))}) == ()
+    assert find_segments(gmap, {"box#0": footprint_cells(gmap, np.array([0.16, 0.10]), (0.08, 0.06))}) == ()
 
 
 def test_contact_is_off_centre_so_the_push_turns_the_object(scene):

@@ -22,8 +22,9 @@ from pathlib import Path
 
 import cv2
 
+from clutter_search.model_features import ModelFeatureCache, default_cache_dir
 from clutter_search.perception_cycle import Perception
-from clutter_search.recognition import ModelFeatureCache, RecognitionConfig, Recognizer, default_cache_dir
+from clutter_search.recognition import RecognitionConfig, Recognizer
 from clutter_search.sim import OBJECT_TYPES, SimWorld, random_scene
 from clutter_search.stereo import StereoRectifier
 from _timing import best_of  # noqa: E402  (benchmarks/ is on sys.path when run as a script)

@@ -48,8 +48,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from clutter_search.localization import LocalizationConfig, point_from_pixel
+from clutter_search.model_features import ModelFeatureCache, ModelImage, default_cache_dir
 from clutter_search.perception_cycle import Perception
-from clutter_search.recognition import ModelFeatureCache, ModelImage, RecognitionConfig, Recognizer, default_cache_dir
+from clutter_search.recognition import RecognitionConfig, Recognizer
 from clutter_search.sim import OBJECT_TYPES, Bumblebee2Config, ObjectPlacement, SceneSpec, SimWorld, random_scene
 from clutter_search.sim.models import render_model_views
 from clutter_search.sim.objects import texture_path

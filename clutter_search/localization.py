@@ -46,7 +46,7 @@ class LocalizationConfig:
     size_ratio_max: detections whose quad is more than this many times
     taller or shorter than the object's known height are dropped.
     scale_depth_tolerance: where the model view's metric extent is known
-    (Recognizer.view_extent_m), the quad's pixel size gives the depth of the
+    (model_geometry.ModelGeometry.view_extent_m), the quad's pixel size gives the depth of the
     object's centre; the surface depth must lie between that less the
     footprint's radius and that, each widened by this fraction (stereo and
     the model views' parallel-projection approximation), or the detection is
@@ -197,7 +197,7 @@ def yaw_from_surface(
     """Object yaw relative to the line of sight (degrees in [0, 360), as a model view angle), or None.
 
     surface_obj_m: Nx2 float64 object-frame x-y (metres) of matched surface
-    points (Recognizer.surface_points_obj); scene_px: Nx2 float64 their
+    points (model_geometry.ModelGeometry.surface_points_obj); scene_px: Nx2 float64 their
     pixels in the image depth is registered to; cam2shelf: 4x4 float64;
     z_m: N float64 their depths (metres, NaN unknown), by default
     :func:`keypoint_depths` without polish. The points, back-projected with
@@ -404,7 +404,7 @@ def localise_all(
     """:func:`localise` for each detection, dropping those without depth and,
     when object_sizes_m gives (width, depth, height) metres, those whose
     metric height is implausible and, where view_extents_m gives the metric
-    (width, height) of the detection's model view (Recognizer.view_extent_m),
+    (width, height) of the detection's model view (model_geometry.ModelGeometry.view_extent_m),
     those with few inliers whose quad's size disagrees with their depth
     (:func:`scale_agrees_with_depth`). keypoints_px: per detection, its
     matched keypoints (Nx2 px), if known."""

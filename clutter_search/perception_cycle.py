@@ -134,9 +134,9 @@ class Perception:
                              for im in (rect.left, rect.right)), rect.stamp_s, True) if matched else rect
         detections = [self._with_fitted_yaw(m, depth, grey) for m in matched]
         keypoints = [m.scene_px for m in matched]
-        extents = [self.recognizer.view_extent_m(m.view) for m in matched]
+        extents = [self.recognizer.geometry.view_extent_m(m.view) for m in matched]
         locations = localise_all(detections, depth, self.cam2shelf, self.localization,
-                                 self.recognizer.object_sizes_m, keypoints, extents)
+                                 self.recognizer.geometry.object_sizes_m, keypoints, extents)
         kept = {id(loc.detection) for loc in locations}
         # Detections that failed the size check are dropped; those merely without depth stay.
         detections = [d for d, kp in zip(detections, keypoints) if id(d) in kept
@@ -150,7 +150,7 @@ class Perception:
     def _with_fitted_yaw(self, match: MatchedDetection, depth: DepthImage, rect: StereoFrame) -> Detection:
         """The detection with the yaw of :func:`yaw_from_surface` as its view angle, where that fit works."""
         det = match.detection
-        surface = self.recognizer.surface_points_obj(match)
+        surface = self.recognizer.geometry.surface_points_obj(match.view, match.model_px)
         if surface is None:
             return det
         z = keypoint_depths(depth, match.scene_px, self.localization, rect, self.rectifier.baseline_m)

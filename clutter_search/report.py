@@ -5,43 +5,12 @@ from __future__ import annotations
 import html
 import logging
 import os
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from clutter_search.episode_log import Episode, read_episode
-from clutter_search.interfaces import ObjectLocation
 
 logger = logging.getLogger(__name__)
-
-_GREEN = (60, 200, 60)
-_RED = (40, 40, 230)
-
-
-def draw_detections(image: np.ndarray, locations: Sequence[ObjectLocation]) -> np.ndarray:
-    """A copy of ``image`` with each detection's quad, key and blocked flag drawn.
-
-    image: HxWx3 uint8 BGR or HxW uint8 grey, the rectified left image the
-    detections' pixel coordinates refer to. Returns HxWx3 uint8 BGR.
-    """
-    import cv2
-
-    out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
-    scale = max(out.shape[1] / 1024.0, 0.35)
-    for loc in locations:
-        det = loc.detection
-        colour = _RED if loc.blocked else _GREEN
-        quad = np.asarray(det.quad_px, dtype=np.float64).reshape(-1, 2)
-        if len(quad) >= 3 and np.all(np.isfinite(quad)):
-            cv2.polylines(out, [np.round(quad).astype(np.int32)], True, colour, max(1, round(2 * scale)))
-        u, v = (int(round(c)) for c in det.centroid_px)
-        cv2.circle(out, (u, v), max(2, round(4 * scale)), colour, -1)
-        label = f"{loc.key} {det.view_angle_deg:.0f}deg" + (" BLOCKED" if loc.blocked else "")
-        cv2.putText(out, label, (u + 6, v - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale * 1.4,
-                    colour, max(1, round(scale * 1.5)), cv2.LINE_AA)
-    return out
 
 
 def removal_rows(episode: Episode) -> list[dict[str, Any]]:

@@ -495,7 +495,7 @@ def run_episode(
     mapper: grid map and SearchState builder. planner: SearchState -> Action.
     truth: in simulation, returns the InstanceTruth list (logged and scored,
     never used to decide). draw: image, locations -> annotated image for the
-    per-step pictures (default: report.draw_detections).
+    per-step pictures (default: drawing.draw_detections).
 
     A KeyboardInterrupt or any exception stops the arm, writes an ``end``
     record with the status, and is re-raised; every written step stays intact.
@@ -504,7 +504,7 @@ def run_episode(
     if not log.started:
         log.start(config=config)
     if draw is None and config.save_images:
-        from clutter_search.report import draw_detections
+        from clutter_search.drawing import draw_detections
 
         draw = draw_detections
 

@@ -16,9 +16,10 @@ from clutter_search.calibration import calibration_from_yaml, calibration_to_yam
 from clutter_search.cli import main as cli_main
 from clutter_search.interfaces import DepthImage, Detection, StereoFrame
 from clutter_search.localization import LocalizationConfig, localise, localise_all, point_from_pixel
+from clutter_search.model_features import ModelFeatureCache
 from clutter_search.perception_cycle import Perception
 from clutter_search.objectdb import ObjectDB, load_db, save_db
-from clutter_search.recognition import ModelFeatureCache, RecognitionConfig, Recognizer
+from clutter_search.recognition import RecognitionConfig, Recognizer
 from clutter_search.stereo import StereoRectifier
 
 H, W = 240, 320

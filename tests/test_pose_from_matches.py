@@ -20,7 +20,9 @@ from clutter_search.localization import (
 )
 from clutter_search.objectdb import load_db
 from clutter_search.perception_cycle import Perception
-from clutter_search.recognition import MatchedDetection, ModelFeatureCache, ModelImage, Recognizer
+from clutter_search.model_features import ModelFeatureCache, ModelImage
+from clutter_search.model_geometry import ModelGeometry
+from clutter_search.recognition import Recognizer
 from clutter_search.search_state import shelf_yaw_rad
 from clutter_search.sim import Bumblebee2Config, ObjectPlacement, SceneSpec, SimWorld
 from clutter_search.stereo import StereoRectifier
@@ -131,21 +133,18 @@ def test_surface_points_of_box_and_cylinder_views():
     rng = np.random.default_rng(3)
     box[10:90, 8:128] += rng.integers(0, 60, (80, 120, 3), dtype=np.uint8)
     models = [ModelImage("box", 0.0, box), ModelImage("box", 90.0, box), ModelImage("can", 0.0, box)]
-    rec = Recognizer.__new__(Recognizer)  # only the geometry: no features needed
-    rec.views, rec._silhouette_cols = tuple(models), {}
-    rec.object_sizes_m = {"box": (0.12, 0.06, 0.08), "can": (0.066, 0.066, 0.12)}
-    rec.object_shapes = {"box": "box", "can": "cylinder"}
-    det = Detection("box", 0, 0.0, 3, np.zeros((4, 2)), (0.0, 0.0))
+    geometry = ModelGeometry(models, {"box": (0.12, 0.06, 0.08), "can": (0.066, 0.066, 0.12)},
+                             {"box": "box", "can": "cylinder"})
     px = np.array([[8.0, 50.0], [68.0, 50.0], [128.0, 50.0]])
-    front = rec.surface_points_obj(MatchedDetection(det, 0, px, px))
+    front = geometry.surface_points_obj(0, px)
     np.testing.assert_allclose(front, [[-0.06, -0.03], [0.0, -0.03], [0.06, -0.03]], atol=1e-9)
     # Turned 90 deg counter-clockwise, the box shows the camera its -x side face, back edge on the left.
-    side = rec.surface_points_obj(MatchedDetection(det, 1, px, px))
+    side = geometry.surface_points_obj(1, px)
     np.testing.assert_allclose(side, [[-0.06, 0.03], [-0.06, 0.0], [-0.06, -0.03]], atol=1e-9)
-    can = rec.surface_points_obj(MatchedDetection(det, 2, px, px))
+    can = geometry.surface_points_obj(2, px)
     np.testing.assert_allclose(can, [[-0.033, 0.0], [0.0, -0.033], [0.033, 0.0]], atol=1e-9)
-    rec.object_shapes = {}
-    assert rec.surface_points_obj(MatchedDetection(det, 0, px, px)) is None
+    geometry.object_shapes = {}
+    assert geometry.surface_points_obj(0, px) is None
 
 
 # --------------------------------------------------------------------------

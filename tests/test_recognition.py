@@ -9,14 +9,9 @@ import numpy as np
 import pytest
 import skimage.data
 
-from clutter_search.recognition import (
-    ModelFeatureCache,
-    ModelImage,
-    RecognitionConfig,
-    RecognitionError,
-    Recognizer,
-    draw_detections,
-)
+from clutter_search.drawing import draw_detections
+from clutter_search.model_features import ModelFeatureCache, ModelImage, RecognitionError
+from clutter_search.recognition import RecognitionConfig, Recognizer
 
 SCENE_W, SCENE_H = 800, 600
 #: The synthetic scenes use OpenCV's SIFT (fast, no JIT); the simulator snapshot uses the default (native SURF).

@@ -6,7 +6,8 @@ import numpy as np
 
 from clutter_search.episode_log import EpisodeLog, read_episode
 from clutter_search.interfaces import Detection, ObjectLocation
-from clutter_search.report import draw_detections, removal_table, write_report
+from clutter_search.drawing import draw_detections
+from clutter_search.report import removal_table, write_report
 
 
 def _location(name="tea", blocked=False):

@@ -139,7 +139,9 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     from clutter_search.localization import LocalizationConfig
     from clutter_search.perception_cycle import Perception
     from clutter_search.objectdb import ObjectDBError, default_db_path, load_db
-    from clutter_search.recognition import RecognitionConfig, RecognitionError, Recognizer, draw_detections
+    from clutter_search.drawing import draw_detections
+    from clutter_search.model_features import RecognitionError
+    from clutter_search.recognition import RecognitionConfig, Recognizer
 
     db_path = args.db or default_db_path()
     try:
@@ -189,6 +191,5 @@ def _cmd_detect(args: argparse.Namespace) -> int:
                   f"{r['inliers']:7d}")
         print(f"{len(rows)} detections in {result.timings_s['total']:.2f} s")
     if args.show is not None:
-        labels = [f"{r['key']} {r['view_angle_deg']:.0f}deg" + (" BLOCKED" if r["blocked"] else "") for r in rows]
-        cv2.imwrite(str(args.show), draw_detections(result.image, result.detections, labels))
+        cv2.imwrite(str(args.show), draw_detections(result.image, [by_det.get(id(d), d) for d in result.detections]))
     return 0

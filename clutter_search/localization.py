@@ -33,54 +33,50 @@ logger = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class LocalizationConfig:
-    """Parameters of localisation and the obstacle check.
+    """Parameters of localisation and the obstacle check."""
 
-    centroid_radius_px: half-size of the square window around the centroid
-    whose valid depths give z (see :func:`object_depth` when too few are valid).
-    min_valid_px: valid pixels needed in that window. obstacle_margin_m:
-    a surface nearer than the object's centroid depth by more than this
-    counts as in front. obstacle_fraction, obstacle_min_px: how much of the
-    quad (share of its valid pixels, and a pixel count) must be in front for
-    the object to be blocked. quad_shrink: the quad is shrunk towards its
-    centre by this fraction first, since stereo depth bleeds across edges.
-    size_ratio_max: detections whose quad is more than this many times
-    taller or shorter than the object's known height are dropped.
-    scale_depth_tolerance: where the model view's metric extent is known
-    (model_geometry.ModelGeometry.view_extent_m), the quad's pixel size gives the depth of the
-    object's centre; the surface depth must lie between that less the
-    footprint's radius and that, each widened by this fraction (stereo and
-    the model views' parallel-projection approximation), or the detection is
-    dropped: another object of a similar look but another size, taken for it.
-    Only detections with fewer than scale_check_max_inliers inliers are
-    checked: more matches are evidence enough, and the scale of a model
-    view up to 15 deg off the object's turn, fitted to matches that may lie
-    on one face, can be off by more than the tolerance (12 % for a fully
-    visible cheese pack with 14 inliers in benchmarks/recognition.py).
-    min_keypoint_depths: matched keypoints with a valid depth that give the
-    object's depth when its centroid has none (:func:`object_depth`).
-    yaw_*: the yaw fit (:func:`yaw_from_surface`): matches with a valid
-    depth within yaw_depth_radius_px that fit within yaw_residual_m
-    (metres) needed (yaw_min_points). polish_*: the keypoints' depths
-    (:func:`keypoint_depths`) are matched again at full resolution with
-    (2 polish_half_px + 1)^2 px patches within polish_search_px of their
-    disparity; a polish that moves one by more than polish_max_m is not taken.
-    """
-
+    #: Half-size of the square window around the centroid whose valid depths give z, px
+    #: (see :func:`object_depth` when too few are valid).
     centroid_radius_px: int = 6
+    #: Valid pixels needed in that window.
     min_valid_px: int = 12
+    #: A surface nearer than the object's centroid depth by more than this counts as in front, metres.
     obstacle_margin_m: float = 0.04
+    #: Share of the quad's valid pixels that must be in front for the object to be blocked.
     obstacle_fraction: float = 0.04
+    #: Pixels in front needed for blocked, whatever the share.
     obstacle_min_px: int = 40
+    #: The quad is first shrunk towards its centre by this fraction, since stereo depth bleeds across edges.
     quad_shrink: float = 0.15
+    #: Detections whose quad is more than this many times taller or shorter than the object's known height
+    #: are dropped.
     size_ratio_max: float = 2.0
+    #: Where the model view's metric extent is known (``model_geometry.ModelGeometry.view_extent_m``), the
+    #: quad's pixel size gives the depth of the object's centre; the surface depth must lie between that
+    #: less the footprint's radius and that, each widened by this fraction (stereo and the model views'
+    #: parallel-projection approximation), or the detection is dropped: another object of a similar look
+    #: but another size, taken for it.
     scale_depth_tolerance: float = 0.06
+    #: Only detections with fewer inliers get that scale check: more matches are evidence enough, and the
+    #: scale of a model view up to 15 deg off the object's turn, fitted to matches that may lie on one
+    #: face, can be off by more than the tolerance (see docs/decisions.md).
     scale_check_max_inliers: int = 10
+    #: Matched keypoints with a valid depth that give the object's depth when its centroid has none
+    #: (:func:`object_depth`).
     min_keypoint_depths: int = 3
+    #: Matches with a valid depth that fit within ``yaw_residual_m`` needed for the yaw fit
+    #: (:func:`yaw_from_surface`).
     yaw_min_points: int = 5
+    #: A matched keypoint's depth is the median valid depth within this many px of it (:func:`keypoint_depths`).
     yaw_depth_radius_px: int = 2
+    #: Largest distance of a match from the fitted rigid turn and shift that still fits, metres.
     yaw_residual_m: float = 0.006
+    #: Half-side of the patches with which keypoint depths are matched again at full resolution, px
+    #: (patches of (2 polish_half_px + 1)^2 px, :func:`keypoint_depths`).
     polish_half_px: int = 5
+    #: That match searches this many px either side of the keypoint's disparity.
     polish_search_px: int = 3
+    #: A polish that moves a keypoint's depth by more than this, metres, is not taken.
     polish_max_m: float = 0.004
 
 

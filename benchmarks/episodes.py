@@ -33,10 +33,11 @@ import numpy as np
 
 from clutter_search.objectdb import default_db_path, load_db
 from clutter_search.perception_cycle import PerceptionCycle, build_recognizer
-from clutter_search.search import SearchConfig, merge_frames
+from clutter_search.search import SearchConfig
+from clutter_search.tracking import merge_frames
 from clutter_search.search_state import GridMapper
 from clutter_search.sim import Bumblebee2Config, SimWorld, random_scene
-from clutter_search.simulation import RESOLUTIONS, SimulationSpec, simulate_episode
+from clutter_search.wiring import RESOLUTIONS, EpisodeSpec, run_spec
 from planners import PLANNERS
 from planners.expected_time import exhaustive_optimal, expected_time, rollout
 
@@ -55,11 +56,12 @@ def all_objects(args, db, recognizer, out: Path) -> None:
     for scene_seed, n in scene_sizes(args.scenes, args.seed):
         scene = random_scene(scene_seed, n)
         for name in planners:
-            spec = SimulationSpec(scene=scene, planner=name, resolution=args.resolution, teleport=args.teleport,
-                                  config=SearchConfig(frames=args.frames, max_steps=args.max_steps,
-                                                      save_images=False))
+            spec = EpisodeSpec(scene=scene, planner=name, resolution=args.resolution,
+                               arm="teleport" if args.teleport else "sim",
+                               config=SearchConfig(frames=args.frames, max_steps=args.max_steps,
+                                                   save_images=False))
             try:
-                result, _ = simulate_episode(spec, out, run_id=f"{scene.name}-{name}", db=db,
+                result, _ = run_spec(spec, out, run_id=f"{scene.name}-{name}", db=db,
                                              recognizer=recognizer)
             except Exception as exc:  # one broken episode must not end the benchmark; it counts as failed
                 logging.getLogger(__name__).exception("%s with %s crashed", scene.name, name)
@@ -115,7 +117,7 @@ def target_mode(args, db, recognizer) -> None:
             continue
         scene = random_scene(scene_seed, n)
         with SimWorld(scene, camera_config=camera_config, noise=True) as world, \
-                PerceptionCycle(world.camera.calibration, world.cam2shelf, recognizer) as perceive:
+                PerceptionCycle.for_camera(world.camera.calibration, world.cam2shelf, recognizer) as perceive:
             locations, observations = first_step_locations(world, perceive, args.frames)
             seen = {loc.detection.object_name for loc in locations}
             hidden = sorted({t.name for t in world.ground_truth()} - seen)

@@ -2,7 +2,7 @@
 
 Frames: fridge-default, thesis-c (a washed-out glossy face), random_scene(3, 8)
 and random_scene(7, 8) at the camera's full resolution (1024x768), each with
-the search loop's depth (noisy stereo, as ``perception_cycle.Perception``
+the search loop's depth (noisy stereo, as ``perception_cycle.PerceptionCycle``
 computes it) and, with ``--rendered``, also with the rendered (true) depth.
 Per frame, best of ``--repeat``:
 

@@ -1,6 +1,6 @@
 """Speed of one full perception cycle at 1024x768, as a ratio to one OpenCV SIFT detectAndCompute.
 
-The cycle (clutter_search.perception_cycle.Perception): rectify, disparity (in a
+The cycle (clutter_search.perception_cycle.PerceptionCycle): rectify, disparity (in a
 worker thread, beside the features), features of the left image, matching
 against every model view of the database in one k-NN query, instances,
 yaw fits, localisation and obstacle checks. The baseline is cv2.SIFT_create()
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import cv2
 
-from clutter_search.perception_cycle import Perception
+from clutter_search.perception_cycle import PerceptionCycle
 from clutter_search.recognition import ModelFeatureCache, RecognitionConfig, Recognizer, default_cache_dir
 from clutter_search.sim import OBJECT_TYPES, SimWorld, random_scene
 from clutter_search.stereo import StereoRectifier
@@ -71,7 +71,7 @@ def main() -> int:
                          ("144 models (12 objects x 12 views)", all_views)):
         recognizer = Recognizer(views, config, cache, {n: OBJECT_TYPES[n].size_m for n in names},
                                 {n: OBJECT_TYPES[n].shape for n in names})  # shapes: the yaw fit runs
-        with Perception(rect, recognizer, cam2shelf, parallel=not args.serial) as perceive:
+        with PerceptionCycle(rect, recognizer, cam2shelf, parallel=not args.serial) as perceive:
             perceive(frame)  # warm-up: thread pool, first-call allocations
             stage_runs = []
 
@@ -84,7 +84,7 @@ def main() -> int:
                 t_sift.append(best_of(lambda: sift.detectAndCompute(grey, None), 1))
                 t_cycle.append(best_of(cycle, 1))
         base, cyc = min(t_sift), min(t_cycle)
-        stages = {k: statistics.median(r.timings_s.get(k, 0.0) for r in stage_runs)
+        stages = {k: statistics.median(r.timings_s.get(f"{k}_s", 0.0) for r in stage_runs)
                   for k in ("rectify", "disparity", "recognise", "localise")}
         n_det = len(stage_runs[-1].detections)
         rows[label] = cyc

@@ -3,7 +3,7 @@
 Part 1, random scenes (``random_scene(seed, n)``, sensor noise on): every
 object type of the simulator in the database with 12 views (every 30 deg,
 taken at 1 m); per scene the full perception cycle
-(clutter_search.perception_cycle.Perception) against the simulator's truth.
+(clutter_search.perception_cycle.PerceptionCycle) against the simulator's truth.
 
 - precision: detections whose centroid lies on an instance of the detected
   type (segmentation) not already claimed by another detection;
@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from clutter_search.localization import LocalizationConfig, point_from_pixel
-from clutter_search.perception_cycle import Perception
+from clutter_search.perception_cycle import PerceptionCycle
 from clutter_search.recognition import ModelFeatureCache, ModelImage, RecognitionConfig, Recognizer, default_cache_dir
 from clutter_search.sim import OBJECT_TYPES, Bumblebee2Config, ObjectPlacement, SceneSpec, SimWorld, random_scene
 from clutter_search.sim.models import render_model_views
@@ -256,7 +256,7 @@ def run_scenes(args, recognizer: Recognizer, unknown: frozenset[str] = frozenset
         with SimWorld(scene, noise=True) as world:
             frame = world.camera.capture()
             rect = StereoRectifier(world.camera.calibration, source="sim")
-            with Perception(rect, recognizer, world.cam2shelf, localization=loc_cfg) as perceive:
+            with PerceptionCycle(rect, recognizer, world.cam2shelf, localization=loc_cfg) as perceive:
                 t0 = time.perf_counter()
                 result = perceive(frame)
                 tally.times.append(time.perf_counter() - t0)

@@ -1,6 +1,6 @@
 """Data types and protocols shared by every step of the search loop.
 
-Frames and units follow DESIGN.md: metres and radians inside the code,
+Frames and units (docs/architecture.md): metres and radians inside the code,
 ``cam`` is the rectified left camera (x right, y down, z forward), ``shelf``
 has its origin at the front-left corner of the compartment floor (x right,
 y into the shelf, z up). Transforms are 4x4 float64 arrays named ``A2B``.
@@ -11,8 +11,10 @@ types by hand.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from enum import StrEnum
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -124,7 +126,7 @@ class Detection:
     view_angle_deg: the object's yaw relative to the camera's line of sight
     to it, degrees, in the model views' convention: from the recogniser, the
     best-matching view's angle (interpolated between neighbouring views);
-    after localisation (``perception_cycle.Perception``) the yaw fitted to the
+    after localisation (``perception_cycle.PerceptionCycle``) the yaw fitted to the
     stereo points of the matched keypoints wherever that fit succeeds.
     """
 
@@ -156,6 +158,36 @@ class ObjectLocation:
     def key(self) -> str:
         """Stable id of the instance: ``name#instance``."""
         return f"{self.detection.object_name}#{self.detection.instance}"
+
+
+@dataclass
+class Observation:
+    """What perception makes of one stereo frame (the one name for a frame's result).
+
+    locations: the recognised instances that got a depth, localised and
+    obstacle-checked; their instance numbers are per frame. cam2shelf: 4x4
+    float64 rectified left camera -> shelf, used for localisation and the grid
+    update. depth: metric depth in the rectified left camera (None if the
+    frame had no usable disparity). image: HxWx3 uint8 BGR rectified left
+    image the detections' pixel coordinates refer to. disparity_px: HxW
+    float32 disparity of the rectified pair, NaN invalid. detections: every
+    recognised instance, localised or not (those merely without depth stay).
+    timings_s: seconds per perception stage, keys ending in ``_s``
+    (``rectify_s``, ``disparity_s``, ``recognise_s``, ``localise_s``,
+    ``total_s``); with parallel stages the sum exceeds ``total_s``.
+    """
+
+    locations: list[ObjectLocation]
+    cam2shelf: np.ndarray
+    depth: DepthImage | None = None
+    image: np.ndarray | None = None
+    disparity_px: np.ndarray | None = None
+    detections: list[Detection] = field(default_factory=list)
+    timings_s: dict[str, float] = field(default_factory=dict)
+
+
+#: Perception of one frame: the search loop's view of ``perception_cycle.PerceptionCycle``.
+Perceive = Callable[[StereoFrame], Observation]
 
 
 @dataclass(frozen=True)
@@ -238,13 +270,28 @@ class SearchState:
     push_time_s: float = 8.0
 
 
+class ActionKind(StrEnum):
+    """The kind of an action, as written in the log's ``action.kind`` and read by the report."""
+
+    REMOVE = "remove"
+    PUSH = "push"
+    CLEAR = "clear"
+    DONE = "done"
+
+
 @dataclass(frozen=True)
 class Remove:
+    """Take the recognised object ``key`` (``name#instance``) out of the shelf."""
+
+    kind: ClassVar[ActionKind] = ActionKind.REMOVE
     key: str
 
 
 @dataclass(frozen=True)
 class Push:
+    """Push unknown segment ``segment_id`` so that a known object behind its face may turn and be recognised."""
+
+    kind: ClassVar[ActionKind] = ActionKind.PUSH
     segment_id: int
 
 
@@ -252,6 +299,7 @@ class Push:
 class Clear:
     """Take the unknown thing of a segment out of the shelf: it stands in front of known objects."""
 
+    kind: ClassVar[ActionKind] = ActionKind.CLEAR
     segment_id: int
 
 
@@ -266,10 +314,16 @@ def segment_key(segment_id: int) -> str:
 
 @dataclass(frozen=True)
 class Done:
+    """End the episode: nothing known remains hidden, the target is found, or the step limit."""
+
+    kind: ClassVar[ActionKind] = ActionKind.DONE
     reason: str = "nothing hidden remains"
 
 
 Action = Remove | Push | Clear | Done
+
+#: A removal planner (``planners.PLANNERS`` values): a pure function of the perceived state.
+Planner = Callable[[SearchState], Action]
 
 
 @dataclass
@@ -299,3 +353,22 @@ class Arm(Protocol):
     def home(self) -> None: ...
 
     def stop(self) -> None: ...
+
+
+class Mapper(Protocol):
+    """The grid-map side of a step: accumulate a step's frames, then build the planner's state."""
+
+    def reset(self) -> None:
+        """Start a fresh map for a new step."""
+
+    def add(self, observation: Observation) -> None:
+        """Add one frame's evidence."""
+
+    def state(self, locations: Sequence[ObjectLocation], target: str | None) -> SearchState:
+        """The SearchState for these (tracked) objects; ``pushed`` and ``cleared`` are left empty."""
+
+    def stats(self) -> dict[str, Any]:
+        """Map statistics for the log (cells observed, obstacle, hidden...)."""
+
+    def image(self) -> np.ndarray | None:
+        """HxWx3 uint8 BGR picture of the map, or None."""

@@ -1,10 +1,9 @@
 """One frame's perception: stereo -> features -> recognition -> localisation and yaw fit.
 
 Only wiring: the work is done by ``stereo``, ``recognition`` and
-``localization``. :class:`Perception` runs the disparity beside feature
-matching and returns a :class:`PerceptionResult`; :class:`PerceptionCycle`
-turns that into the loop's :class:`~clutter_search.search.Observation`,
-which also carries the ``cam2shelf`` the grid map needs.
+``localization``. :class:`PerceptionCycle` runs the disparity beside feature
+matching and returns the frame's :class:`~clutter_search.interfaces.Observation`
+(the loop's ``Perceive``), which also carries the ``cam2shelf`` the grid map needs.
 """
 
 from __future__ import annotations
@@ -12,13 +11,13 @@ from __future__ import annotations
 import logging
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any
 
 import cv2
 import numpy as np
 
-from clutter_search.interfaces import DepthImage, Detection, ObjectLocation, StereoCalibration, StereoFrame
+from clutter_search.interfaces import DepthImage, Detection, Observation, StereoCalibration, StereoFrame
 from clutter_search.localization import (
     LocalizationConfig,
     keypoint_depths,
@@ -27,7 +26,6 @@ from clutter_search.localization import (
     yaw_from_surface,
 )
 from clutter_search.recognition import MatchedDetection, Recognizer
-from clutter_search.search import Observation
 from clutter_search.stereo import StereoConfig, StereoRectifier, compute_disparity, depth_from_disparity
 
 logger = logging.getLogger(__name__)
@@ -36,25 +34,6 @@ logger = logging.getLogger(__name__)
 # --------------------------------------------------------------------------
 # One perception cycle: rectify, disparity, features, match, localise, fit the yaw
 # --------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class PerceptionResult:
-    """Everything one stereo frame yields.
-
-    image: HxWx3 uint8 rectified left image (pixel frame of the detections).
-    disparity_px: HxW float32, NaN invalid. depth: metric depth.
-    locations: the detections that got a depth, localised and obstacle-checked.
-    timings_s: seconds per stage ("rectify", "disparity", "recognise",
-    "localise", "total"); with parallel stages the sum exceeds "total".
-    """
-
-    image: np.ndarray
-    disparity_px: np.ndarray
-    depth: DepthImage
-    detections: list[Detection]
-    locations: list[ObjectLocation]
-    timings_s: dict[str, float]
 
 
 def depth_in_range(disparity: np.ndarray, rectifier: StereoRectifier, z_min_m: float, z_max_m: float) -> DepthImage:
@@ -68,17 +47,19 @@ def depth_in_range(disparity: np.ndarray, rectifier: StereoRectifier, z_min_m: f
 
 
 def loop_depth(rectifier: StereoRectifier, frame: StereoFrame, z_min_m: float = 0.4, z_max_m: float = 2.0) -> DepthImage:
-    """The depth the search loop sees in a raw stereo frame: rectified, half-resolution SGBM, as Perception."""
+    """The depth the search loop sees in a raw stereo frame: rectified, half-resolution SGBM, as PerceptionCycle."""
     rect = rectifier.rectify(frame)
     disparity = compute_disparity(rect.left, rect.right, rectifier.config_for_depth_range(z_min_m, z_max_m, downscale=2))
     return depth_in_range(disparity, rectifier, z_min_m, z_max_m)
 
 
-class Perception:
-    """Frame -> PerceptionResult, with disparity computed beside recognition.
+class PerceptionCycle:
+    """Frame -> Observation, with disparity computed beside recognition.
 
-    rectifier: clutter_search.stereo.StereoRectifier; recognizer:
-    clutter_search.recognition.Recognizer; cam2shelf: 4x4 float64.
+    rectifier: clutter_search.stereo.StereoRectifier of the camera; recognizer:
+    a built clutter_search.recognition.Recognizer (build it once per database
+    and reuse it; :meth:`for_camera` starts from the calibration instead);
+    cam2shelf: 4x4 float64 rectified left camera -> shelf.
     stereo_config: None derives the disparity range from the depth range
     z_min_m..z_max_m (metres) at half resolution. parallel: run the disparity
     in a worker thread while the features are extracted and matched (both
@@ -103,13 +84,19 @@ class Perception:
             self._pool.shutdown(wait=True)
             self._pool = None
 
-    def __enter__(self) -> Perception:
+    @classmethod
+    def for_camera(cls, calibration: StereoCalibration, cam2shelf: np.ndarray, recognizer: Recognizer,
+                   **kwargs: Any) -> PerceptionCycle:
+        """The cycle for a camera with this calibration (its rectifier built here)."""
+        return cls(StereoRectifier(calibration), recognizer, cam2shelf, **kwargs)
+
+    def __enter__(self) -> PerceptionCycle:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def __call__(self, frame: StereoFrame) -> PerceptionResult:
+    def __call__(self, frame: StereoFrame) -> Observation:
         t0 = time.perf_counter()
         rect = self.rectifier.rectify(frame)
         t1 = time.perf_counter()
@@ -145,7 +132,9 @@ class Perception:
         timings["localise"] = t_end - tl
         timings["total"] = t_end - t0
         image = rect.left if rect.left.ndim == 3 else cv2.cvtColor(rect.left, cv2.COLOR_GRAY2BGR)
-        return PerceptionResult(image, disp, depth, detections, locations, timings)
+        return Observation(locations=list(locations), cam2shelf=self.cam2shelf, depth=depth, image=image,
+                           disparity_px=disp, detections=detections,
+                           timings_s={f"{k}_s": float(v) for k, v in timings.items()})
 
     def _with_fitted_yaw(self, match: MatchedDetection, depth: DepthImage, rect: StereoFrame) -> Detection:
         """The detection with the yaw of :func:`yaw_from_surface` as its view angle, where that fit works."""
@@ -160,43 +149,6 @@ class Perception:
                          det.view_angle_deg)
             return det
         return replace(det, view_angle_deg=yaw)
-
-
-class PerceptionCycle:
-    """Frame -> Observation for one stereo camera, object database and camera pose.
-
-    calibration: the camera's StereoCalibration. cam2shelf: 4x4 float64
-    rectified left camera -> shelf. recognizer: a built
-    ``recognition.Recognizer`` (build it once per database and reuse it).
-    perception_kwargs: passed to :class:`Perception` (stereo_config,
-    localization, z_min_m, z_max_m, parallel).
-    """
-
-    def __init__(self, calibration: StereoCalibration, cam2shelf: np.ndarray, recognizer: Any,
-                 **perception_kwargs: Any) -> None:
-        self.cam2shelf = np.asarray(cam2shelf, dtype=np.float64)
-        self.rectifier = StereoRectifier(calibration)
-        self._perception = Perception(self.rectifier, recognizer, self.cam2shelf, **perception_kwargs)
-
-    def close(self) -> None:
-        self._perception.close()
-
-    def __enter__(self) -> PerceptionCycle:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def __call__(self, frame: StereoFrame) -> Observation:
-        result = self._perception(frame)
-        timings = {f"{k}_s": float(v) for k, v in result.timings_s.items()}
-        return Observation(
-            depth=result.depth,
-            locations=list(result.locations),
-            cam2shelf=self.cam2shelf,
-            image=result.image,
-            timings_s=timings,
-        )
 
 
 def build_recognizer(db: Any, feature: str | None = None, **config: Any) -> Any:

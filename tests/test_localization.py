@@ -16,7 +16,7 @@ from clutter_search.calibration import calibration_from_yaml, calibration_to_yam
 from clutter_search.cli import main as cli_main
 from clutter_search.interfaces import DepthImage, Detection, StereoFrame
 from clutter_search.localization import LocalizationConfig, localise, localise_all, point_from_pixel
-from clutter_search.perception_cycle import Perception
+from clutter_search.perception_cycle import PerceptionCycle
 from clutter_search.objectdb import ObjectDB, load_db, save_db
 from clutter_search.recognition import ModelFeatureCache, RecognitionConfig, Recognizer
 from clutter_search.stereo import StereoRectifier
@@ -105,7 +105,7 @@ def sim_result(tmp_path_factory):
     rec = Recognizer.from_db(load_db(FIXTURE / "object_db.xml"), RecognitionConfig(feature="sift"),
                              cache=ModelFeatureCache(tmp_path_factory.mktemp("c")))
     frame = StereoFrame(cv2.imread(str(FIXTURE / "left.png")), cv2.imread(str(FIXTURE / "right.png")), 0.0)
-    with Perception(rect, rec, np.array(truth["cam2shelf"])) as perceive:
+    with PerceptionCycle(rect, rec, np.array(truth["cam2shelf"])) as perceive:
         result = perceive(frame)
     return result, {t["key"]: t for t in truth["instances"]}
 
@@ -129,7 +129,7 @@ def test_sim_obstacle_check_flags_the_carton_behind_the_yogurt(sim_result):
     gap = truth["juice_carton#0"]["median_z_m"] - truth["yogurt_cup#0"]["median_z_m"]
     assert blocked["juice_carton#0"].blocked_gap_m == pytest.approx(gap, abs=0.04)
     assert not blocked["milk_carton#0"].blocked and not blocked["milk_carton#1"].blocked
-    assert set(result.timings_s) >= {"rectify", "disparity", "recognise", "localise", "total"}
+    assert set(result.timings_s) >= {"rectify_s", "disparity_s", "recognise_s", "localise_s", "total_s"}
 
 
 def run_detect(monkeypatch, tmp_path, **overrides) -> tuple[int, str, str]:
@@ -236,7 +236,7 @@ def test_unknown_box_in_front_of_a_cereal_box_is_not_taken_for_the_cheese_pack(t
         seg = world.segmentation()
         known = {k for k in world.instance_keys() if k.split("#")[0] not in unknown}
         rect = StereoRectifier(world.camera.calibration, source="sim")
-        with Perception(rect, rec, world.cam2shelf) as perceive:
+        with PerceptionCycle(rect, rec, world.cam2shelf) as perceive:
             result = perceive(frame)
         raw = rec.detect(rect.rectify(frame).left)
 

@@ -19,7 +19,7 @@ from clutter_search.localization import (
     yaw_from_surface,
 )
 from clutter_search.objectdb import load_db
-from clutter_search.perception_cycle import Perception
+from clutter_search.perception_cycle import PerceptionCycle
 from clutter_search.recognition import MatchedDetection, ModelFeatureCache, ModelImage, Recognizer
 from clutter_search.search_state import shelf_yaw_rad
 from clutter_search.sim import Bumblebee2Config, ObjectPlacement, SceneSpec, SimWorld
@@ -173,7 +173,7 @@ def test_sim_yaw_against_ground_truth(sim_recognizer, name, x_m, yaw_deg, tolera
     with SimWorld(scene, noise=True, settle_steps=0) as world:
         frame = world.camera.capture()
         rect = StereoRectifier(world.camera.calibration, source="sim")
-        with Perception(rect, sim_recognizer, world.cam2shelf) as perceive:
+        with PerceptionCycle(rect, sim_recognizer, world.cam2shelf) as perceive:
             result = perceive(frame)
         true_yaw = math.degrees(math.atan2(world.pose_shelf(f"{name}#0")[1, 0], world.pose_shelf(f"{name}#0")[0, 0]))
         camera_xy = world.cam2shelf[:2, 3]

@@ -13,7 +13,7 @@ from clutter_search.episode_log import read_episode
 from clutter_search.report import removal_table, write_report
 from clutter_search.search import SearchConfig
 from clutter_search.sim.scenes import ObjectPlacement, SceneSpec
-from clutter_search.simulation import SimulationSpec, simulate_episode
+from clutter_search.wiring import EpisodeSpec, run_spec
 
 
 @pytest.fixture(scope="module")
@@ -23,9 +23,9 @@ def hidden_tea_episode(tmp_path_factory):
         ObjectPlacement("cereal_box", 0, 0.30, 0.09),
         ObjectPlacement("tea_box", 0, 0.30, 0.30),
     ))
-    spec = SimulationSpec(scene=scene, planner="closest-first", resolution="full",
+    spec = EpisodeSpec(scene=scene, planner="closest-first", resolution="full",
                           config=SearchConfig(frames=1, max_steps=6))
-    return simulate_episode(spec, tmp_path_factory.mktemp("runs"), run_id="e2e")
+    return run_spec(spec, tmp_path_factory.mktemp("runs"), run_id="e2e")
 
 
 def test_episode_finds_the_hidden_object(hidden_tea_episode):
@@ -66,9 +66,9 @@ def test_an_unknown_thing_in_front_of_a_known_object_is_pushed_then_cleared(tmp_
         ObjectPlacement("coffee_can", 0, 0.30, 0.10),
         ObjectPlacement("tea_box", 0, 0.30, 0.35),
     ))
-    spec = SimulationSpec(scene=scene, planner="closest-first", resolution="full",
+    spec = EpisodeSpec(scene=scene, planner="closest-first", resolution="full",
                           config=SearchConfig(frames=1, max_steps=8, save_images=False))
-    result, run_dir = simulate_episode(spec, tmp_path, run_id="clear", db=db)
+    result, run_dir = run_spec(spec, tmp_path, run_id="clear", db=db)
     kinds = [s["action"]["kind"] for s in read_episode(run_dir).steps]
     assert "push" in kinds and kinds.index("clear") > kinds.index("push"), kinds
     assert kinds.index("clear") < kinds.index("remove")

@@ -137,7 +137,7 @@ def _read_cam2shelf(path: Path | None, calib_path: Path) -> np.ndarray:
 
 def _cmd_detect(args: argparse.Namespace) -> int:
     from clutter_search.localization import LocalizationConfig
-    from clutter_search.perception_cycle import Perception
+    from clutter_search.perception_cycle import PerceptionCycle
     from clutter_search.objectdb import ObjectDBError, default_db_path, load_db
     from clutter_search.recognition import RecognitionConfig, RecognitionError, Recognizer, draw_detections
 
@@ -152,7 +152,7 @@ def _cmd_detect(args: argparse.Namespace) -> int:
             raise RecognitionError(f"{db_path}: the object database holds no objects")
         recognizer = Recognizer.from_db(db, RecognitionConfig(feature=args.feature, grouping=args.grouping))
         loc_cfg = LocalizationConfig() if args.margin is None else LocalizationConfig(obstacle_margin_m=args.margin)
-        with Perception(rect, recognizer, cam2shelf, localization=loc_cfg) as perceive:
+        with PerceptionCycle(rect, recognizer, cam2shelf, localization=loc_cfg) as perceive:
             result = perceive(frame)
     except RecognitionError as exc:
         return _fail(f"{db_path}: {exc}" if str(db_path) not in str(exc) else str(exc))
@@ -187,7 +187,7 @@ def _cmd_detect(args: argparse.Namespace) -> int:
             blocked = "-" if r["blocked"] is None else (f"{r['blocked_gap_m']:.3f}m" if r["blocked"] else "no")
             print(f"{r['object']:18s} {r['instance']:4d} {r['view_angle_deg']:6.0f} {xyz} {blocked:>8s} "
                   f"{r['inliers']:7d}")
-        print(f"{len(rows)} detections in {result.timings_s['total']:.2f} s")
+        print(f"{len(rows)} detections in {result.timings_s['total_s']:.2f} s")
     if args.show is not None:
         labels = [f"{r['key']} {r['view_angle_deg']:.0f}deg" + (" BLOCKED" if r["blocked"] else "") for r in rows]
         cv2.imwrite(str(args.show), draw_detections(result.image, result.detections, labels))

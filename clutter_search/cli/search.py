@@ -3,17 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import logging
 import sys
 from pathlib import Path
 from typing import Any
 
 from clutter_search.episode_log import EpisodeLogError, read_episode
 from clutter_search.search import SearchConfig
-
-logger = logging.getLogger(__name__)
-
 
 def _search_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--planner", default="closest-first", help="removal planner (default: closest-first)")
@@ -103,86 +98,34 @@ def _finish(result: Any, run_dir: Path, write_html: bool) -> int:
 
 
 def cmd_simulate(args: argparse.Namespace) -> int:
-    from clutter_search.simulation import SimulationSpec, simulate_episode
-
-    try:
-        config = _config(args)
-        scene = _scene(args)
-        spec = SimulationSpec(scene=scene, planner=args.planner, config=config, resolution=args.resolution,
-                              teleport=args.teleport, noise=not args.no_noise, db_path=args.db,
-                              feature=args.feature)
-        result, run_dir = simulate_episode(spec, args.out)
-    except ValueError as exc:
-        print(f"clutter-search simulate: {exc}", file=sys.stderr)
-        return 2
-    return _finish(result, run_dir, not args.no_report)
-
-
-def _load_cam2shelf(path: Path | None) -> Any:
-    from clutter_search.calibration import transform_from_file
-
-    if path is None:
-        from clutter_search.sim.camera import Bumblebee2Config
-
-        logger.warning("no --cam2shelf given: assuming the simulated rig's camera mounting")
-        return Bumblebee2Config().left2shelf()
-    return transform_from_file(path, "cam2shelf")
+    return _run(args, "simulate", camera="sim", arm="teleport" if args.teleport else "sim",
+                resolution=args.resolution, noise=not args.no_noise)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from contextlib import ExitStack
-
-    import hardware
-    from clutter_search.episode_log import EpisodeLog, make_run_dir, new_run_id
-    from clutter_search.objectdb import db_digest, default_db_path, load_db
-    from clutter_search.perception_cycle import PerceptionCycle, build_recognizer
-    from clutter_search.search import run_episode
-    from clutter_search.search_state import GridMapper
-    from clutter_search.simulation import check_choice
-    from planners import PLANNERS
+    from clutter_search.calibration import transform_from_file
 
     try:
-        check_choice("planner", args.planner, sorted(PLANNERS))
-        db = load_db(args.db if args.db is not None else default_db_path())
-        check_choice("target", args.target, list(db.names))
-        config = dataclasses.replace(_config(args), known_names=tuple(db.names))
-        sim = args.camera == "sim" or args.arm == "sim"
-        with ExitStack() as stack:
-            world = None
-            scene = None
-            if sim:
-                from clutter_search.sim import SimWorld
-
-                scene = _scene(args)
-                world = stack.enter_context(SimWorld(scene))
-            cam2shelf = world.cam2shelf if args.camera == "sim" else _load_cam2shelf(args.cam2shelf)
-            shelf = world.shelf if world is not None else _default_shelf()
-            config = dataclasses.replace(config, shelf=shelf)
-            camera = hardware.make_camera(args.camera, world=world)
-            arm = hardware.make_arm(args.arm, world=world)
-            if hasattr(arm, "close"):
-                stack.callback(arm.close)
-            run_dir = make_run_dir(args.out, new_run_id(args.camera.split(":")[0], args.arm.split(":")[0], args.planner))
-            log = stack.enter_context(EpisodeLog(run_dir))
-            log.start(config=config, scene=scene.name if scene else None, seed=scene.seed if scene else None,
-                      db_digest=db_digest(db), planner=args.planner, camera=args.camera, arm=args.arm,
-                      cam2shelf=cam2shelf, object_db=str(db.path))
-            perceive = stack.enter_context(PerceptionCycle(camera.calibration, cam2shelf, build_recognizer(db, args.feature)))
-            truth = None
-            if world is not None and args.camera == "sim":
-                truth = lambda: [t for t in world.ground_truth() if world.in_shelf(t.key)]  # noqa: E731
-            result = run_episode(camera, arm, perceive, PLANNERS[args.planner], config, log,
-                                 mapper=GridMapper(shelf, {e.name: e.size_m for e in db}), truth=truth)
+        cam2shelf = None if args.cam2shelf is None else transform_from_file(args.cam2shelf, "cam2shelf")
     except ValueError as exc:
         print(f"clutter-search run: {exc}", file=sys.stderr)
         return 2
+    sim = args.camera == "sim" or args.arm in ("sim", "teleport")
+    return _run(args, "run", camera=args.camera, arm=args.arm, cam2shelf=cam2shelf, with_scene=sim)
+
+
+def _run(args: argparse.Namespace, command: str, *, with_scene: bool = True, **devices: Any) -> int:
+    """Build the episode from the options (``wiring.run_spec``), run it, print the removal table."""
+    from clutter_search.wiring import EpisodeSpec, run_spec
+
+    try:
+        spec = EpisodeSpec(scene=_scene(args) if with_scene else None, planner=args.planner, config=_config(args),
+                           db_path=args.db, feature=args.feature, **devices)
+        result, run_dir = run_spec(spec, args.out)
+    except ValueError as exc:
+        print(f"clutter-search {command}: {exc}", file=sys.stderr)
+        return 2
     return _finish(result, run_dir, not args.no_report)
-
-
-def _default_shelf() -> Any:
-    from clutter_search.interfaces import ShelfGeometry
-
-    return ShelfGeometry()
 
 
 def cmd_replay(args: argparse.Namespace) -> int:

@@ -1,0 +1,203 @@
+"""Composition: the one place that builds an episode from its parts and runs it.
+
+``clutter-search simulate``, ``run``, ``demo`` and ``evaluate``, the episode
+benchmark and the end-to-end tests all come through :func:`run_spec`, so they
+run exactly the same loop with the same wiring. It is the composition layer:
+with ``cli`` and ``evaluation`` the only code that imports the core, the
+simulator (``clutter_search.sim``), ``hardware`` and ``planners`` together
+(tests/test_layers.py keeps it so).
+
+What it builds, in order: the simulated world (when a device is simulated),
+the camera and the arm, the run directory and its log, the perception cycle
+(recogniser over the object database), the grid mapper, and the ground-truth
+scorer (only with the simulated camera). The planner is looked up by name and
+passed to the loop as a plain function.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import os
+from contextlib import ExitStack
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from clutter_search.episode_log import EpisodeLog, make_run_dir, new_run_id
+from clutter_search.interfaces import Arm, ShelfGeometry, StereoCamera
+from clutter_search.objectdb import ObjectDB, db_digest, default_db_path, load_db
+from clutter_search.perception_cycle import PerceptionCycle, build_recognizer
+from clutter_search.search import EpisodeResult, SearchConfig, run_episode
+from clutter_search.search_state import GridMapper
+
+logger = logging.getLogger(__name__)
+
+#: Image sizes of ``--resolution``; focal length scales with the width.
+RESOLUTIONS: dict[str, tuple[int, int]] = {"full": (1024, 768), "half": (512, 384)}
+
+#: Arms that need a simulated world: the simulated UR5e and the teleporting one.
+SIM_ARMS = ("sim", "teleport")
+ARM_SPECS = "sim | teleport | ur:HOST | dry-run"
+CAMERA_SPECS = "sim | bumblebee2 | replay:DIR"
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """What to run: devices, scene, planner, settings. Simulation by default."""
+
+    #: A ``sim.SceneSpec``; needed when the camera or the arm is simulated.
+    scene: Any = None
+    #: A ``planners.PLANNERS`` name.
+    planner: str = "closest-first"
+    #: The loop's settings.
+    config: SearchConfig = SearchConfig()
+    #: ``sim`` (the simulated Bumblebee2 in the scene), ``bumblebee2`` or ``replay:DIR``.
+    camera: str = "sim"
+    #: ``sim`` (simulated UR5e), ``teleport`` (objects moved directly, no motion), ``ur:HOST`` or ``dry-run``.
+    arm: str = "sim"
+    #: Simulated camera: a RESOLUTIONS key.
+    resolution: str = "full"
+    #: Simulated camera: sensor noise on the renders (seeded), so the k frames of a step differ.
+    noise: bool = True
+    #: Object database (None: the shipped one or CLUTTER_SEARCH_DB).
+    db_path: str | os.PathLike[str] | None = None
+    #: Recogniser feature name (None: the recogniser's default).
+    feature: str | None = None
+    #: Real camera: 4x4 float64 rectified left camera -> shelf (None: the simulated rig's mounting, warned).
+    cam2shelf: np.ndarray | None = None
+
+    @property
+    def needs_world(self) -> bool:
+        return self.camera == "sim" or self.arm in SIM_ARMS
+
+
+def check_choice(kind: str, value: str | None, valid: list[str] | tuple[str, ...]) -> None:
+    """ValueError listing the valid names when ``value`` is not one of them."""
+    if value is not None and value not in valid:
+        raise ValueError(f"unknown {kind} {value!r}; valid: {', '.join(valid)}")
+
+
+def scene_record(scene: Any) -> dict[str, Any] | None:
+    """The start record's ``scene``: name, seed and every placement."""
+    if scene is None:
+        return None
+    return {
+        "name": scene.name,
+        "seed": scene.seed,
+        "placements": [dataclasses.asdict(pl) | {"key": pl.key} for pl in scene.placements],
+    }
+
+
+def make_arm(spec: str, *, world: Any = None, config: Any = None) -> Arm:
+    """An Arm for ``spec`` (ARM_SPECS); the simulated ones act in ``world``.
+
+    ``sim`` without a world gets a pybullet DIRECT client of its own (an empty
+    scene, enough for ``arm check sim``). config: SimArmConfig for ``sim``,
+    URArmConfig for ``ur:``/``dry-run``.
+    """
+    if spec == "sim":
+        from clutter_search.sim.arm import SimArm
+
+        if world is not None:
+            return SimArm.in_world(world, config)
+        import pybullet as p
+
+        return SimArm(p.connect(p.DIRECT), np.eye(4), config)
+    if spec == "teleport":
+        from clutter_search.teleport import TeleportArm
+
+        if world is None:
+            raise ValueError("arm spec 'teleport': needs a simulated scene")
+        return TeleportArm(world)
+    if spec.startswith("ur:") or spec == "dry-run":
+        import hardware
+
+        return hardware.make_arm(spec, config=config)
+    raise ValueError(f"arm spec {spec!r}: expected {ARM_SPECS}")
+
+
+def make_camera(spec: str, *, world: Any = None, config: Any = None) -> StereoCamera:
+    """A StereoCamera for ``spec`` (CAMERA_SPECS); ``sim`` is the world's camera."""
+    if spec == "sim":
+        if world is None:
+            raise ValueError("camera spec 'sim': needs a simulated scene")
+        return world.camera
+    if spec == "bumblebee2" or spec.startswith("replay:"):
+        import hardware
+
+        return hardware.make_camera(spec, config=config)
+    raise ValueError(f"camera spec {spec!r}: expected {CAMERA_SPECS}")
+
+
+def _cam2shelf(spec: EpisodeSpec, world: Any) -> np.ndarray:
+    if spec.camera == "sim":
+        return world.cam2shelf
+    if spec.cam2shelf is not None:
+        return np.asarray(spec.cam2shelf, dtype=np.float64)
+    from clutter_search.sim.camera import Bumblebee2Config
+
+    logger.warning("no cam2shelf given: assuming the simulated rig's camera mounting")
+    return Bumblebee2Config().left2shelf()
+
+
+def run_spec(
+    spec: EpisodeSpec,
+    out_dir: str | os.PathLike[str] = "runs",
+    *,
+    run_id: str | None = None,
+    db: ObjectDB | None = None,
+    recognizer: Any = None,
+) -> tuple[EpisodeResult, Path]:
+    """Build the episode ``spec`` describes, run it, return (result, run directory).
+
+    db, recognizer: prebuilt ones to reuse across episodes (benchmarks,
+    evaluation workers); None builds them from ``spec.db_path`` / ``spec.feature``.
+    Bad names (planner, target, resolution, device) raise ValueError listing the valid ones.
+    """
+    from planners import PLANNERS
+
+    check_choice("planner", spec.planner, sorted(PLANNERS))
+    check_choice("resolution", spec.resolution, list(RESOLUTIONS))
+    if db is None:
+        db = load_db(spec.db_path if spec.db_path is not None else default_db_path())
+    check_choice("target", spec.config.target, list(db.names))
+    if spec.needs_world and spec.scene is None:
+        raise ValueError(f"camera {spec.camera!r} / arm {spec.arm!r}: simulated devices need a scene")
+    if recognizer is None:
+        recognizer = build_recognizer(db, spec.feature)
+    with ExitStack() as stack:
+        world = None
+        if spec.needs_world:
+            from clutter_search.sim import Bumblebee2Config, SimWorld
+
+            camera_config = Bumblebee2Config().at_resolution(*RESOLUTIONS[spec.resolution])
+            world = stack.enter_context(SimWorld(spec.scene, camera_config=camera_config, noise=spec.noise))
+        camera = make_camera(spec.camera, world=world)
+        arm = make_arm(spec.arm, world=world)
+        close = getattr(arm, "close", None)
+        if close is not None:
+            stack.callback(close)
+        cam2shelf = _cam2shelf(spec, world)
+        shelf = world.shelf if world is not None else ShelfGeometry()
+        scene_name = spec.scene.name if spec.scene is not None else spec.camera.split(":")[0]
+        run_dir = make_run_dir(out_dir, run_id or new_run_id(scene_name, spec.arm.split(":")[0], spec.planner))
+        logger.info("episode %s: scene %s, planner %s, camera %s, arm %s, log %s", run_dir.name, scene_name,
+                    spec.planner, spec.camera, spec.arm, run_dir / "episode.jsonl")
+        log = stack.enter_context(EpisodeLog(run_dir))
+        log.start(config=spec.config, scene=scene_record(spec.scene),
+                  seed=spec.scene.seed if spec.scene is not None else None, db_digest=db_digest(db),
+                  planner=spec.planner, camera=spec.camera, arm=spec.arm, resolution=spec.resolution,
+                  image_size=tuple(camera.calibration.image_size), noise=spec.noise, shelf=shelf,
+                  known_names=list(db.names), cam2shelf=cam2shelf, object_db=str(db.path))
+        perceive = stack.enter_context(PerceptionCycle.for_camera(camera.calibration, cam2shelf, recognizer))
+        truth = None
+        if world is not None and spec.camera == "sim":
+            def truth() -> list[Any]:
+                return [t for t in world.ground_truth() if world.in_shelf(t.key)]
+        mapper = GridMapper(shelf, {e.name: e.size_m for e in db})
+        result = run_episode(camera, arm, perceive, PLANNERS[spec.planner], spec.config, log, mapper=mapper,
+                             shelf=shelf, known_names=tuple(db.names), truth=truth)
+    return result, run_dir

@@ -13,7 +13,7 @@ import pytest
 from lxml import etree
 
 import clutter_search
-from clutter_search import objectdb
+from clutter_search import atomic_io
 from clutter_search.objectdb import (
     DB_ENV_VAR,
     ModelView,
@@ -29,6 +29,7 @@ from clutter_search.objectdb import (
     serialize_db,
     validate_db,
 )
+from clutter_search.objectdb import editing, reader
 
 DATA = Path(__file__).parent / "data" / "objectdb"
 
@@ -466,13 +467,38 @@ def test_validate_collects_every_problem_in_order(db_path):
 
 
 def test_oversized_file(db_path, monkeypatch):
-    monkeypatch.setattr(objectdb, "MAX_DB_BYTES", 100)
+    monkeypatch.setattr(reader, "MAX_DB_BYTES", 100)
     assert_problem(db_path, "file", "at most 100 bytes", None)
 
 
 # --------------------------------------------------------------------------
 # add_object / remove_object
 # --------------------------------------------------------------------------
+
+
+# (add_object keywords, text of one_object() to replace, replacement): one broken rule each
+ENTRY_PROBLEMS = [
+    ({"size_m": (0.1, -0.05, 0.2)}, "0.1 0.05 0.2", "0.1 -0.05 0.2"),
+    ({"distance_m": 0.0}, "  <views>", "  <distance_m>0.</distance_m>\n  <views>"),
+    ({"shape": ""}, "<shape>box", '<shape>""'),
+    ({"angles": [0.0, 0.0]}, "</_></views>",
+     "</_>\n    <_><angle_deg>0.</angle_deg><image>models/tea/view_120.png</image></_></views>"),
+]
+
+
+@pytest.mark.parametrize("change, old, new", ENTRY_PROBLEMS)
+def test_read_and_added_entries_break_a_rule_with_the_same_message(db_path, change, old, new):
+    """One check for an entry read from a file and for one about to be added."""
+    values = {"shape": "box", "size_m": (0.1, 0.05, 0.2), "distance_m": 1.0, "angles": [0.0], **change}
+    angles = values.pop("angles")
+    text = one_object().replace(old, new).replace("<model_count>1<", f"<model_count>{len(angles)}<")
+    with pytest.raises(ObjectDBError) as read:
+        load_db(write_xml(db_path.with_name("read.xml"), text))
+    with pytest.raises(ObjectDBError) as added:
+        add_object(db_path, "jam", [DATA / "extra" / "jam_0.png"] * len(angles), angles, **values)
+    assert read.value.field.startswith("tea.") and added.value.field.startswith("jam.")
+    assert (read.value.field[4:], read.value.expected, read.value.got) == (
+        added.value.field[4:], added.value.expected, added.value.got)
 
 
 def test_add_object_copies_images_and_saves(db_path):
@@ -527,13 +553,15 @@ def test_failed_add_leaves_database_exactly_as_it_was(db_path, monkeypatch, fail
     elif failure == "count mismatch":
         angles = [0]
     elif failure == "copy fails":
-        monkeypatch.setattr(objectdb.shutil, "copyfile", _fail_on_call(2, shutil.copyfile))
+        monkeypatch.setattr(editing.shutil, "copyfile", _fail_on_call(2, shutil.copyfile))
     elif failure == "replace fails":
-        monkeypatch.setattr(objectdb.os, "replace", _fail_on_call(1, os.replace))
+        monkeypatch.setattr(atomic_io.os, "replace", _fail_on_call(1, os.replace))
     elif failure == "fsync fails":
-        monkeypatch.setattr(objectdb.os, "fsync", _fail_on_call(1, os.fsync))
-    with pytest.raises((ObjectDBError, OSError)):
+        monkeypatch.setattr(atomic_io.os, "fsync", _fail_on_call(1, os.fsync))
+    with pytest.raises((ObjectDBError, OSError)) as info:
         add_object(db_path, name, images, angles)
+    if failure.endswith(" fails"):
+        assert "No space left on device" in str(info.value)
     assert snapshot(db_path.parent) == before
     assert sorted(p.name for p in (db_path.parent / "models").iterdir()) == ["soda_can", "tea"]
 
@@ -578,11 +606,14 @@ def test_failed_remove_leaves_database_exactly_as_it_was(db_path, monkeypatch, f
     before = snapshot(db_path.parent)
     name = "milk" if failure == "unknown name" else "tea"
     if failure == "replace fails":
-        monkeypatch.setattr(objectdb.os, "replace", _fail_on_call(1, os.replace))
+        monkeypatch.setattr(atomic_io.os, "replace", _fail_on_call(1, os.replace))
     elif failure == "write fails":
-        monkeypatch.setattr(objectdb.os, "fdopen", _fail_on_call(1, os.fdopen))
-    with pytest.raises((ObjectDBError, OSError)):
+        # the first open() in atomic_io is the temporary file's, for writing
+        monkeypatch.setattr(atomic_io, "open", _fail_on_call(1, open), raising=False)
+    with pytest.raises((ObjectDBError, OSError)) as info:
         remove_object(db_path, name)
+    if failure.endswith(" fails"):
+        assert "No space left on device" in str(info.value)
     assert snapshot(db_path.parent) == before
 
 

@@ -7,6 +7,7 @@ import os
 import sys
 from pathlib import Path
 
+from clutter_search.atomic_io import atomic_write
 from clutter_search.cli.arguments import image_size, positive_int
 from clutter_search.objectdb import (
     DB_ENV_VAR,
@@ -22,13 +23,14 @@ from clutter_search.objectdb import (
     save_db,
     validate_db,
     view_filename,
-    write_file_atomic,
 )
 
+#: Model views build-sim renders per object, evenly spaced in yaw.
 MODEL_VIEWS = 12
+#: Camera distance of the model views, metres.
 MODEL_DISTANCE_M = 1.0
-# Model views at twice the camera's 1024x768: fine label texture survives for SURF
-# (recall 95.1% vs 89.4% at camera resolution, 50 sim scenes); object still at 1.0 m.
+#: Image size (width, height) the model views are rendered at, pixels: twice the camera's 1024x768, so that
+#: fine label texture survives for SURF (docs/decisions.md); the object still stands at 1.0 m.
 MODEL_RESOLUTION = (2048, 1536)
 
 
@@ -207,7 +209,7 @@ def _cmd_build_sim(args: argparse.Namespace) -> int:
             ok, png = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 9])
             if not ok:
                 raise OSError(f"cannot encode view {angle} of {name} as PNG")
-            write_file_atomic(model_dir / fname, png.tobytes())
+            atomic_write(model_dir / fname, png.tobytes())
             n_bytes += len(png)
             views.append(ModelView(float(angle), model_dir / fname))
         entries.append(ObjectEntry(name, obj.shape, tuple(obj.size_m), tuple(views), MODEL_DISTANCE_M))

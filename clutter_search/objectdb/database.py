@@ -1,0 +1,153 @@
+"""The object database's types: the database, its entries and views, and its one error type."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+#: Environment variable that overrides :func:`default_db_path`.
+DB_ENV_VAR = "CLUTTER_SEARCH_DB"
+#: Top-level node names of the file; no object may be called one of them.
+RESERVED_KEYS = ("obj_count", "objects", "model_count")
+#: Folder, inside the database's folder, that holds ``<name>/view_XXX.png`` of each object.
+MODELS_DIR = "models"
+
+
+class ObjectDBError(ValueError):
+    """An object database file (or an object to add) is malformed.
+
+    The message reads ``<file>:<line>: <field>: expected <what>, got <what>``;
+    the parts are also attributes.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], field: str, expected: str, *,
+                 line: int | None = None, got: str | None = None) -> None:
+        self.path = str(path)
+        self.field = field
+        self.expected = expected
+        self.line = line
+        self.got = got
+        where = f"{self.path}:{line}" if line is not None else self.path
+        message = f"{where}: {field}: expected {expected}"
+        if got is not None:
+            message += f", got {got}"
+        super().__init__(message)
+
+
+@dataclass(frozen=True)
+class ModelView:
+    """One model image of an object."""
+
+    #: The object's turn about its vertical axis, degrees in [0, 360).
+    angle_deg: float
+    #: The image file. Absolute in a loaded database (so it can be opened from any working directory);
+    #: a relative path means relative to the database's folder. The XML always stores it relative to that folder.
+    image_path: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "angle_deg", float(self.angle_deg))
+        object.__setattr__(self, "image_path", Path(self.image_path))
+
+
+@dataclass(frozen=True)
+class ObjectEntry:
+    """One known object: its shape, size and model views."""
+
+    #: FileStorage node name: a letter, then letters, digits, '_' or '-' (see :func:`check_name`).
+    name: str
+    #: box, cylinder, ... or unknown.
+    shape: str
+    #: (width, depth, height) in metres, or None if unknown.
+    size_m: tuple[float, float, float] | None
+    #: The model views, in file order.
+    views: tuple[ModelView, ...]
+    #: Camera distance the views were taken at, metres.
+    distance_m: float = 1.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "views", tuple(self.views))
+        if self.size_m is not None:
+            object.__setattr__(self, "size_m", tuple(float(v) for v in self.size_m))
+
+    @property
+    def model_count(self) -> int:
+        return len(self.views)
+
+
+@dataclass(frozen=True)
+class ObjectDB:
+    """The object database loaded from (or to be saved to) ``path``."""
+
+    #: The XML file; made absolute.
+    path: Path
+    #: The entries, in file order.
+    objects: tuple[ObjectEntry, ...] = ()
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "path", Path(self.path).absolute())
+        object.__setattr__(self, "objects", tuple(self.objects))
+
+    @property
+    def folder(self) -> Path:
+        return self.path.parent
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(o.name for o in self.objects)
+
+    def get(self, name: str) -> ObjectEntry | None:
+        for entry in self.objects:
+            if entry.name == name:
+                return entry
+        return None
+
+    def __getitem__(self, name: str) -> ObjectEntry:
+        entry = self.get(name)
+        if entry is None:
+            raise KeyError(f"no object {name!r} in {self.path} (known: {', '.join(self.names) or 'none'})")
+        return entry
+
+    def __contains__(self, name: object) -> bool:
+        return isinstance(name, str) and self.get(name) is not None
+
+    def __iter__(self) -> Iterator[ObjectEntry]:
+        return iter(self.objects)
+
+    def __len__(self) -> int:
+        return len(self.objects)
+
+    def image_path(self, view: ModelView) -> Path:
+        """Absolute path of a view's image."""
+        return self.folder / view.image_path
+
+    def relative_image_path(self, view: ModelView) -> str:
+        """A view's image path as the XML stores it: POSIX, relative to the folder."""
+        return relative_image_path(self.folder, view.image_path)
+
+
+def relative_image_path(folder: Path, image_path: str | os.PathLike[str]) -> str:
+    """``image_path`` relative to ``folder`` as a POSIX string; ValueError if it is outside."""
+    image_path = Path(image_path)
+    if image_path.is_absolute():
+        rel = Path(os.path.relpath(image_path, Path(folder).absolute()))
+    else:
+        rel = image_path
+    if rel.is_absolute() or ".." in rel.parts:
+        raise ValueError(f"image {image_path} is outside the database folder {folder}")
+    return rel.as_posix()
+
+
+def default_db_path() -> Path:
+    """The database to use when none is given.
+
+    ``$CLUTTER_SEARCH_DB`` if set, else the top-level ``object_db.xml`` of the
+    checkout this package is imported from (the editable install that
+    ``make demo`` / ``make test`` create).
+    """
+    env = os.environ.get(DB_ENV_VAR, "").strip()
+    if env:
+        return Path(env).expanduser()
+    # this file is <checkout>/clutter_search/objectdb/database.py
+    return Path(__file__).resolve().parents[2] / "object_db.xml"

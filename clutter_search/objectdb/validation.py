@@ -1,0 +1,108 @@
+"""The object database's rules, checked once for an entry read from a file and for one about to be added.
+
+Each check raises :class:`ObjectDBError` naming the file, the field (``tea.size_m``,
+``tea.views[0].angle_deg``), the source line where there is one, and what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from collections.abc import Mapping
+from pathlib import Path, PurePosixPath
+
+import cv2
+
+from clutter_search.objectdb.database import RESERVED_KEYS, ObjectDBError, ObjectEntry
+
+# FileStorage node names: a letter, then letters, digits, '_' or '-'
+# (OpenCV's XML writer refuses anything else; '_' alone marks an unnamed node).
+_NAME_RE = re.compile(r"[A-Za-z][A-Za-z0-9_-]{0,63}")
+
+
+def check_name(name: str, *, path: str | os.PathLike[str] = "<object>", line: int | None = None,
+               field: str = "name") -> None:
+    """Raise ObjectDBError unless ``name`` can be an object's FileStorage node name."""
+    if not isinstance(name, str) or not _NAME_RE.fullmatch(name) or name.lower().startswith("xml"):
+        raise ObjectDBError(path, field, "a name of 1-64 letters, digits, '_' or '-' starting with a letter "
+                            "(and not 'xml...')", line=line, got=repr(name))
+    if name in RESERVED_KEYS:
+        raise ObjectDBError(path, field, f"a name other than {', '.join(RESERVED_KEYS)}", line=line, got=repr(name))
+
+
+def check_entry(entry: ObjectEntry, *, path: str | os.PathLike[str],
+                lines: Mapping[str, int | None] | None = None) -> None:
+    """Raise ObjectDBError at the first of an entry's values that breaks a rule.
+
+    The rules, in the order checked: a non-empty shape name; size_m, if known,
+    three positive finite sizes in metres; distance_m a positive finite
+    distance in metres; each view's angle_deg in [0, 360) and different from
+    every earlier view's. The name is checked by :func:`check_name`, image
+    files by :func:`check_view_images`.
+
+    lines: source line of each field of an entry read from a file, keyed like
+    the error's field (``tea.size_m``); absent for an entry about to be added.
+    """
+    lines = lines or {}
+
+    def refuse(field: str, expected: str, got: str) -> None:
+        raise ObjectDBError(path, field, expected, line=lines.get(field), got=got)
+
+    name = entry.name
+    if not isinstance(entry.shape, str) or not entry.shape.strip() or '"' in entry.shape:
+        refuse(f"{name}.shape", "a non-empty shape name", repr(entry.shape))
+    if entry.size_m is not None and (len(entry.size_m) != 3
+                                     or not all(math.isfinite(v) and v > 0 for v in entry.size_m)):
+        refuse(f"{name}.size_m", "three positive sizes in metres (width depth height)",
+               " ".join(map(str, entry.size_m)) or "nothing")
+    if not (math.isfinite(entry.distance_m) and entry.distance_m > 0):
+        refuse(f"{name}.distance_m", "a positive distance in metres", str(entry.distance_m))
+    angles: set[float] = set()
+    for i, view in enumerate(entry.views):
+        field = f"{name}.views[{i}].angle_deg"
+        if not (math.isfinite(view.angle_deg) and 0.0 <= view.angle_deg < 360.0):
+            refuse(field, "degrees in [0, 360)", str(view.angle_deg))
+        if view.angle_deg in angles:
+            refuse(field, "a different angle for each view", f"{view.angle_deg:g} again")
+        angles.add(view.angle_deg)
+
+
+def check_image_path(folder: Path, image: str, *, path: str | os.PathLike[str], field: str,
+                     line: int | None = None, must_exist: bool = True) -> Path:
+    """Resolve a relative image path inside ``folder``; raise ObjectDBError if it is unsafe (or absent)."""
+    pure = PurePosixPath(image)
+    if not image or "\\" in image or '"' in image or pure.is_absolute() or ".." in pure.parts:
+        raise ObjectDBError(path, field, "a relative POSIX path inside the database's folder (no '..', no '\\')",
+                            line=line, got=repr(image))
+    folder_real = folder.resolve()
+    full = (folder / pure).resolve()
+    if not full.is_relative_to(folder_real):
+        raise ObjectDBError(path, field, f"a path that stays inside {folder_real}", line=line,
+                            got=f"{image!r} -> {full}")
+    if must_exist and not full.is_file():
+        raise ObjectDBError(path, field, "an existing image file", line=line, got=f"{image!r} is missing")
+    return full
+
+
+def check_view_images(path: Path, entry: ObjectEntry, lines: Mapping[str, int | None], *,
+                 read: bool) -> list[ObjectDBError]:
+    """Every view's image path (still as the XML's string) is safe; with ``read``, also present and
+    readable by cv2.imread. Returns the problems, one per view at most.
+
+    path: the database file, whose folder the paths are relative to. lines: as for :func:`check_entry`.
+    """
+    problems = []
+    for i, view in enumerate(entry.views):
+        field = f"{entry.name}.views[{i}].image"
+        line = lines.get(field)
+        try:
+            full = check_image_path(path.parent, view.image_path, path=path, field=field, line=line,
+                                    must_exist=read)
+        except ObjectDBError as exc:
+            problems.append(exc)
+            continue
+        if read and cv2.imread(str(full), cv2.IMREAD_UNCHANGED) is None:
+            problems.append(ObjectDBError(path, field, "an image cv2.imread can read", line=line,
+                                          got=f"{view.image_path!r} is unreadable"))
+    return problems

@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from clutter_search.atomic_io import atomic_path
 from clutter_search.interfaces import CalibrationError, StereoCalibration
 
 _MATRICES = {"K1": (3, 3), "K2": (3, 3), "R": (3, 3)}
@@ -22,17 +23,17 @@ _VECTORS = {"D1": None, "D2": None, "T": 3}
 def calibration_to_yaml(calib: StereoCalibration, path: str | os.PathLike) -> Path:
     """Write ``calib`` as cv2.FileStorage YAML (atomically); returns the path."""
     path = Path(path)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix or '.yml'}")
-    fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
-    try:
-        for name in ("K1", "D1", "K2", "D2", "R"):
-            value = np.asarray(getattr(calib, name), np.float64)
-            fs.write(name, value.reshape(1, -1) if value.ndim == 1 else value)
-        fs.write("T", np.asarray(calib.T, np.float64).reshape(3, 1))
-        fs.write("image_size", np.asarray(calib.image_size, np.int32).reshape(1, 2))
-    finally:
-        fs.release()
-    os.replace(tmp, path)
+    # FileStorage picks the format from the extension: YAML for a target without one
+    with atomic_path(path, suffix=path.suffix or ".yml") as tmp:
+        fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
+        try:
+            for name in ("K1", "D1", "K2", "D2", "R"):
+                value = np.asarray(getattr(calib, name), np.float64)
+                fs.write(name, value.reshape(1, -1) if value.ndim == 1 else value)
+            fs.write("T", np.asarray(calib.T, np.float64).reshape(3, 1))
+            fs.write("image_size", np.asarray(calib.image_size, np.int32).reshape(1, 2))
+        finally:
+            fs.release()
     return path
 
 
@@ -91,7 +92,8 @@ def calibration_from_yaml(path: str | os.PathLike) -> StereoCalibration:
     for name in ("K1", "K2"):
         k = values[name]
         if k[0, 0] <= 0 or k[1, 1] <= 0 or k[2, 2] != 1.0 or np.any(k[2, :2] != 0) or k[1, 0] != 0:
-            raise CalibrationError(f"{path}: field {name!r} is not a pinhole intrinsics matrix [[fx,s,cx],[0,fy,cy],[0,0,1]]")
+            raise CalibrationError(f"{path}: field {name!r} is not a pinhole intrinsics matrix "
+                                   "[[fx,s,cx],[0,fy,cy],[0,0,1]]")
     r = values["R"]
     if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
         raise CalibrationError(f"{path}: field 'R' is not a rotation matrix")

@@ -28,6 +28,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from clutter_search.atomic_io import atomic_path
+
 log = logging.getLogger(__name__)
 
 #: Texels per metre of surface in the artwork (0.5 mm per texel).
@@ -173,10 +175,10 @@ def texture_path(obj: ObjectType) -> Path:
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
         atlas = stored_atlas(obj)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.png")
-        if not cv2.imwrite(str(tmp), atlas):
-            raise OSError(f"cannot write texture {tmp}")
-        os.replace(tmp, path)
+        # processes that start at once generate the same texture: each writes its own temporary
+        with atomic_path(path) as tmp:
+            if not cv2.imwrite(str(tmp), atlas):
+                raise OSError(f"cannot write texture {tmp}")
         log.debug("generated texture %s (%dx%d)", path, atlas.shape[1], atlas.shape[0])
     return path
 

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 import pybullet as p
 
+from clutter_search.atomic_io import atomic_path
 from clutter_search.interfaces import ShelfGeometry
 from clutter_search.sim.objects import cache_dir
 
@@ -51,9 +52,9 @@ def _panel_texture_path(name: str, mean: float, contrast: float, tint_bgr: tuple
         img = np.stack([mean + contrast * g + (t - 128) * 0.2 for t in tint_bgr], axis=-1)
         # 1 mm texels, area-averaged: TinyRenderer samples nearest-neighbour (see objects.STORED_SCALE)
         img = cv2.resize(img, (512, 512), interpolation=cv2.INTER_AREA)
-        tmp = path.with_name(f".{path.name}.tmp.png")
-        cv2.imwrite(str(tmp), np.clip(img, 0, 255).astype(np.uint8))
-        tmp.replace(path)
+        with atomic_path(path) as tmp:
+            if not cv2.imwrite(str(tmp), np.clip(img, 0, 255).astype(np.uint8)):
+                raise OSError(f"cannot write texture {tmp}")
     return str(path)
 
 

@@ -12,12 +12,12 @@ its z axis and ``tcp`` is the centre of the cup's face.
 from __future__ import annotations
 
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from clutter_search.atomic_io import atomic_write
 from clutter_search.kinematics import UR5E_DH, dh_transform, fk_dh, ik_dls, quat_from_matrix, rotation_error
 
 JOINT_NAMES = (
@@ -224,9 +224,7 @@ def write_ur5e_urdf(path: Path, tool: ToolGeometry = ToolGeometry()) -> Path:
     path = Path(path)
     if not path.exists() or path.read_text() != text:
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(text)
-        tmp.replace(path)
+        atomic_write(path, text)
     return path
 
 

@@ -3,7 +3,7 @@
 Every file the project writes for later use (object database, calibration,
 model-feature cache, generated textures, results) goes through here: the
 content is written to a temporary file in the same folder, flushed to disk,
-then renamed over the target (``os.replace`` is atomic on POSIX and Windows
+then renamed over the target, and the folder's entry flushed too (``os.replace`` is atomic on POSIX and Windows
 within one file system). On any error the temporary file is removed and the
 target is left as it was.
 """
@@ -41,6 +41,7 @@ def atomic_path(path: str | os.PathLike[str], *, suffix: str | None = None) -> I
             os.fsync(written.fileno())
         os.chmod(tmp, mode)
         os.replace(tmp, path)
+        _fsync_dir(path.parent)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
@@ -54,3 +55,17 @@ def atomic_write(path: str | os.PathLike[str], data: bytes | str) -> Path:
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         fh.write(payload)
     return path
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Flush a folder's entries (the rename into it) to disk, where the platform allows it."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)

@@ -94,23 +94,6 @@ def save_db(db: ObjectDB, path: str | os.PathLike[str] | None = None, *, check_i
     if problems:
         raise problems[0]
     atomic_write(target, data)
-    # atomic_write leaves the rename to the file system's schedule; the database is
-    # what add/remove just changed, so make the new name durable before reporting success
-    _fsync_dir(target.parent)
     logger.info("wrote %s (%d objects)", target, len(db.objects))
     return target
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Flush a folder's entries (a rename into it) to disk, where the platform allows it."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 

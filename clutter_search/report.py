@@ -11,8 +11,10 @@ from typing import Any
 
 import numpy as np
 
+from clutter_search.atomic_io import atomic_write
 from clutter_search.episode_log import Episode, read_episode
-from clutter_search.interfaces import ObjectLocation
+from clutter_search.episode_records import describe_action
+from clutter_search.interfaces import ActionKind, ObjectLocation
 
 logger = logging.getLogger(__name__)
 
@@ -44,30 +46,36 @@ def draw_detections(image: np.ndarray, locations: Sequence[ObjectLocation]) -> n
     return out
 
 
+def _what(rec: dict[str, Any], action: dict[str, Any]) -> tuple[str, str | None]:
+    """What a step's action acted on, and the ground-truth instance of it (removals only)."""
+    kind = action.get("kind")
+    if kind == ActionKind.REMOVE:
+        what = action.get("key", "?")
+        det = next((d for d in rec.get("detections", []) if d.get("key") == what), None)
+        return what, det.get("truth_key") if det else None
+    if kind in (ActionKind.PUSH, ActionKind.CLEAR):
+        return f"segment {action.get('segment_id')}", None
+    return action.get("reason", ""), None
+
+
+def _outcome(kind: str | None, result: dict[str, Any]) -> str:
+    if kind == ActionKind.DONE:
+        return "-"
+    if result.get("ok"):
+        contacts = result.get("contacts") or []
+        return "ok" + (f" (touched {', '.join(contacts)})" if contacts else "")
+    return f"FAILED {result.get('fault') or ''}".strip()
+
+
 def removal_rows(episode: Episode) -> list[dict[str, Any]]:
     """One row per action of the episode: step, action, target, result, found so far."""
     rows = []
     for rec in episode.steps:
         action = rec.get("action", {})
         kind = action.get("kind", "?")
-        if kind == "remove":
-            what = action.get("key", "?")
-            det = next((d for d in rec.get("detections", []) if d.get("key") == what), None)
-            truth = det.get("truth_key") if det else None
-        elif kind in ("push", "clear"):
-            what = f"segment {action.get('segment_id')}"
-            truth = None
-        else:
-            what = action.get("reason", "")
-            truth = None
+        what, truth = _what(rec, action)
         result = rec.get("result") or {}
-        if kind == "done":
-            outcome = "-"
-        elif result.get("ok"):
-            contacts = result.get("contacts") or []
-            outcome = "ok" + (f" (touched {', '.join(contacts)})" if contacts else "")
-        else:
-            outcome = f"FAILED {result.get('fault') or ''}".strip()
+        outcome = _outcome(kind, result)
         rows.append({
             "step": rec.get("step"),
             "action": kind,
@@ -158,7 +166,7 @@ def write_report(run: str | os.PathLike[str]) -> Path:
     parts.append("</table>")
     for rec in episode.steps:
         parts.append(f"<h2 id='step{_esc(rec.get('step'))}'>Step {_esc(rec.get('step'))}: "
-                     f"{_esc(_action_text(rec.get('action', {})))}</h2>")
+                     f"{_esc(describe_action(rec.get('action', {})))}</h2>")
         images = rec.get("images") or {}
         if images:
             parts.append("<div class='imgs'>")
@@ -189,18 +197,6 @@ def write_report(run: str | os.PathLike[str]) -> Path:
             parts.append(f"<p>ground truth visible: {_esc(', '.join(truth.get('visible', [])))}; "
                          f"hidden: {_esc(', '.join(truth.get('hidden', [])) or 'none')}</p>")
     parts.append("</body></html>")
-    out = run_dir / "report.html"
-    tmp = out.with_suffix(".html.tmp")
-    tmp.write_text("\n".join(parts), encoding="utf-8")
-    tmp.replace(out)
+    out = atomic_write(run_dir / "report.html", "\n".join(parts))
     logger.info("wrote %s", out)
     return out
-
-
-def _action_text(action: dict[str, Any]) -> str:
-    kind = action.get("kind")
-    if kind == "remove":
-        return f"remove {action.get('key')}"
-    if kind in ("push", "clear"):
-        return f"{kind} segment {action.get('segment_id')}"
-    return f"done ({action.get('reason')})"

@@ -23,6 +23,7 @@ demo: $(STAMP)
 	$(BIN)/clutter-search demo
 
 test: $(TEST_STAMP)
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)

@@ -1,6 +1,7 @@
 """Real devices: Bumblebee2 capture, a UR arm over RTDE, and a loopback UR controller emulator.
 
-Entry points pick implementations through ``make_arm`` and ``make_camera``;
+Entry points pick real devices through ``make_arm`` and ``make_camera``
+(simulated ones are built by the entry points from ``clutter_search.sim``);
 imports are lazy so that ``hardware.rtde_worker`` (a spawned child process)
 starts without numpy, OpenCV or pybullet.
 """
@@ -9,17 +10,12 @@ from __future__ import annotations
 
 from typing import Any
 
-ARM_SPECS = "ur:HOST | sim | dry-run"
-CAMERA_SPECS = "sim | bumblebee2 | replay:DIR"
+ARM_SPECS = "ur:HOST | dry-run"
+CAMERA_SPECS = "bumblebee2 | replay:DIR"
 
 
-def make_arm(spec: str, *, config: Any = None, world: Any = None):
-    """An Arm for ``spec``: ``ur:HOST`` (URArm), ``dry-run`` (DryRunArm) or ``sim`` (SimArm).
-
-    config: URArmConfig for ``ur:``/``dry-run``, SimArmConfig for ``sim``.
-    world: a SimWorld for ``sim``; without one the arm gets a pybullet DIRECT
-    client of its own (an empty scene, enough for ``arm check sim``).
-    """
+def make_arm(spec: str, *, config: Any = None):
+    """An Arm for ``spec``: ``ur:HOST`` (URArm) or ``dry-run`` (DryRunArm); config: a URArmConfig or None."""
     if spec.startswith("ur:"):
         host = spec[3:]
         if not host:
@@ -31,24 +27,11 @@ def make_arm(spec: str, *, config: Any = None, world: Any = None):
         from hardware.dry_run import DryRunArm
 
         return DryRunArm(config)
-    if spec == "sim":
-        from clutter_search.sim.arm import SimArm
-
-        if world is not None:
-            return SimArm.in_world(world, config)
-        import numpy as np
-        import pybullet as p
-
-        return SimArm(p.connect(p.DIRECT), np.eye(4), config)
     raise ValueError(f"arm spec {spec!r}: expected {ARM_SPECS}")
 
 
-def make_camera(spec: str, *, world: Any = None, config: Any = None):
-    """A StereoCamera for ``spec``: ``sim`` (needs world), ``bumblebee2`` or ``replay:DIR``."""
-    if spec == "sim":
-        if world is None:
-            raise ValueError("camera spec 'sim': pass the SimWorld whose camera to use")
-        return world.camera
+def make_camera(spec: str, *, config: Any = None):
+    """A StereoCamera for ``spec``: ``bumblebee2`` (config: a BB2CaptureConfig or None) or ``replay:DIR``."""
     if spec == "bumblebee2":
         from hardware.bumblebee2 import Bumblebee2
 

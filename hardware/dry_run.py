@@ -1,7 +1,7 @@
 """An arm that checks and logs the UR commands it would send, and moves nothing.
 
-Same plans (``plan_remove``, ``plan_push``) and the same safety envelope as
-``URArm`` (``check_remove`` for a remove), so a dry run refuses exactly what
+Same plans and the same envelope checks as ``URArm`` (``check_remove``,
+``check_push`` from ``hardware.ur_plan``), so a dry run refuses exactly what
 the real arm would refuse. A touch is assumed to find contact where it is
 expected: at the grasp pose for a remove (never ``blocked``), at the
 requested contact point for a push.
@@ -13,8 +13,9 @@ import logging
 
 import numpy as np
 
-from clutter_search.interfaces import ActionResult, ObjectLocation
-from hardware.ur_arm import Step, URArmConfig, _pose_base, check_remove, check_steps, plan_push
+from clutter_search.interfaces import ActionResult
+from hardware.ur_config import URArmConfig
+from hardware.ur_plan import Step, check_push, check_remove, check_steps
 
 logger = logging.getLogger(__name__)
 
@@ -30,27 +31,18 @@ class DryRunArm:
         check_steps(steps, self.config.envelope)
         for step in steps:
             logger.info("dry run: %s (%s) target=%s speed=%.3f accel=%.3f", step.kind, step.note,
-                        np.round(step.target, 4).tolist(), step.speed, step.accel)  # fmt: skip
+                        np.round(step.target, 4).tolist(), step.speed, step.accel)
             self.sent.append(step)
 
-    def remove(self, location: ObjectLocation) -> ActionResult:
-        plan = check_remove(location.point_shelf, self.config)
+    def remove(self, point_shelf: np.ndarray, name: str) -> ActionResult:
+        """The remove of the object at point_shelf (3,) m, shelf frame; name as for ``URArm.remove``."""
+        plan = check_remove(point_shelf, self.config)
         self._send(plan.reach + plan.take)
         return ActionResult(ok=True, removed_count=1)
 
     def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float) -> ActionResult:
-        env = self.config.envelope
-        env.check_push(distance_m)
-        steps, d_base = plan_push(contact_shelf, direction_shelf, self.config)
-        contact = _pose_base(np.asarray(contact_shelf, dtype=float), self.config)
-        end = contact.copy()
-        end[:3] += d_base * distance_m
-        v, a = self.config.push_speed_mps, self.config.move_accel_mps2
-        steps += [
-            Step("moveL", end, v, a, "push"),
-            Step("moveL", steps[0].target, self.config.move_speed_mps, a, "retract"),
-        ]
-        self._send(steps)
+        plan = check_push(contact_shelf, direction_shelf, distance_m, self.config)
+        self._send(plan.reach + plan.push)
         return ActionResult(ok=True)
 
     def home(self) -> None:

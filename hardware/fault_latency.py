@@ -13,8 +13,10 @@ import threading
 import time
 
 from clutter_search.interfaces import ArmFault
-from hardware.fake_ur_controller import FAULTS, AdminClient, EmulatorProcess
 from hardware.ur_arm import URArm
+from hardware.ur_emulator.admin import AdminClient
+from hardware.ur_emulator.process import EmulatorProcess
+from hardware.ur_emulator.robot import FAULTS
 
 
 def measure(host: str, admin: AdminClient, fault: str) -> tuple[float, str]:

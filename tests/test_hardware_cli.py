@@ -10,24 +10,20 @@ import pytest
 
 from clutter_search.calibration import calibration_from_yaml
 from clutter_search.cli import main
-from clutter_search.interfaces import Arm, ArmFault, Detection, ObjectLocation
+from clutter_search.interfaces import Arm, ArmFault
 from hardware import make_arm, make_camera
 from hardware.calibrate import render_board_view
 from hardware.dry_run import DryRunArm
-from hardware.fake_ur_controller import EmulatorProcess
+from hardware.ur_emulator.process import EmulatorProcess
 from hardware.replay import ReplayCamera
-from hardware.ur_arm import DEFAULT_SHELF2BASE, URArmConfig, arm_config_from_json, plan_remove, shelf2base_from_points
-
-
-def _location(point) -> ObjectLocation:
-    det = Detection("milk", 0, 0.0, 25, np.zeros((4, 2)), (0.0, 0.0))
-    return ObjectLocation(det, np.zeros(3), np.asarray(point, dtype=float), blocked=False)
+from hardware.ur_config import DEFAULT_SHELF2BASE, URArmConfig, arm_config_from_json, shelf2base_from_points
+from hardware.ur_plan import plan_push, plan_remove
 
 
 def test_dry_run_logs_what_urarm_would_send_and_refuses_the_same():
     arm = make_arm("dry-run")
     assert isinstance(arm, DryRunArm) and isinstance(arm, Arm)
-    arm.remove(_location([0.3, 0.2, 0.08]))
+    arm.remove(np.array([0.3, 0.2, 0.08]), "milk")
     plan = plan_remove(np.array([0.3, 0.2, 0.08]), arm.config)
     planned = plan.reach + plan.take
     assert [s.note for s in arm.sent] == [s.note for s in planned]
@@ -38,10 +34,48 @@ def test_dry_run_logs_what_urarm_would_send_and_refuses_the_same():
     with pytest.raises(ArmFault, match="push distance"):
         arm.push(np.array([0.3, 0.1, 0.05]), np.array([0.0, 1.0, 0.0]), 0.5)
     with pytest.raises(ArmFault, match="outside workspace"):
-        arm.remove(_location([0.3, 3.0, 0.08]))
+        arm.remove(np.array([0.3, 3.0, 0.08]), "milk")
     with pytest.raises(ArmFault, match="farthest point|outside workspace"):
-        arm.remove(_location([0.3, 0.45, 0.08]))  # the touch could go past the workspace
+        arm.remove(np.array([0.3, 0.45, 0.08]), "milk")  # the touch could go past the workspace
     assert len(arm.sent) == n
+
+
+def test_dry_run_push_sends_the_push_plan_and_refuses_what_urarm_refuses():
+    arm = DryRunArm()
+    contact, direction = np.array([0.3, 0.1, 0.05]), np.array([0.0, 2.0, 0.0])
+    arm.push(contact, direction, 0.05)
+    plan = plan_push(contact, direction, 0.05, arm.config)
+    assert [s.note for s in arm.sent] == ["approach the contact", "touch", "push", "retract"]
+    for sent, planned in zip(arm.sent, plan.reach + plan.push):
+        np.testing.assert_array_equal(sent.target, planned.target)
+        assert (sent.speed, sent.accel, sent.check_force) == (planned.speed, planned.accel, planned.check_force)
+    assert [s.check_force for s in arm.sent] == [False, False, True, False]
+    # The touch contacts at the contact point: the push ends distance_m past it, the retract at the approach pose.
+    d_base = np.asarray(arm.config.shelf2base)[:3, :3] @ [0.0, 1.0, 0.0]
+    approach = arm.sent[0].target[:3]
+    np.testing.assert_allclose(arm.sent[2].target[:3], approach + d_base * (arm.config.push_approach_m + 0.05))
+    np.testing.assert_array_equal(arm.sent[3].target, arm.sent[0].target)
+    # The push end is inside the box, but a touch that finds no contact could carry it out: refused by both arms.
+    with pytest.raises(ArmFault, match=r"push \(farthest point\)"):
+        arm.push(np.array([0.3, 0.42, 0.05]), np.array([0.0, 1.0, 0.0]), 0.02)
+    assert len(arm.sent) == 4
+
+
+def test_push_plan_starts_where_the_touch_stopped():
+    config = URArmConfig()
+    contact, direction = np.array([0.25, 0.15, 0.1]), np.array([1.0, 0.5, 0.0])
+    expected = plan_push(contact, direction, 0.04, config)
+    touch_base = expected.push[0].target.copy()
+    touch_base[:3] += np.array([0.01, -0.002, 0.003])
+    stopped = plan_push(contact, direction, 0.04, config, touch_base=touch_base)
+    unit = direction / np.linalg.norm(direction)
+    np.testing.assert_allclose(stopped.direction_base, np.asarray(config.shelf2base)[:3, :3] @ unit)
+    np.testing.assert_allclose(stopped.push[0].target[:3], touch_base[:3] + stopped.direction_base * 0.04)
+    np.testing.assert_array_equal(stopped.push[0].target[3:], touch_base[3:])
+    for a, b in zip(stopped.reach + stopped.push[1:], expected.reach + expected.push[1:]):
+        np.testing.assert_array_equal(a.target, b.target)
+    with pytest.raises(ArmFault, match="not a direction"):
+        plan_push(contact, np.zeros(3), 0.04, config)
 
 
 def test_make_arm_and_camera_reject_unknown_specs():
@@ -67,6 +101,14 @@ def test_arm_config_from_json(tmp_path):
 def test_arm_check_dry_run(capsys):
     assert main(["arm", "check", "dry-run"]) == 0
     assert "arm check OK" in capsys.readouterr().out
+
+
+def test_arm_check_sim(capsys):
+    assert main(["arm", "check", "sim"]) == 0
+    out = capsys.readouterr().out
+    assert "simulated UR5e" in out and "home         reached" in out and "arm check OK" in out
+    assert main(["arm", "check", "sim", "--arm-config", "arm.json"]) == 2
+    assert "--arm-config applies to ur:HOST and dry-run only" in capsys.readouterr().err
 
 
 def test_arm_check_refuses_bad_config(tmp_path, capsys):

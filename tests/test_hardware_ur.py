@@ -14,10 +14,12 @@ import time
 import numpy as np
 import pytest
 
-from clutter_search.interfaces import ArmFault, Detection, ObjectLocation
+from clutter_search.interfaces import ArmFault
 from clutter_search.kinematics import UR5E_HOME_Q, fk_pose
-from hardware.fake_ur_controller import EmulatorProcess
-from hardware.ur_arm import SafetyEnvelope, URArm, URArmConfig, plan_remove
+from hardware.ur_emulator.process import EmulatorProcess
+from hardware.ur_arm import URArm
+from hardware.ur_config import SafetyEnvelope, URArmConfig
+from hardware.ur_plan import plan_push, plan_remove
 
 pytestmark = pytest.mark.hardware
 
@@ -44,11 +46,6 @@ def controller(emulator):
     return host, admin
 
 
-def _location(point_shelf) -> ObjectLocation:
-    det = Detection("milk", 0, 0.0, 25, np.zeros((4, 2)), (0.0, 0.0))
-    return ObjectLocation(det, np.zeros(3), np.asarray(point_shelf, dtype=float), blocked=False)
-
-
 def test_connects_and_reports_controller_state(controller):
     host, _ = controller
     with URArm(host) as arm:
@@ -66,7 +63,7 @@ def test_remove_touches_the_face_then_takes_the_object(controller, face_offset_m
     admin.request("set", contact_distance_m=config.remove_touch_start_m + face_offset_m)
     point = np.array([0.30, 0.20, 0.08])
     with URArm(host, config) as arm:
-        result = arm.remove(_location(point))
+        result = arm.remove(point, "milk")
     assert result.ok and result.removed_count == 1 and result.fault is None
     sent = admin.commands()
     assert [c["name"] for c in sent] == ["moveL", "moveL", "moveUntilContact", "moveL", "moveL", "moveJ"]
@@ -95,7 +92,7 @@ def test_remove_blocked_in_front_of_the_face_retreats_without_grasping(controlle
     admin.request("set", contact_distance_m=config.remove_touch_start_m - 0.03)
     point = np.array([0.30, 0.20, 0.08])
     with URArm(host, config) as arm:
-        result = arm.remove(_location(point))
+        result = arm.remove(point, "milk")
         assert not result.ok and result.removed_count == 0
         gap = re.match(r"blocked: the touch stopped (\d+) mm before the object's face", result.fault)
         assert gap and 28 <= int(gap[1]) <= 30, result.fault  # the touch stops within a servo tick
@@ -107,7 +104,7 @@ def test_remove_blocked_in_front_of_the_face_retreats_without_grasping(controlle
         np.testing.assert_allclose(admin.request("state")["q"], config.home_q, atol=1e-6)
         # Not a fault of the arm: it takes the next command.
         admin.request("set", contact_distance_m=config.remove_touch_start_m)
-        assert arm.remove(_location(point)).ok
+        assert arm.remove(point, "milk").ok
     outputs = [c for c in admin.commands() if c["name"] == "setStandardDigitalOut"]
     assert [(c["mask"], c["value"]) for c in outputs] == [(4, 4), (4, 0)]  # only the second remove grasped
 
@@ -118,7 +115,7 @@ def test_remove_without_contact_aborts_before_grasping(controller):
     admin.request("set", contact_distance_m=None)
     with URArm(host, config) as arm:
         with pytest.raises(ArmFault) as info:
-            arm.remove(_location([0.30, 0.20, 0.08]))
+            arm.remove(np.array([0.30, 0.20, 0.08]), "milk")
         assert info.value.code == "no_contact"
         with pytest.raises(ArmFault):
             arm.home()
@@ -144,16 +141,20 @@ def test_push_touches_with_move_until_contact_then_pushes(controller):
     approach = np.asarray(sent[0]["target"][:3])
     np.testing.assert_allclose(sent[2]["target"][:3], approach + d_base * (0.03 + 0.04), atol=2e-3)
     np.testing.assert_allclose(sent[3]["target"], sent[0]["target"], atol=1e-12)
+    plan = plan_push(contact, direction, 0.04, config)
+    np.testing.assert_allclose(sent[0]["target"], plan.reach[0].target, atol=1e-9)
+    assert sent[2]["speed"] == pytest.approx(config.push_speed_mps)
+    assert sent[3]["speed"] == pytest.approx(config.move_speed_mps)
 
 
 @pytest.mark.parametrize(
     "action",
     [
         lambda arm: arm.push(np.array([0.3, 0.1, 0.05]), np.array([0.0, 1.0, 0.0]), 0.5),
-        lambda arm: arm.remove(_location([0.3, 2.0, 0.05])),
-        lambda arm: arm.remove(_location([0.3, 0.2, -0.5])),
+        lambda arm: arm.remove(np.array([0.3, 2.0, 0.05]), "milk"),
+        lambda arm: arm.remove(np.array([0.3, 0.2, -0.5]), "milk"),
         # The grasp pose is inside the box, the touch's farthest point (and a lift there) is not.
-        lambda arm: arm.remove(_location([0.3, 0.45, 0.08])),
+        lambda arm: arm.remove(np.array([0.3, 0.45, 0.08]), "milk"),
         lambda arm: arm.push(np.array([0.3, 0.1, 0.05]), np.array([0.0, 0.0, 0.0]), 0.05),
     ],
     ids=["push-too-far", "remove-out-of-reach", "remove-below-floor", "remove-touch-beyond-reach", "push-no-direction"],
@@ -231,7 +232,7 @@ def test_injected_fault_becomes_arm_fault_and_stops_commanding(controller, fault
         with pytest.raises(ArmFault):
             arm.home()
         with pytest.raises(ArmFault):
-            arm.remove(_location([0.3, 0.2, 0.08]))
+            arm.remove(np.array([0.3, 0.2, 0.08]), "milk")
         # Even once the controller is healthy again, nothing more arrives.
         admin.request("clear_faults")
         time.sleep(0.5)
@@ -253,7 +254,7 @@ def test_remove_closes_and_opens_the_gripper_output(controller):
     config = URArmConfig(gripper_digital_out=2, gripper_settle_s=0.05)
     admin.request("set", contact_distance_m=config.remove_touch_start_m)
     with URArm(host, config) as arm:
-        assert arm.remove(_location([0.30, 0.20, 0.08])).ok
+        assert arm.remove(np.array([0.30, 0.20, 0.08]), "milk").ok
     names = [c["name"] for c in admin.commands()]
     # closed once the touch found the face, before the lift; opened after the pull-out
     assert names == ["moveL", "moveL", "moveUntilContact", "setStandardDigitalOut", "moveL", "moveL",

@@ -8,18 +8,23 @@ from pathlib import Path
 
 from hardware import ARM_SPECS
 
+#: ``arm check`` also takes the simulated UR5e, built here: hardware builds only real devices
+SIM_ARM_SPEC = "sim"
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     arm = subparsers.add_parser("arm", help="check a robot arm before an episode")
     arm.set_defaults(func=lambda args: _usage(arm))
     actions = arm.add_subparsers(title="actions", metavar="ACTION")
     check = actions.add_parser(
-        "check", help="connect, report state, move to the home pose; non-zero exit on any fault",
+        "check",
+        help="connect, report state, move to the home pose; non-zero exit on any fault",
         description="Connect to the arm, report controller version, robot and safety state and the TCP pose, "
         "then move to the configured home pose inside the safety envelope.",
-    )  # fmt: skip
-    check.add_argument("spec", help=ARM_SPECS)
-    check.add_argument("--arm-config", type=Path, help="JSON of URArmConfig fields (shelf2base, envelope, home_q, ...)")
+    )
+    check.add_argument("spec", help=f"{ARM_SPECS} | {SIM_ARM_SPEC}")
+    check.add_argument("--arm-config", type=Path,
+                       help="JSON of URArmConfig fields (shelf2base, envelope, home_q, ...)")
     check.add_argument("--no-move", action="store_true", help="report only, do not move home")
     check.set_defaults(func=_arm_check)
 
@@ -33,9 +38,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rec.set_defaults(func=_record)
 
     cal = subparsers.add_parser(
-        "calibrate", help="checkerboard stereo calibration of left_*/right_* image pairs",
+        "calibrate",
+        help="checkerboard stereo calibration of left_*/right_* image pairs",
         description="cv2.findChessboardCorners + cv2.stereoCalibrate; writes calib.yml and reports the RMS error.",
-    )  # fmt: skip
+    )
     cal.add_argument("--images", type=Path, required=True, help="directory with left_*.png / right_*.png pairs")
     cal.add_argument("--board", default="9x6", help="inner corners COLSxROWS (default 9x6)")
     cal.add_argument("--square-mm", type=float, default=25.0, help="square size in millimetres")
@@ -52,19 +58,32 @@ def _fmt(values, digits: int = 4) -> str:
     return "[" + ", ".join(f"{v:.{digits}f}" for v in values) + "]"
 
 
+def _check_arm(spec: str, config):
+    """The arm ``arm check`` checks: a real-device arm from hardware, or the simulated UR5e in an empty scene."""
+    if spec == SIM_ARM_SPEC:
+        import numpy as np
+        import pybullet as p
+
+        from clutter_search.sim.arm import SimArm
+
+        return SimArm(p.connect(p.DIRECT), np.eye(4))
+    from hardware import make_arm
+
+    return make_arm(spec, config=config)
+
+
 def _arm_check(args: argparse.Namespace) -> int:
     from clutter_search.interfaces import ArmFault
-    from hardware import make_arm
-    from hardware.ur_arm import arm_config_from_json
+    from hardware.ur_config import arm_config_from_json
 
     config = None
     try:
         if args.arm_config is not None:
-            if args.spec == "sim":
+            if args.spec == SIM_ARM_SPEC:
                 print("--arm-config applies to ur:HOST and dry-run only", file=sys.stderr)
                 return 2
             config = arm_config_from_json(str(args.arm_config))
-        arm = make_arm(args.spec, config=config)
+        arm = _check_arm(args.spec, config)
     except ValueError as exc:
         print(f"arm check: {exc}", file=sys.stderr)
         return 2
@@ -146,8 +165,8 @@ def _calibrate(args: argparse.Namespace) -> int:
         return 1
     calibration_to_yaml(result.calibration, args.output)
     c = result.calibration
-    print(f"pairs used   {len(result.used)} of {len(result.used) + len(result.skipped)}"
-          + (f" (board not found: {', '.join(result.skipped)})" if result.skipped else ""))  # fmt: skip
+    skipped = f" (board not found: {', '.join(result.skipped)})" if result.skipped else ""
+    print(f"pairs used   {len(result.used)} of {len(result.used) + len(result.skipped)}{skipped}")
     print(f"RMS error    {result.rms_px:.3f} px")
     print(f"left  fx fy  {c.K1[0, 0]:.1f} {c.K1[1, 1]:.1f}  cx cy {c.K1[0, 2]:.1f} {c.K1[1, 2]:.1f}")
     print(f"right fx fy  {c.K2[0, 0]:.1f} {c.K2[1, 1]:.1f}  cx cy {c.K2[0, 2]:.1f} {c.K2[1, 2]:.1f}")

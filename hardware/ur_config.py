@@ -1,0 +1,223 @@
+"""One UR arm's settings: where the shelf is, how the arm moves, and the safety envelope it must stay in.
+
+Frames: ``shelf`` and ``base`` (the robot base); ``URArmConfig.shelf2base``
+(4x4) maps shelf points into base. Poses are UR poses ``[x, y, z, rx, ry, rz]``
+of the TCP in ``base`` (metres, axis-angle). Pure data and checks: nothing
+here talks to a robot.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from clutter_search.interfaces import ArmFault
+from clutter_search.kinematics import UR5E_HOME_Q, fk_pose
+
+# Shelf in front of the robot: shelf y (into the shelf) is base -x, shelf z is base z.
+DEFAULT_SHELF2BASE = np.array(
+    [[0.0, -1.0, 0.0, -0.40], [1.0, 0.0, 0.0, -0.30], [0.0, 0.0, 1.0, 0.10], [0.0, 0.0, 0.0, 1.0]]
+)
+# Tool z points into the shelf (shelf +y), tool y points down (shelf -z).
+DEFAULT_TOOL2SHELF = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+
+
+@dataclass(frozen=True)
+class SafetyEnvelope:
+    """Limits every command is checked against (base frame, SI units)."""
+
+    #: lower corner (x, y, z) of the box the TCP must stay in, metres in base
+    workspace_min_base: tuple[float, float, float] = (-0.85, -0.45, 0.02)
+    #: upper corner (x, y, z) of that box, metres in base
+    workspace_max_base: tuple[float, float, float] = (-0.15, 0.45, 0.75)
+    #: fastest TCP speed of a moveL or a touch, m/s
+    max_tcp_speed_mps: float = 0.25
+    #: largest TCP acceleration of a moveL or a touch, m/s^2
+    max_tcp_accel_mps2: float = 1.2
+    #: fastest joint speed of a moveJ, rad/s
+    max_joint_speed_rps: float = 1.05
+    #: largest joint acceleration of a moveJ, rad/s^2
+    max_joint_accel_rps2: float = 1.4
+    #: TCP force above which a push is halted (fault ``force_limit``), N
+    max_push_force_n: float = 30.0
+    #: longest push, metres
+    max_push_distance_m: float = 0.10
+    #: travel of a touch (moveUntilContact) without contact after which it is halted (``no_contact``), metres
+    max_touch_travel_m: float = 0.08
+
+    def __post_init__(self) -> None:
+        lo, hi = np.asarray(self.workspace_min_base), np.asarray(self.workspace_max_base)
+        if lo.shape != (3,) or hi.shape != (3,) or np.any(lo >= hi):
+            raise ValueError(f"workspace box: expected min < max per axis, got {lo} and {hi}")
+        for name in ("max_tcp_speed_mps", "max_tcp_accel_mps2", "max_joint_speed_rps", "max_joint_accel_rps2",
+                     "max_push_force_n", "max_push_distance_m", "max_touch_travel_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"SafetyEnvelope.{name}: expected > 0, got {getattr(self, name)}")
+
+    def check_pose(self, pose: np.ndarray, what: str) -> None:
+        """Refuse a TCP pose (6,) whose position lies outside the workspace box."""
+        p = np.asarray(pose[:3])
+        lo, hi = np.asarray(self.workspace_min_base), np.asarray(self.workspace_max_base)
+        if not np.all(np.isfinite(pose)) or np.any(p < lo) or np.any(p > hi):
+            raise ArmFault(f"{what}: TCP position {np.round(p, 3).tolist()} m outside workspace box "
+                           f"{list(lo)}..{list(hi)} (base frame)", code="envelope")
+
+    def check_linear(self, speed_mps: float, accel_mps2: float, what: str) -> None:
+        if not 0 < speed_mps <= self.max_tcp_speed_mps:
+            raise ArmFault(f"{what}: TCP speed {speed_mps} m/s exceeds {self.max_tcp_speed_mps} m/s", code="envelope")
+        if not 0 < accel_mps2 <= self.max_tcp_accel_mps2:
+            raise ArmFault(f"{what}: TCP acceleration {accel_mps2} m/s^2 exceeds {self.max_tcp_accel_mps2}",
+                           code="envelope")
+
+    def check_joint(self, q: np.ndarray, speed_rps: float, accel_rps2: float, what: str) -> None:
+        if not 0 < speed_rps <= self.max_joint_speed_rps:
+            raise ArmFault(f"{what}: joint speed {speed_rps} rad/s exceeds {self.max_joint_speed_rps}",
+                           code="envelope")
+        if not 0 < accel_rps2 <= self.max_joint_accel_rps2:
+            raise ArmFault(f"{what}: joint acceleration {accel_rps2} exceeds {self.max_joint_accel_rps2}",
+                           code="envelope")
+        self.check_pose(fk_pose(np.asarray(q, dtype=float)), what)
+
+    def check_push(self, distance_m: float, force_n: float | None = None) -> None:
+        if not 0 < distance_m <= self.max_push_distance_m:
+            raise ArmFault(f"push distance {distance_m} m outside (0, {self.max_push_distance_m}] m", code="envelope")
+        if force_n is not None and force_n > self.max_push_force_n:
+            raise ArmFault(f"push force {force_n:.1f} N exceeds {self.max_push_force_n} N", code="force_limit")
+
+
+@dataclass(frozen=True)
+class URArmConfig:
+    """One UR arm: where the shelf is, how it moves, and its limits."""
+
+    #: 4x4 rigid transform from the shelf frame to the robot base frame (metres)
+    shelf2base: np.ndarray = field(default_factory=lambda: DEFAULT_SHELF2BASE.copy())
+    #: 3x3 rotation of the tool frame in the shelf frame for every approach (tool z into the shelf)
+    tool2shelf: np.ndarray = field(default_factory=lambda: DEFAULT_TOOL2SHELF.copy())
+    #: the limits every command is checked against before it is sent
+    envelope: SafetyEnvelope = field(default_factory=SafetyEnvelope)
+    #: joint angles (6,) in radians of the home pose: where every remove ends, and ``arm check`` moves
+    home_q: tuple[float, ...] = tuple(UR5E_HOME_Q)
+    #: joint angles (6,) in radians where a removed object is released; None: released after the pull-out
+    drop_q: tuple[float, ...] | None = None
+    #: standard digital output that closes the gripper (suction on) while high; None: no gripper
+    gripper_digital_out: int | None = None
+    #: seconds to wait after switching the gripper output before moving on
+    gripper_settle_s: float = 0.3
+    #: TCP speed of the free moveL moves (approach, lift, pull out, retreat, retract), m/s
+    move_speed_mps: float = 0.25
+    #: TCP acceleration of every moveL and touch, m/s^2
+    move_accel_mps2: float = 1.2
+    #: joint speed of the moveJ moves (home, drop), rad/s
+    joint_speed_rps: float = 1.0
+    #: joint acceleration of the moveJ moves, rad/s^2
+    joint_accel_rps2: float = 1.4
+    #: speed of the moveUntilContact touch of a remove and of a push, m/s
+    touch_speed_mps: float = 0.05
+    #: TCP speed while pushing, m/s
+    push_speed_mps: float = 0.05
+    #: a remove approaches and pulls out this far in front of the shelf opening (shelf y), metres
+    approach_clearance_m: float = 0.10
+    #: the grasp pose (where the touch should stop) stands this far before the object's point, metres
+    grasp_standoff_m: float = 0.02
+    #: the remove's touch starts this far before the expected grasp pose (moveL there at move speed)
+    remove_touch_start_m: float = 0.05
+    #: a touch stopping more than this before the expected grasp pose met something else: ``blocked``
+    remove_obstruction_m: float = 0.025
+    #: lift after the grasp, metres
+    lift_m: float = 0.03
+    #: a push starts this far before the contact point, against the push direction, metres
+    push_approach_m: float = 0.05
+    #: frequency of ur_rtde's receive and control interfaces, Hz
+    rtde_frequency_hz: float = 125.0
+    #: seconds to wait for the ur_rtde client to connect before the fault ``lost_connection``
+    connect_timeout_s: float = 15.0
+    #: seconds a command may take before the fault ``timeout``
+    command_timeout_s: float = 30.0
+    #: seconds without new controller data before the fault ``stream_stopped``
+    stream_timeout_s: float = 0.5
+    #: seconds between the state snapshots the ur_rtde client sends
+    state_period_s: float = 0.02
+
+    def __post_init__(self) -> None:
+        t = np.asarray(self.shelf2base, dtype=float)
+        if (t.shape != (4, 4) or not np.allclose(t[3], [0, 0, 0, 1])
+                or not np.allclose(t[:3, :3] @ t[:3, :3].T, np.eye(3), atol=1e-6)):
+            raise ValueError("URArmConfig.shelf2base: expected a 4x4 rigid transform")
+        r = np.asarray(self.tool2shelf, dtype=float)
+        if r.shape != (3, 3) or not np.allclose(r @ r.T, np.eye(3), atol=1e-6):
+            raise ValueError("URArmConfig.tool2shelf: expected a 3x3 rotation")
+        for q_name in ("home_q", "drop_q"):
+            q = getattr(self, q_name)
+            if q is not None and len(q) != 6:
+                raise ValueError(f"URArmConfig.{q_name}: expected 6 joint angles in radians, got {len(q)}")
+        env = self.envelope
+        env.check_linear(self.move_speed_mps, self.move_accel_mps2, "config move speed")
+        env.check_linear(self.touch_speed_mps, self.move_accel_mps2, "config touch speed")
+        env.check_linear(self.push_speed_mps, self.move_accel_mps2, "config push speed")
+        env.check_joint(np.asarray(self.home_q), self.joint_speed_rps, self.joint_accel_rps2, "config home pose")
+        if not 0 < self.remove_touch_start_m < env.max_touch_travel_m:
+            raise ValueError(f"URArmConfig.remove_touch_start_m: expected in (0, envelope.max_touch_travel_m = "
+                             f"{env.max_touch_travel_m}) m, got {self.remove_touch_start_m}")
+        if not 0 < self.remove_obstruction_m < self.remove_touch_start_m:
+            raise ValueError(f"URArmConfig.remove_obstruction_m: expected in (0, remove_touch_start_m = "
+                             f"{self.remove_touch_start_m}) m, got {self.remove_obstruction_m}")
+
+
+def shelf2base_from_points(origin_base: np.ndarray, x_point_base: np.ndarray, y_point_base: np.ndarray) -> np.ndarray:
+    """4x4 shelf2base from three TCP positions (3,) m in base, touched on the compartment floor.
+
+    origin_base: the front-left floor corner; x_point_base: a point along the
+    front edge to the right; y_point_base: a point along the left edge into
+    the shelf. z comes out as x cross y (up).
+    """
+    o = np.asarray(origin_base, dtype=float)
+    x = np.asarray(x_point_base, dtype=float) - o
+    if np.linalg.norm(x) < 0.05:
+        raise ValueError("shelf2base_from_points: x point must be at least 5 cm from the origin")
+    x /= np.linalg.norm(x)
+    y = np.asarray(y_point_base, dtype=float) - o
+    y -= x * float(x @ y)
+    if np.linalg.norm(y) < 0.05:
+        raise ValueError("shelf2base_from_points: y point must lie at least 5 cm off the front edge")
+    y /= np.linalg.norm(y)
+    t = np.eye(4)
+    t[:3, 0], t[:3, 1], t[:3, 2], t[:3, 3] = x, y, np.cross(x, y), o
+    return t
+
+
+def arm_config_from_json(path: str) -> URArmConfig:
+    """URArmConfig from a JSON file: URArmConfig field names, ``envelope`` a dict of SafetyEnvelope fields.
+
+    Angles in the file are radians (``home_q``, ``drop_q``); ``shelf2base`` a
+    4x4 nested list. Unknown keys are refused with their names.
+    """
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{path}: cannot read arm config ({exc})") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{path}: expected a JSON object of URArmConfig fields")
+    fields = {f.name for f in dataclasses.fields(URArmConfig)}
+    env_fields = {f.name for f in dataclasses.fields(SafetyEnvelope)}
+    unknown = set(data) - fields
+    env = data.pop("envelope", {})
+    unknown |= {f"envelope.{k}" for k in set(env) - env_fields}
+    if unknown:
+        raise ValueError(f"{path}: unknown arm config keys {sorted(unknown)}")
+    for key in ("shelf2base", "tool2shelf"):
+        if key in data:
+            data[key] = np.asarray(data[key], dtype=float)
+    for key in ("home_q", "drop_q"):
+        if data.get(key) is not None:
+            data[key] = tuple(float(v) for v in data[key])
+    for key in ("workspace_min_base", "workspace_max_base"):
+        if key in env:
+            env[key] = tuple(float(v) for v in env[key])
+    try:
+        return URArmConfig(envelope=SafetyEnvelope(**env), **data)
+    except (ValueError, ArmFault) as exc:
+        raise ValueError(f"{path}: {exc}") from None

@@ -1,0 +1,97 @@
+"""The emulator's admin channel: JSON lines to read the recorded commands and state, and to inject faults.
+
+Requests (one JSON object a line, port 30099 by default): ``{"op":
+"commands"}``, ``{"op": "state"}``, ``{"op": "fault", "fault": NAME}`` (one
+of ``robot.FAULTS``), ``{"op": "clear_faults"}``, ``{"op": "reset"}``,
+``{"op": "set", "contact_distance_m": .., "push_force_n": .., "time_scale":
+.., "q": [..]}``. Each reply is a JSON object with ``ok``. ``AdminClient``
+is the client side (tests, demos).
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from clutter_search.kinematics import fk_pose
+
+if TYPE_CHECKING:
+    from hardware.ur_emulator.server import FakeURController
+
+ADMIN_PORT = 30099
+
+
+def serve_admin(conn: socket.socket, controller: FakeURController) -> None:
+    """Serve one admin client on conn: a JSON request a line, a JSON reply a line."""
+    reader = conn.makefile("rb")
+    for raw in reader:
+        try:
+            request = json.loads(raw)
+            reply = {"ok": True, **admin_reply(controller, request)}
+        except (ValueError, KeyError, TypeError) as exc:
+            reply = {"ok": False, "error": str(exc)}
+        conn.sendall((json.dumps(reply) + "\n").encode())
+
+
+def admin_reply(controller: FakeURController, request: dict) -> dict:
+    """Carry out one admin request; the reply's fields (``ok`` is added by the caller)."""
+    st = controller.robot.state
+    op = request["op"]
+    if op == "fault":
+        controller.inject(request["fault"])
+        return {}
+    if op == "reset":
+        controller.reset()
+        return {}
+    if op == "clear_faults":
+        controller.clear_faults()
+        return {}
+    if op == "set":
+        with st.lock:
+            if "contact_distance_m" in request:
+                st.contact_distance_m = request["contact_distance_m"]
+            if "time_scale" in request:
+                st.time_scale = float(request["time_scale"])
+            if "push_force_n" in request:
+                st.push_force_n = float(request["push_force_n"])
+            if "q" in request:
+                st.q = np.array(request["q"], dtype=float)
+                st.pose = fk_pose(st.q)
+        return {}
+    if op == "commands":
+        with st.lock:
+            return {"commands": list(st.commands), "scripts": list(st.scripts)}
+    if op == "state":
+        with st.lock:
+            return {
+                "q": st.q.tolist(), "pose": st.pose.tolist(), "robot_mode": st.robot_mode,
+                "safety_mode": st.safety_mode, "runtime_state": st.runtime_state,
+                "in_remote": st.in_remote, "stream_stopped": st.stream_stopped,
+                "moving": st.motion is not None, "ports_open": controller.ports_open,
+                "digital_out": st.digital_out,
+            }
+    raise ValueError(f"unknown op {op!r}")
+
+
+class AdminClient:
+    """Talks to a running emulator's admin channel (tests, demos)."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = ADMIN_PORT, timeout_s: float = 5.0) -> None:
+        self._sock = socket.create_connection((host, port), timeout=timeout_s)
+        self._reader = self._sock.makefile("rb")
+
+    def request(self, op: str, **kwargs) -> dict:
+        self._sock.sendall((json.dumps({"op": op, **kwargs}) + "\n").encode())
+        reply = json.loads(self._reader.readline())
+        if not reply.pop("ok"):
+            raise RuntimeError(f"emulator refused {op}: {reply.get('error')}")
+        return reply
+
+    def commands(self) -> list[dict]:
+        return self.request("commands")["commands"]
+
+    def close(self) -> None:
+        self._sock.close()

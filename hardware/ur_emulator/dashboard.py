@@ -1,0 +1,89 @@
+"""The emulator's dashboard server (port 29999): the queries ur_rtde and operators make.
+
+Plain text, one command a line; the replies are PolyScope 5.11's. ``stop``
+and ``pause`` halt the ``RobotModel``; ``unlock protective stop`` clears a
+protective stop.
+"""
+
+from __future__ import annotations
+
+import socket
+
+from hardware.ur_emulator.robot import (
+    ROBOT_MODE_RUNNING,
+    RUNTIME_PAUSED,
+    RUNTIME_PLAYING,
+    RUNTIME_STOPPED,
+    SAFETY_NORMAL,
+    SAFETY_PROTECTIVE_STOP,
+    SAFETY_ROBOT_EMERGENCY_STOP,
+    RobotModel,
+)
+
+DASHBOARD_PORT = 29999
+POLYSCOPE_VERSION = "URSoftware 5.11.1.108318 (Nov 04 2021)"
+SERIAL_NUMBER = "20235500001"
+_POWER_REPLIES = {"power on": "Powering on", "power off": "Powering off", "brake release": "Brake releasing"}
+
+
+def serve_dashboard(conn: socket.socket, robot: RobotModel) -> None:
+    """Serve one dashboard client on conn: a line in, a line out, until ``quit`` or disconnect."""
+    conn.sendall(b"Connected: Universal Robots Dashboard Server\n")
+    reader = conn.makefile("rb")
+    for raw in reader:
+        line = raw.decode(errors="replace").strip()
+        reply, close = dashboard_reply(robot, line)
+        conn.sendall((reply + "\n").encode())
+        if close:
+            return
+
+
+def dashboard_reply(robot: RobotModel, line: str) -> tuple[str, bool]:
+    """The reply to one dashboard command line, and whether the server closes the connection."""
+    st = robot.state
+    cmd = line.lower()
+    with st.lock:
+        if cmd == "polyscopeversion":
+            return POLYSCOPE_VERSION, False
+        if cmd == "get serial number":
+            return SERIAL_NUMBER, False
+        if cmd == "get robot model":
+            return "UR5", False
+        if cmd == "is in remote control":
+            return "true" if st.in_remote else "false", False
+        if cmd == "robotmode":
+            return "Robotmode: " + ("RUNNING" if st.robot_mode == ROBOT_MODE_RUNNING else "POWER_OFF"), False
+        if cmd in ("safetystatus", "safetymode"):
+            name = {SAFETY_NORMAL: "NORMAL", SAFETY_PROTECTIVE_STOP: "PROTECTIVE_STOP",
+                    SAFETY_ROBOT_EMERGENCY_STOP: "ROBOT_EMERGENCY_STOP"}[st.safety_mode]
+            return ("Safetystatus: " if cmd == "safetystatus" else "Safetymode: ") + name, False
+        if cmd == "programstate":
+            playing = st.runtime_state == RUNTIME_PLAYING
+            return ("PLAYING rtde_control" if playing else "STOPPED <unnamed>"), False
+        if cmd == "running":
+            return f"Program running: {str(st.runtime_state == RUNTIME_PLAYING).lower()}", False
+        if cmd == "stop":
+            if not st.in_remote:
+                return "Failed to execute: stop", False
+            robot.halt(RUNTIME_STOPPED)
+            return "Stopped", False
+        if cmd == "pause":
+            robot.halt(RUNTIME_PAUSED)
+            return "Pausing program", False
+        if cmd == "play":
+            return "Failed to execute: play", False
+        if cmd == "unlock protective stop":
+            if st.safety_mode == SAFETY_PROTECTIVE_STOP:
+                robot.set_normal()
+                return "Protective stop releasing", False
+            return ("Cannot unlock protective stop until 5s after occurrence. "
+                    "Always inspect cause of protective stop before unlocking"), False
+        if cmd == "close safety popup":
+            return "closing safety popup", False
+        if cmd in _POWER_REPLIES:
+            return _POWER_REPLIES[cmd], False
+        if cmd == "get loaded program":
+            return "No program loaded", False
+        if cmd == "quit":
+            return "Disconnected", True
+    return f"could not understand: '{line}'", False

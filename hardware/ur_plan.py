@@ -1,0 +1,205 @@
+"""The commands a UR arm sends for a remove or a push: pure plans and their envelope checks.
+
+``URArm`` and ``DryRunArm`` execute the same plans: ``check_remove`` /
+``check_push`` before anything is sent, then the parts of the plan that
+follow the touch, computed again from where the touch stopped
+(``plan_remove(..., touch_depth_m=...)``, ``plan_push(..., touch_base=...)``).
+Poses are UR poses ``[x, y, z, rx, ry, rz]`` of the TCP in ``base`` (metres,
+axis-angle); points in ``shelf`` (metres).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from clutter_search.interfaces import ArmFault
+from clutter_search.kinematics import pose_from_matrix
+from hardware.ur_config import SafetyEnvelope, URArmConfig
+
+
+@dataclass(frozen=True)
+class Step:
+    """One planned robot command: ``moveL`` / ``moveJ`` / ``moveUntilContact`` / ``gripper``.
+
+    target: (6,) UR pose for moveL, joints for moveJ, tool speed for
+    moveUntilContact, (1,) 1.0 close / 0.0 open for gripper. direction: (3,)
+    unit vector in base (touch and push). check_force: the TCP force is
+    watched against the envelope's limit while the move runs (the push).
+    """
+
+    kind: str
+    target: np.ndarray
+    speed: float
+    accel: float
+    note: str
+    direction: np.ndarray | None = None
+    check_force: bool = False
+
+
+def _pose_base(point_shelf: np.ndarray, config: URArmConfig) -> np.ndarray:
+    """UR pose (6,) in base of the TCP at point_shelf (3,) with the approach orientation."""
+    t = np.eye(4)
+    t[:3, :3] = config.tool2shelf
+    t[:3, 3] = point_shelf
+    return pose_from_matrix(np.asarray(config.shelf2base) @ t)
+
+
+def _touch(direction_base: np.ndarray, config: URArmConfig, note: str) -> Step:
+    """moveUntilContact along direction_base (3,) unit vector in base at touch speed."""
+    xd = np.concatenate([direction_base * config.touch_speed_mps, np.zeros(3)])
+    return Step("moveUntilContact", xd, config.touch_speed_mps, config.move_accel_mps2, note, direction=direction_base)
+
+
+def check_steps(steps: list[Step], envelope: SafetyEnvelope) -> None:
+    """Refuse the whole sequence if any step lies outside the envelope."""
+    for step in steps:
+        what = f"{step.kind} ({step.note})"
+        if step.kind == "moveL":
+            envelope.check_linear(step.speed, step.accel, what)
+            envelope.check_pose(step.target, what)
+        elif step.kind == "moveJ":
+            envelope.check_joint(step.target, step.speed, step.accel, what)
+        elif step.kind == "moveUntilContact":
+            envelope.check_linear(step.speed, step.accel, what)
+
+
+@dataclass(frozen=True)
+class RemovePlan:
+    """The commands of a guarded remove, in three parts.
+
+    reach: in front of the shelf, to the pre-touch pose, then moveUntilContact
+    along the approach. take (sent when the touch stopped at the face): grasp,
+    lift, pull out, drop, release, home. retreat (sent when it stopped short,
+    ``blocked``): back to the pre-touch pose, out in front of the shelf, home.
+    touch_base: (6,) UR pose in base where the touch should stop, the grasp
+    pose (``grasp_standoff_m`` before the object's point). direction_base:
+    (3,) unit approach direction in base.
+    """
+
+    reach: list[Step]
+    take: list[Step]
+    retreat: list[Step]
+    touch_base: np.ndarray
+    direction_base: np.ndarray
+
+
+def plan_remove(point_shelf: np.ndarray, config: URArmConfig, touch_depth_m: float = 0.0) -> RemovePlan:
+    """Commands that take the object whose face is at point_shelf (3,) metres out of the shelf, then go home.
+
+    touch_depth_m: where the touch stopped, metres along the approach past the
+    expected grasp pose (negative: before it); the grasp and lift happen there.
+    """
+    p = np.asarray(point_shelf, dtype=float)
+    front_y = -config.approach_clearance_m
+    grasp = p + [0.0, touch_depth_m - config.grasp_standoff_m, 0.0]
+    v, a = config.move_speed_mps, config.move_accel_mps2
+    qv, qa = config.joint_speed_rps, config.joint_accel_rps2
+    grip = config.gripper_digital_out is not None
+    # The tool comes in along shelf +y: the touch direction in base.
+    d_base = np.asarray(config.shelf2base)[:3, :3] @ np.array([0.0, 1.0, 0.0])
+    front = Step("moveL", _pose_base(np.array([p[0], front_y, p[2]]), config), v, a, "approach in front of the shelf")
+    pre_shelf = p - [0.0, config.grasp_standoff_m + config.remove_touch_start_m, 0.0]
+    pre = Step("moveL", _pose_base(pre_shelf, config), v, a, "approach the object's face")
+    touch = _touch(d_base, config, "touch the object's face")
+    home = Step("moveJ", np.asarray(config.home_q), qv, qa, "home")
+    take = [
+        *([Step("gripper", np.array([1.0]), 0.0, 0.0, "grasp")] if grip else []),
+        Step("moveL", _pose_base(grasp + [0.0, 0.0, config.lift_m], config), v, a, "lift"),
+        Step("moveL", _pose_base(np.array([p[0], front_y, p[2] + config.lift_m]), config), v, a, "pull out"),
+        *([Step("moveJ", np.asarray(config.drop_q), qv, qa, "drop")] if config.drop_q is not None else []),
+        *([Step("gripper", np.array([0.0]), 0.0, 0.0, "release")] if grip else []),
+        home,
+    ]
+    retreat = [
+        Step("moveL", pre.target, v, a, "retreat from the obstruction"),
+        Step("moveL", front.target, v, a, "retreat out of the shelf"),
+        home,
+    ]
+    touch_base = _pose_base(p - [0.0, config.grasp_standoff_m, 0.0], config)
+    return RemovePlan([front, pre, touch], take, retreat, touch_base, d_base)
+
+
+def check_remove(point_shelf: np.ndarray, config: URArmConfig) -> RemovePlan:
+    """The remove plan for point_shelf (3,) m, after checking every pose any touch outcome can command.
+
+    The touch stops between the pre-touch pose and max_touch_travel_m past it;
+    the workspace box is convex, so checking the plans for both ends (and the
+    touch's farthest point) covers every stop in between.
+    """
+    env = config.envelope
+    nearest, farthest = -config.remove_touch_start_m, env.max_touch_travel_m - config.remove_touch_start_m
+    for depth_m in (nearest, farthest):
+        plan = plan_remove(point_shelf, config, touch_depth_m=depth_m)
+        check_steps(plan.reach + plan.take + plan.retreat, env)
+    far = plan.touch_base.copy()
+    far[:3] += plan.direction_base * farthest
+    env.check_pose(far, "moveUntilContact (remove touch, farthest point)")
+    return plan_remove(point_shelf, config)
+
+
+@dataclass(frozen=True)
+class PushPlan:
+    """The commands of a push, in two parts.
+
+    reach: moveL to ``push_approach_m`` before the contact, then
+    moveUntilContact along the push direction. push (sent when the touch
+    stopped): moveL ``distance_m`` further at ``push_speed_mps`` watching the
+    TCP force, then back to the approach pose. direction_base: (3,) unit push
+    direction in base.
+    """
+
+    reach: list[Step]
+    push: list[Step]
+    direction_base: np.ndarray
+
+
+def plan_push(
+    contact_shelf: np.ndarray,
+    direction_shelf: np.ndarray,
+    distance_m: float,
+    config: URArmConfig,
+    touch_base: np.ndarray | None = None,
+) -> PushPlan:
+    """Commands that push distance_m metres at contact_shelf (3,) m along direction_shelf (3,), shelf frame.
+
+    touch_base: (6,) UR pose in base where the touch stopped, the push's
+    start; None: the TCP at contact_shelf (contact where it is expected).
+    A direction of zero length is refused with ``ArmFault`` (``envelope``).
+    """
+    c = np.asarray(contact_shelf, dtype=float)
+    d = np.asarray(direction_shelf, dtype=float)
+    norm = float(np.linalg.norm(d))
+    if not np.isfinite(norm) or norm < 1e-9:
+        raise ArmFault(f"push direction {d.tolist()} is not a direction", code="envelope")
+    d = d / norm
+    d_base = np.asarray(config.shelf2base)[:3, :3] @ d
+    v, a = config.move_speed_mps, config.move_accel_mps2
+    approach = Step("moveL", _pose_base(c - d * config.push_approach_m, config), v, a, "approach the contact")
+    end = np.array(_pose_base(c, config) if touch_base is None else touch_base, dtype=float)
+    end[:3] += d_base * distance_m
+    push = [
+        Step("moveL", end, config.push_speed_mps, a, "push", check_force=True),
+        Step("moveL", approach.target, v, a, "retract"),
+    ]
+    return PushPlan([approach, _touch(d_base, config, "touch")], push, d_base)
+
+
+def check_push(contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float,
+               config: URArmConfig) -> PushPlan:
+    """The push plan (contact where expected), after checking the distance and every pose the push can reach.
+
+    From the approach pose the touch may travel max_touch_travel_m and the
+    push distance_m beyond; the workspace box is convex, so the approach
+    pose and that farthest point cover every push end in between.
+    """
+    env = config.envelope
+    env.check_push(distance_m)
+    plan = plan_push(contact_shelf, direction_shelf, distance_m, config)
+    check_steps(plan.reach, env)
+    far = plan.reach[0].target.copy()
+    far[:3] += plan.direction_base * (env.max_touch_travel_m + distance_m)
+    env.check_pose(far, "push (farthest point)")
+    check_steps(plan.push, env)
+    return plan

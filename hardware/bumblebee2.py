@@ -108,17 +108,18 @@ def rectify_frame(frame: StereoFrame, calib: StereoCalibration) -> StereoFrame:
 
 @dataclass(frozen=True)
 class BB2CaptureConfig:
-    """How to open the camera. guid: which one (None: the first found).
+    """How to open the camera."""
 
-    bayer_pattern: top-left tile (RGGB, GBRG, ...), or None to read it from
-    the camera. calibration_path: calib.yml for the ``calibration`` property.
-    """
-
+    #: which camera, by its FireWire GUID; None: the first found
     guid: int | None = None
+    #: top-left Bayer tile of the sensors (RGGB, GBRG, ...; YYYY: monochrome); None: read it from the camera
     bayer_pattern: str | None = None
+    #: calib.yml for the ``calibration`` property; None: capture only
     calibration_path: str | None = None
+    #: seconds to wait for a frame (not enforced yet: both backends block until a frame arrives)
     capture_timeout_s: float = 2.0
-    backend: str = "auto"  # auto | libdc1394 | pycapture2
+    #: capture library: ``auto`` (PyCapture2 where importable, else libdc1394), ``libdc1394`` or ``pycapture2``
+    backend: str = "auto"
 
 
 class _Frame(ctypes.Structure):
@@ -154,9 +155,8 @@ def _load_libdc1394() -> ctypes.CDLL:
             return ctypes.CDLL(name)
         except OSError as exc:
             errors.append(str(exc))
-    raise Bumblebee2Error(
-        "libdc1394 not found (install Debian's libdc1394-25, or Point Grey's PyCapture2): " + "; ".join(errors or ["no candidates"])
-    )
+    raise Bumblebee2Error("libdc1394 not found (install Debian's libdc1394-25, or Point Grey's PyCapture2): "
+                          + "; ".join(errors or ["no candidates"]))
 
 
 class _DC1394Camera:
@@ -167,14 +167,16 @@ class _DC1394Camera:
         lib.dc1394_new.restype = ctypes.c_void_p
         lib.dc1394_camera_new.restype = ctypes.c_void_p
         lib.dc1394_camera_new.argtypes = [ctypes.c_void_p, ctypes.c_uint64]
+        camera_only = ("dc1394_capture_stop", "dc1394_camera_free")
         for fn in ("dc1394_video_set_iso_speed", "dc1394_video_set_mode", "dc1394_video_set_transmission",
-                   "dc1394_memory_load", "dc1394_capture_stop", "dc1394_camera_free"):  # fmt: skip
-            getattr(lib, fn).argtypes = [ctypes.c_void_p] + ([ctypes.c_int] if fn not in ("dc1394_capture_stop", "dc1394_camera_free") else [])
+                   "dc1394_memory_load", *camera_only):
+            getattr(lib, fn).argtypes = [ctypes.c_void_p] + ([ctypes.c_int] if fn not in camera_only else [])
         self._ctx = lib.dc1394_new()
         if not self._ctx:
             raise Bumblebee2Error("libdc1394: dc1394_new failed (no FireWire driver /dev/fw*?)")
         cams = ctypes.POINTER(_CameraList)()
-        if lib.dc1394_camera_enumerate(ctypes.c_void_p(self._ctx), ctypes.byref(cams)) != 0 or not cams or cams.contents.num == 0:
+        found = lib.dc1394_camera_enumerate(ctypes.c_void_p(self._ctx), ctypes.byref(cams)) == 0
+        if not found or not cams or cams.contents.num == 0:
             lib.dc1394_free(ctypes.c_void_p(self._ctx))
             raise Bumblebee2Error("libdc1394: no FireWire camera found (is the Bumblebee2 plugged in and powered?)")
         guids = [cams.contents.ids[i].guid for i in range(cams.contents.num)]
@@ -190,10 +192,12 @@ class _DC1394Camera:
         coding = _COLOR_CODING_MONO16 if self.bayer_pattern == "YYYY" else _COLOR_CODING_RAW16
         steps = [
             ("memory_load", lambda: lib.dc1394_memory_load(cam, 0)),
-            ("little-endian mode", lambda: lib.dc1394_set_control_register(cam, ctypes.c_uint64(_IMAGE_DATA_FORMAT), ctypes.c_uint32(0x80000000))),
+            ("little-endian mode", lambda: lib.dc1394_set_control_register(
+                cam, ctypes.c_uint64(_IMAGE_DATA_FORMAT), ctypes.c_uint32(0x80000000))),
             ("iso speed", lambda: lib.dc1394_video_set_iso_speed(cam, _ISO_SPEED_400)),
             ("Format7 mode 3", lambda: lib.dc1394_video_set_mode(cam, _VIDEO_MODE_FORMAT7_3)),
-            ("Format7 ROI", lambda: lib.dc1394_format7_set_roi(cam, _VIDEO_MODE_FORMAT7_3, coding, _USE_RECOMMENDED, 0, 0, WIDTH, HEIGHT)),
+            ("Format7 ROI", lambda: lib.dc1394_format7_set_roi(
+                cam, _VIDEO_MODE_FORMAT7_3, coding, _USE_RECOMMENDED, 0, 0, WIDTH, HEIGHT)),
             ("capture setup", lambda: lib.dc1394_capture_setup(cam, 4, _CAPTURE_FLAGS_DEFAULT)),
             ("transmission", lambda: lib.dc1394_video_set_transmission(cam, _ON)),
         ]
@@ -206,7 +210,8 @@ class _DC1394Camera:
 
     def _read_bayer_pattern(self) -> str:
         value = ctypes.c_uint32()
-        err = self._lib.dc1394_get_control_register(ctypes.c_void_p(self._cam), ctypes.c_uint64(_BAYER_TILE_MAPPING), ctypes.byref(value))
+        err = self._lib.dc1394_get_control_register(
+            ctypes.c_void_p(self._cam), ctypes.c_uint64(_BAYER_TILE_MAPPING), ctypes.byref(value))
         if err != 0:
             raise Bumblebee2Error("libdc1394: cannot read BAYER_TILE_MAPPING; set bayer_pattern in the config")
         return value.value.to_bytes(4, "big").decode("ascii", errors="replace")
@@ -253,7 +258,8 @@ class _PyCapture2Camera:
             raise Bumblebee2Error("PyCapture2: Format7 mode 3 RAW16 1024x768 not accepted")
         self._cam.setFormat7ConfigurationPacket(info.recommendedBytesPerPacket, settings)
         self._cam.writeRegister(_IMAGE_DATA_FORMAT, 0x80000000)
-        self.bayer_pattern = config.bayer_pattern or self._cam.readRegister(_BAYER_TILE_MAPPING).to_bytes(4, "big").decode()
+        self.bayer_pattern = (config.bayer_pattern
+                              or self._cam.readRegister(_BAYER_TILE_MAPPING).to_bytes(4, "big").decode())
         self._cam.startCapture()
 
     def grab(self) -> np.ndarray:
@@ -271,7 +277,8 @@ class Bumblebee2:
 
     def __init__(self, config: BB2CaptureConfig | None = None) -> None:
         self.config = config or BB2CaptureConfig()
-        self._calibration = calibration_from_yaml(self.config.calibration_path) if self.config.calibration_path else None
+        path = self.config.calibration_path
+        self._calibration = calibration_from_yaml(path) if path else None
         self._device = self._open(self.config)
 
     @staticmethod

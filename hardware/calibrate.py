@@ -101,7 +101,8 @@ def calibrate_stereo(
         cl, cr = find_corners(left, board), find_corners(right, board)
         if cl is None or cr is None:
             skipped.append(name)
-            logger.info("%s: board not found in %s", name, "both" if cl is None and cr is None else ("left" if cl is None else "right"))
+            missing = "both" if cl is None and cr is None else ("left" if cl is None else "right")
+            logger.info("%s: board not found in %s", name, missing)
             continue
         obj_pts.append(obj)
         left_pts.append(cl)
@@ -115,7 +116,7 @@ def calibrate_stereo(
         obj_pts, left_pts, right_pts, k1, d1, k2, d2, size,
         criteria=(cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-6),
         flags=cv2.CALIB_USE_INTRINSIC_GUESS,
-    )  # fmt: skip
+    )
     calib = StereoCalibration(k1, d1.ravel(), k2, d2.ravel(), r, t.ravel(), size)
     logger.info("stereo calibration from %d pairs: RMS %.3f px, baseline %.4f m", len(used), rms, calib.baseline_m)
     return CalibrationResult(calib, float(rms), tuple(used), tuple(skipped))

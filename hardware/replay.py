@@ -114,6 +114,6 @@ class ReplayCamera:
         w, h = self._calibration.image_size
         if images[0].shape[:2] != (h, w) or images[1].shape != images[0].shape:
             raise ReplayError(f"{self.directory}: frame {i} is {images[0].shape[1]}x{images[0].shape[0]}, "
-                              f"calibration says {w}x{h}")  # fmt: skip
+                              f"calibration says {w}x{h}")
         rec = self._index[i]
         return StereoFrame(images[0], images[1], float(rec["stamp_s"]), rectified=bool(rec.get("rectified", False)))

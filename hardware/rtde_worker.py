@@ -96,7 +96,8 @@ def worker_main(
         dash.disconnect()
         safety = info["safety_status"].split(":")[-1].strip()
         if safety != "NORMAL":
-            code = {"PROTECTIVE_STOP": "protective_stop"}.get(safety, "emergency_stop" if "EMERGENCY" in safety else "safety")
+            other = "emergency_stop" if "EMERGENCY" in safety else "safety"
+            code = {"PROTECTIVE_STOP": "protective_stop"}.get(safety, other)
             cmd_conn.send(("error", (code, f"safety status {safety}")))
             return
         rcv = rtde_receive.RTDEReceiveInterface(host, frequency_hz)

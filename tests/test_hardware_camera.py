@@ -9,7 +9,15 @@ import pytest
 
 from clutter_search.interfaces import CalibrationError, StereoCalibration, StereoCamera, StereoFrame
 from hardware import bumblebee2
-from hardware.bumblebee2 import Bumblebee2, Bumblebee2Error, BB2CaptureConfig, deinterleave, demosaic, interleave, mosaic_from_bgr
+from hardware.bumblebee2 import (
+    BB2CaptureConfig,
+    Bumblebee2,
+    Bumblebee2Error,
+    deinterleave,
+    demosaic,
+    interleave,
+    mosaic_from_bgr,
+)
 from hardware.calibrate import board_points, calibrate_stereo, image_pairs, parse_board, render_board_view
 from hardware.replay import ReplayCamera, ReplayEnd, ReplayError, record
 
@@ -157,9 +165,9 @@ def test_stereo_calibration_recovers_synthetic_rig(tmp_path):
     left2right[:3, 3] = truth.T
     for i in range(10):
         b2l = _board2cam(rng, board, square)
-        cv2.imwrite(str(tmp_path / f"left_{i:06d}.png"), render_board_view(truth.K1, b2l, board, square, truth.image_size))
-        cv2.imwrite(str(tmp_path / f"right_{i:06d}.png"),
-                    render_board_view(truth.K2, left2right @ b2l, board, square, truth.image_size))  # fmt: skip
+        for side, k, b2c in (("left", truth.K1, b2l), ("right", truth.K2, left2right @ b2l)):
+            image = render_board_view(k, b2c, board, square, truth.image_size)
+            cv2.imwrite(str(tmp_path / f"{side}_{i:06d}.png"), image)
     result = calibrate_stereo(image_pairs(tmp_path), board, square)
     assert len(result.used) == 10
     assert result.rms_px < 0.3

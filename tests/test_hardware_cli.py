@@ -90,7 +90,7 @@ def test_make_arm_and_camera_reject_unknown_specs():
 def test_arm_config_from_json(tmp_path):
     path = tmp_path / "arm.json"
     path.write_text(json.dumps({"home_q": [0, -1.5708, 1.5708, -1.5708, -1.5708, 0],
-                                "envelope": {"max_push_force_n": 12.0}}))  # fmt: skip
+                                "envelope": {"max_push_force_n": 12.0}}))
     config = arm_config_from_json(str(path))
     assert config.envelope.max_push_force_n == 12.0 and isinstance(config, URArmConfig)
     path.write_text(json.dumps({"envelope": {"max_force": 1}}))
@@ -141,7 +141,8 @@ def test_calibrate_writes_calib_yml(tmp_path, capsys):
         r, _ = cv2.Rodrigues(rng.uniform(-0.5, 0.5, 3))
         pose = np.eye(4)
         pose[:3, :3] = r
-        pose[:3, 3] = np.array([rng.uniform(-0.04, 0.04), rng.uniform(-0.03, 0.03), rng.uniform(0.45, 0.65)]) - r @ [0.1, 0.0625, 0]
+        centre = np.array([rng.uniform(-0.04, 0.04), rng.uniform(-0.03, 0.03), rng.uniform(0.45, 0.65)])
+        pose[:3, 3] = centre - r @ [0.1, 0.0625, 0]
         for side, b2c in (("left", pose), ("right", left2right @ pose)):
             cv2.imwrite(str(tmp_path / f"{side}_{i:06d}.png"), render_board_view(k, b2c, (9, 6), 0.025, (640, 480)))
     out = tmp_path / "calib.yml"

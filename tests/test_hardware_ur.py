@@ -258,7 +258,7 @@ def test_remove_closes_and_opens_the_gripper_output(controller):
     names = [c["name"] for c in admin.commands()]
     # closed once the touch found the face, before the lift; opened after the pull-out
     assert names == ["moveL", "moveL", "moveUntilContact", "setStandardDigitalOut", "moveL", "moveL",
-                     "setStandardDigitalOut", "moveJ"]  # fmt: skip
+                     "setStandardDigitalOut", "moveJ"]
     outputs = [c for c in admin.commands() if c["name"] == "setStandardDigitalOut"]
     assert [(c["mask"], c["value"]) for c in outputs] == [(4, 4), (4, 0)]
 

@@ -58,7 +58,7 @@ def _fmt(values, digits: int = 4) -> str:
     return "[" + ", ".join(f"{v:.{digits}f}" for v in values) + "]"
 
 
-def _check_arm(spec: str, config):
+def _arm_for_check(spec: str, config):
     """The arm ``arm check`` checks: a real-device arm from hardware, or the simulated UR5e in an empty scene."""
     if spec == SIM_ARM_SPEC:
         import numpy as np
@@ -83,7 +83,7 @@ def _arm_check(args: argparse.Namespace) -> int:
                 print("--arm-config applies to ur:HOST and dry-run only", file=sys.stderr)
                 return 2
             config = arm_config_from_json(str(args.arm_config))
-        arm = _check_arm(args.spec, config)
+        arm = _arm_for_check(args.spec, config)
     except ValueError as exc:
         print(f"arm check: {exc}", file=sys.stderr)
         return 2

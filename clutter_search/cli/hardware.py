@@ -8,7 +8,7 @@ from pathlib import Path
 
 from hardware import ARM_SPECS
 
-#: ``arm check`` also takes the simulated UR5e, built here: hardware builds only real devices
+#: ``arm check`` also takes the simulated UR5e (built by ``wiring.make_arm``: hardware builds only real devices)
 SIM_ARM_SPEC = "sim"
 
 
@@ -58,22 +58,9 @@ def _fmt(values, digits: int = 4) -> str:
     return "[" + ", ".join(f"{v:.{digits}f}" for v in values) + "]"
 
 
-def _arm_for_check(spec: str, config):
-    """The arm ``arm check`` checks: a real-device arm from hardware, or the simulated UR5e in an empty scene."""
-    if spec == SIM_ARM_SPEC:
-        import numpy as np
-        import pybullet as p
-
-        from clutter_search.sim.arm import SimArm
-
-        return SimArm(p.connect(p.DIRECT), np.eye(4))
-    from hardware import make_arm
-
-    return make_arm(spec, config=config)
-
-
 def _arm_check(args: argparse.Namespace) -> int:
     from clutter_search.interfaces import ArmFault
+    from clutter_search.wiring import make_arm
     from hardware.ur_config import arm_config_from_json
 
     config = None
@@ -83,7 +70,7 @@ def _arm_check(args: argparse.Namespace) -> int:
                 print("--arm-config applies to ur:HOST and dry-run only", file=sys.stderr)
                 return 2
             config = arm_config_from_json(str(args.arm_config))
-        arm = _arm_for_check(args.spec, config)
+        arm = make_arm(args.spec, config=config)
     except ValueError as exc:
         print(f"arm check: {exc}", file=sys.stderr)
         return 2

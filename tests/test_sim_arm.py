@@ -11,7 +11,9 @@ import pytest
 from clutter_search import kinematics
 from clutter_search.interfaces import Arm, ArmFault, Detection, ObjectLocation, ShelfGeometry
 from clutter_search.sim import ur5e
-from clutter_search.sim.arm import SimArm, SimArmConfig
+from clutter_search.sim.arm import SimArm
+from clutter_search.sim.arm_approach import plan_approach
+from clutter_search.sim.arm_config import SimArmConfig
 from clutter_search.sim.shelf import build_shelf
 
 SHELF_Z_WORLD = 0.5  # the compartment floor stands on a 0.5 m high cabinet
@@ -175,7 +177,7 @@ def test_ik_reaches_poses_at_the_shelf_front(make_world):
         target[:3, :3] = np.column_stack([[0, 0, -1.0], [-1.0, 0, 0], [0, 1.0, 0]])
         target[:3, 3] = point
         q = arm.solve_ik(target, arm.home_q)
-        arm._set_joints(q)  # check in pybullet, not only against the DH model
+        arm.motion.set_joints(q)  # check in pybullet, not only against the DH model
         got = arm.tcp2shelf()
         assert np.linalg.norm(got[:3, 3] - point) < 1e-4
         assert np.linalg.norm(kinematics.rotation_error(got[:3, :3], target[:3, :3])) < 1e-3
@@ -197,7 +199,8 @@ def _reachable_fraction(config: SimArmConfig, points: np.ndarray) -> float:
         reached = 0
         for point in points:
             try:
-                arm._plan_approach(point, np.array([0.0, 1.0, 0.0]), config.approach_gap_m, pitch=True)
+                plan_approach(arm.motion, point, np.array([0.0, 1.0, 0.0]), config.approach_gap_m, pitch=True,
+                              ignore=arm.contacts.fixtures)
                 reached += 1
             except ArmFault:
                 pass
@@ -209,7 +212,9 @@ def _reachable_fraction(config: SimArmConfig, points: np.ndarray) -> float:
 
 def test_remove_approaches_cover_the_compartment_floor():
     # coarse grid over the whole floor; the back-right corner failed with straight (+y) approaches only
-    grid = np.array([(x, y, z) for x in np.linspace(0.05, 0.55, 6) for y in (0.03, 0.18, 0.28, 0.33) for z in (0.03, 0.15)])
+    grid = np.array(
+        [(x, y, z) for x in np.linspace(0.05, 0.55, 6) for y in (0.03, 0.18, 0.28, 0.33) for z in (0.03, 0.15)]
+    )
     corner = np.array([(x, y, 0.03) for x in (0.40, 0.45, 0.50) for y in (0.27, 0.30)])
     straight = SimArmConfig(approach_yaws_deg=(0.0,))
     # measured: 0.875 straight, 0.9375 turned (the misses: x = 0.55 or y = 0.33 at z = 3 cm)
@@ -275,13 +280,13 @@ def test_contacts_leave_out_objects_already_in_the_drop_tray(make_world):
     assert arm.remove(_front_location(world, "box#0")).removed_count == 1
     assert not world.in_shelf("box#0")
     touched = []
-    record = arm._record_contacts
+    record = arm.motion.on_step
 
-    def record_and_log():
-        record()
-        touched.extend(arm._touched)
+    def record_and_log(sim_time_s):
+        record(sim_time_s)
+        touched.extend(arm.contacts.touched)
 
-    arm._record_contacts = record_and_log
+    arm.motion.on_step = record_and_log
     result = arm.remove(_front_location(world, "box#1"))
     assert result.ok, result.fault
     assert world.body_id("box#0") in touched  # it was touched, and left out on purpose
@@ -469,19 +474,19 @@ def test_in_sim_world_remove_and_push_on_the_default_fridge():
 def test_stop_during_a_remove_aborts_it_with_a_stopped_fault(make_world):
     world, arm = make_world({"box#0": (0.25, 0.10)})
     steps = {"n": 0}
-    record = arm._record_contacts
+    record = arm.motion.on_step
 
-    def record_then_stop():  # what a Ctrl-C handler calling arm.stop() does mid-motion
-        record()
+    def record_then_stop(sim_time_s):  # what a Ctrl-C handler calling arm.stop() does mid-motion
+        record(sim_time_s)
         steps["n"] += 1
         if steps["n"] == 100:
             arm.stop()
 
-    arm._record_contacts = record_then_stop
+    arm.motion.on_step = record_then_stop
     result = arm.remove(_front_location(world, "box#0"))
     assert not result.ok
     assert result.fault.startswith("stopped:")
     assert result.removed_count == 0
-    arm._record_contacts = record
+    arm.motion.on_step = record
     arm.home()
     np.testing.assert_allclose(arm.joint_positions(), arm.home_q, atol=2e-3)

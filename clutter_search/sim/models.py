@@ -20,7 +20,7 @@ from clutter_search.sim.camera import Bumblebee2Config, LightConfig, render_view
 from clutter_search.sim.meshes import create_textured_visual
 from clutter_search.sim.objects import object_type
 
-log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 #: Margin (pixels) around the object's silhouette in the cropped views.
 MODEL_MARGIN_PX = 8
@@ -60,7 +60,7 @@ def render_model_views(
             x0, y0 = max(0, xs.min() - margin_px), max(0, ys.min() - margin_px)
             x1, y1 = min(w, xs.max() + 1 + margin_px), min(h, ys.max() + 1 + margin_px)
             views.append(np.ascontiguousarray(r.bgr[y0:y1, x0:x1]))
-        log.debug("rendered %d model views of %s", len(views), type_name)
+        logger.debug("rendered %d model views of %s", len(views), type_name)
         return views
     finally:
         p.disconnect(physicsClientId=client)

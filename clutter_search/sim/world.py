@@ -27,7 +27,7 @@ from clutter_search.sim.objects import OBJECT_TYPES, ObjectType
 from clutter_search.sim.scenes import SceneSpec
 from clutter_search.sim.shelf import BOARD_M, build_shelf
 
-log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 #: Height of the compartment floor above the ground, metres.
 SHELF_FLOOR_HEIGHT_M = 0.80

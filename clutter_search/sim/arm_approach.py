@@ -1,0 +1,166 @@
+"""The cup's straight approach into the shelf: planned and checked against the static bodies, then run.
+
+The approach comes in through the opening along the commanded direction,
+turned about the vertical or tilted (``SimArmConfig.approach_yaws_deg``,
+``approach_pitches_deg``) where the straight one would hit the shelf: the
+first candidate whose arm poses clear every static body is used.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Collection
+from dataclasses import dataclass
+
+import numpy as np
+import pybullet as p
+
+from clutter_search.interfaces import ArmFault
+from clutter_search.sim.arm_motion import JOINTS, ArmMotion, is_dynamic, tcp_pose
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Approach:
+    """A planned straight approach to a point; nothing has moved yet.
+
+    direction: (3,) unit, shelf frame, the way the cup comes in. pitch_deg:
+    its tilt above the horizontal as tried (0 for a level one). transit (in
+    front of the shelf), outside (at the opening), near (gap_m before the
+    point), at (the point), far (contact_search_m past it): 4x4 tcp2shelf
+    poses along it. q_transit: (6,) rad joints at transit.
+    """
+
+    direction: np.ndarray
+    pitch_deg: float
+    transit: np.ndarray
+    outside: np.ndarray
+    near: np.ndarray
+    at: np.ndarray
+    far: np.ndarray
+    q_transit: np.ndarray
+
+
+def plan_approach(
+    motion: ArmMotion, point: np.ndarray, direction: np.ndarray, gap_m: float, *, pitch: bool,
+    ignore: Collection[int] = (),
+) -> Approach:
+    """The approach to point along direction (turned or tilted if needed).
+
+    point: (3,) m, direction: (3,) unit, both shelf frame. The horizontal
+    direction may turn by approach_yaws_deg (in that order) and, with pitch,
+    tilt by approach_pitches_deg. ignore: static bodies that are no obstacle
+    (the drop tray). Without a collision-free candidate, the first solvable
+    one is used (contacts get reported) unless refuse_colliding_approach.
+    Raises ArmFault("unreachable") before anything moves.
+    """
+    cfg = motion.config
+    pitches = cfg.approach_pitches_deg if pitch else (0.0,)
+    yaws = cfg.approach_yaws_deg
+    first, fault = None, None
+    for yaw_deg in yaws:
+        for pitch_deg in pitches:
+            d = turned(direction, yaw_deg, pitch_deg)
+            if d[1] <= 0.1:
+                if yaw_deg == 0.0 and pitch_deg == 0.0:
+                    raise ArmFault(
+                        f"approach direction {np.round(d, 3).tolist()} does not point into the shelf",
+                        code="bad_command",
+                    )
+                continue
+            try:
+                approach, checked = _solve_approach(motion, point, d, gap_m, pitch_deg)
+            except ArmFault as exc:
+                fault = fault or exc
+                continue
+            if first is None:
+                first = approach
+            if not collides_static(motion, checked, ignore):
+                return approach
+    if first is None:
+        raise fault
+    if cfg.refuse_colliding_approach:
+        raise ArmFault(
+            f"every approach to shelf {np.round(point, 3).tolist()} (yaws {list(yaws)}, tilts {list(pitches)} deg) "
+            "hits the shelf",
+            code="unreachable",
+        )
+    logger.debug("no collision-free approach for %s; using the first reachable one", np.round(point, 3))
+    return first
+
+
+def turned(direction: np.ndarray, yaw_deg: float, pitch_deg: float) -> np.ndarray:
+    """direction (3,) turned yaw_deg about shelf z, then (if pitch_deg) tilted to pitch_deg above the horizontal."""
+    d = np.asarray(direction, dtype=float).copy()
+    if yaw_deg:
+        c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+        d[:2] = [c * d[0] - s * d[1], s * d[0] + c * d[1]]
+    if pitch_deg:
+        horiz = np.array([d[0], d[1], 0.0]) / max(np.linalg.norm(d[:2]), 1e-9)
+        d = math.cos(math.radians(pitch_deg)) * horiz + [0.0, 0.0, math.sin(math.radians(pitch_deg))]
+    return d / np.linalg.norm(d)
+
+
+def _solve_approach(
+    motion: ArmMotion, point: np.ndarray, d: np.ndarray, gap_m: float, pitch_deg: float
+) -> tuple[Approach, list[np.ndarray]]:
+    """The approach poses along d (unit, (3,)) and the joint vectors to check for collisions along it."""
+    cfg = motion.config
+
+    def along(y: float) -> np.ndarray:
+        return point + d * (y - point[1]) / d[1]
+
+    transit = tcp_pose(along(min(cfg.transit_y_m, point[1] - gap_m)), d)
+    outside = tcp_pose(along(min(cfg.outside_y_m, point[1] - gap_m)), d)
+    near = tcp_pose(point - d * gap_m, d)
+    at = tcp_pose(point, d)
+    far = tcp_pose(point + d * cfg.contact_search_m, d)
+    q_transit = motion.solve(transit, motion.ready_q)
+    q_out = motion.solve(outside, q_transit)
+    # intermediate poses too: a link can cross the front edge of a board between the ends
+    checked = [q_out]
+    start, goal = outside[:3, 3], at[:3, 3]
+    n = max(1, math.ceil(float(np.linalg.norm(goal - start)) / cfg.approach_check_step_m))
+    for k in range(1, n + 1):
+        checked.append(motion.solve(tcp_pose(start + k / n * (goal - start), d), checked[-1]))
+    motion.solve(near, checked[-1])
+    motion.solve(far, checked[-1])
+    return Approach(d, pitch_deg, transit, outside, near, at, far, q_transit), checked
+
+
+def run_approach(motion: ArmMotion, approach: Approach, creep_speed_mps: float) -> int | None:
+    """Execute a planned approach, the last stretch at creep_speed_mps; returns the body the cup pressed on, or None."""
+    cfg = motion.config
+    into = approach.at[:3, 2].copy()
+    into[2] = 0.0
+    motion.way_in_shelf = into / np.linalg.norm(into)
+    motion.move_joints(approach.q_transit)
+    hit = motion.move_line(approach.outside, cfg.cartesian_speed_mps, guard=motion.tool_contact)
+    if hit is None:
+        hit = motion.move_line(approach.near, cfg.cartesian_speed_mps, guard=motion.tool_contact)
+    if hit is None:
+        hit = motion.move_line(approach.far, creep_speed_mps, guard=motion.tool_contact)
+    return hit
+
+
+def collides_static(motion: ArmMotion, qs: list[np.ndarray], ignore: Collection[int] = ()) -> bool:
+    """True if the arm at any of the joint vectors qs (each (6,) rad) overlaps a static body not in ignore."""
+    client = motion.client
+    statics = []
+    for i in range(p.getNumBodies(physicsClientId=client)):
+        b = p.getBodyUniqueId(i, physicsClientId=client)
+        if b != motion.body and b not in ignore and not is_dynamic(client, b):
+            statics.append(b)
+    states = p.getJointStates(motion.body, JOINTS, physicsClientId=client)
+    try:
+        for q in qs:
+            motion.set_joints(q)
+            for b in statics:
+                if p.getClosestPoints(motion.body, b, 0.0, physicsClientId=client):
+                    return True
+        return False
+    finally:
+        for j, st in zip(JOINTS, states):
+            p.resetJointState(motion.body, j, st[0], st[1], physicsClientId=client)

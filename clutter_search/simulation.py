@@ -111,7 +111,7 @@ def simulate_episode(
             object_db=str(db.path),
         )
         if spec.teleport:
-            from clutter_search.teleport import TeleportArm
+            from clutter_search.sim.teleport import TeleportArm
 
             arm: Any = TeleportArm(world)
         else:

@@ -255,7 +255,7 @@ class Clear:
     segment_id: int
 
 
-#: Object name of the location handed to ``Arm.remove`` for a ``Clear``: nothing the database knows.
+#: Object name handed to ``Arm.remove`` for a ``Clear``: nothing the database knows.
 UNKNOWN_OBJECT = "unknown"
 
 
@@ -288,9 +288,19 @@ class ActionResult:
 
 @runtime_checkable
 class Arm(Protocol):
-    """A manipulator that removes and pushes: sim UR5e, real UR, dry run."""
+    """A manipulator that removes and pushes: sim UR5e, real UR, dry run.
 
-    def remove(self, location: ObjectLocation) -> ActionResult: ...
+    remove: take out the thing whose camera-facing surface the cup meets at
+    point_shelf, (3,) float64 metres in the shelf frame (a recognised
+    object's ``ObjectLocation.point_shelf``, or a segment's face for a
+    ``Clear``). name: the database name of the object there, or
+    ``UNKNOWN_OBJECT`` for an unknown thing; arms that act on the place
+    ignore it (the teleporting arm picks the instance by it). push: touch
+    contact_shelf (3,) m moving along direction_shelf (3,), shelf frame,
+    then push up to distance_m further.
+    """
+
+    def remove(self, point_shelf: np.ndarray, name: str) -> ActionResult: ...
 
     def push(
         self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float

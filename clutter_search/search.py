@@ -37,7 +37,6 @@ from clutter_search.interfaces import (
     ArmFault,
     Clear,
     DepthImage,
-    Detection,
     Done,
     ObjectLocation,
     Push,
@@ -404,15 +403,13 @@ def _location_record(loc: ObjectLocation, truth_key: str | None) -> dict[str, An
     }
 
 
-def clear_location(seg: Segment, height_m: float) -> ObjectLocation:
-    """What ``Arm.remove`` gets for a Clear: the segment's face (its contact point if unknown) at height_m.
+def clear_point(seg: Segment, height_m: float) -> np.ndarray:
+    """Where ``Arm.remove`` meets the thing of a Clear: the segment's face (its contact point if unknown) at height_m.
 
-    The detection is named ``UNKNOWN_OBJECT`` with the segment id as instance;
-    it has no image position and no camera-frame point (NaN).
+    Returns (3,) float64 metres in the shelf frame.
     """
     face = np.asarray(seg.face_shelf if seg.face_shelf is not None else seg.contact_shelf, dtype=np.float64)
-    det = Detection(UNKNOWN_OBJECT, seg.segment_id, 0.0, 0, np.full((4, 2), np.nan), (float("nan"), float("nan")))
-    return ObjectLocation(det, np.full(3, np.nan), np.array([face[0], face[1], height_m]), blocked=False)
+    return np.array([face[0], face[1], height_m])
 
 
 def _segment_record(seg: Segment, pushed: bool) -> dict[str, Any]:
@@ -670,8 +667,9 @@ def run_episode(
                         f"objects {sorted(loc_by_key)}"
                     )
                 counts["steps"] += 1
+                loc = loc_by_key[action.key]
                 try:
-                    result = arm.remove(loc_by_key[action.key])
+                    result = arm.remove(loc.point_shelf, loc.detection.object_name)
                 except ArmFault as exc:
                     fault = f"{exc.code}: {exc.reason}"
                     record["result"] = {"ok": False, "fault": fault}
@@ -703,7 +701,7 @@ def run_episode(
                         result = arm.push(np.asarray(seg.contact_shelf), np.asarray(seg.push_dir_shelf),
                                           config.push_distance_m)
                     else:
-                        result = arm.remove(clear_location(seg, config.clear_height_m))
+                        result = arm.remove(clear_point(seg, config.clear_height_m), UNKNOWN_OBJECT)
                 except ArmFault as exc:
                     fault = f"{exc.code}: {exc.reason}"
                     record["result"] = {"ok": False, "fault": fault}

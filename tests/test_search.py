@@ -172,11 +172,11 @@ class ToyArm:
     def stop(self) -> None:
         self.stopped = True
 
-    def remove(self, location: ObjectLocation) -> ActionResult:
-        self.calls.append(f"remove {location.key}")
-        if self.fault_on == location.detection.object_name:
+    def remove(self, point_shelf: np.ndarray, name: str) -> ActionResult:
+        self.calls.append(f"remove {name}")
+        if self.fault_on == name:
             raise ArmFault("protective stop", code="protective_stop")
-        key = self.world.nearest(location.point_shelf, location.detection.object_name)
+        key = self.world.nearest(point_shelf, name)
         if key is None:
             return ActionResult(ok=False, fault="nothing there")
         del self.world.objects[key]
@@ -398,15 +398,15 @@ def test_object_the_arm_cannot_remove_is_given_up_after_two_attempts(tmp_path):
     arm = ToyArm(world)
     real_remove = arm.remove
 
-    def remove(location):
-        if location.detection.object_name == "cereal":
-            arm.calls.append(f"remove {location.key}")
+    def remove(point_shelf, name):
+        if name == "cereal":
+            arm.calls.append(f"remove {name}")
             return ActionResult(ok=False, fault="unreachable")
-        return real_remove(location)
+        return real_remove(point_shelf, name)
 
     arm.remove = remove
     result, ep = run(world, tmp_path, arm=arm)
-    assert arm.calls.count("remove cereal#0") == 2
+    assert arm.calls.count("remove cereal") == 2
     assert result.status == "done" and result.failed_actions == 2
     assert "cereal#0" in result.found and result.success  # found, just not removable
     last = ep.steps[-1]
@@ -419,11 +419,11 @@ def test_contacts_with_removed_objects_do_not_count_against_the_shelf(tmp_path):
     arm = ToyArm(world)
     real_remove = arm.remove
 
-    def remove(location):
-        result = real_remove(location)
-        if location.detection.object_name == "tea":
+    def remove(point_shelf, name):
+        result = real_remove(point_shelf, name)
+        if name == "tea":
             result.contacts = ["milk#0"]  # milk went first: it lies in the drop zone
-        if location.detection.object_name == "can":
+        if name == "can":
             result.contacts = ["cereal#0"]  # still on the shelf
         return result
 

@@ -9,7 +9,7 @@ import pybullet as p
 import pytest
 
 from clutter_search import kinematics
-from clutter_search.interfaces import Arm, ArmFault, Detection, ObjectLocation, ShelfGeometry
+from clutter_search.interfaces import Arm, ArmFault, ShelfGeometry
 from clutter_search.sim import ur5e
 from clutter_search.sim.arm import SimArm
 from clutter_search.sim.arm_approach import plan_approach
@@ -108,12 +108,9 @@ def make_world():
         world.close()
 
 
-def _front_location(world: MiniWorld, key: str) -> ObjectLocation:
-    """What perception would report: the centre of the box's front face, shelf frame."""
-    centre = world.pose_shelf(key)[:3, 3]
-    name, instance = key.split("#")
-    det = Detection(name, int(instance), 0.0, 20, np.zeros((4, 2)), (0.0, 0.0))
-    return ObjectLocation(det, np.zeros(3), centre - [0.0, BOX_SIZE[1] / 2, 0.0], blocked=False)
+def _front_point(world: MiniWorld, key: str) -> np.ndarray:
+    """What perception would report: the centre of the box's front face, (3,) m, shelf frame."""
+    return world.pose_shelf(key)[:3, 3] - [0.0, BOX_SIZE[1] / 2, 0.0]
 
 
 # --------------------------------------------------------------------------
@@ -231,7 +228,7 @@ def test_sim_arm_is_an_arm(make_world):
 def test_remove_takes_the_front_box_to_the_drop_zone_without_touching_its_neighbour(make_world):
     world, arm = make_world({"box#0": (0.20, 0.08), "box#1": (0.35, 0.08)}, SimArmConfig(clear_dropped=False))
     neighbour0 = world.pose_shelf("box#1")[:3, 3]
-    result = arm.remove(_front_location(world, "box#0"))
+    result = arm.remove(_front_point(world, "box#0"), "box")
     assert result.ok, result.fault
     assert result.removed_count == 1
     assert result.contacts == []
@@ -247,7 +244,7 @@ def test_remove_from_the_back_right_corner_comes_in_turned(make_world):
     # a low box: its face centre 3 cm above the floor, where a straight approach drags the wrist over the floor
     world, arm = make_world({"box#0": (0.47, 0.31, (0.08, 0.06, 0.06)), "box#1": (0.30, 0.31)})
     neighbour0 = world.pose_shelf("box#1")[:3, 3]
-    result = arm.remove(_front_location(world, "box#0"))
+    result = arm.remove(_front_point(world, "box#0"), "box")
     assert result.ok, result.fault
     assert result.removed_count == 1
     assert result.contacts == []
@@ -277,7 +274,7 @@ def test_push_whose_contact_point_lies_behind_the_face_still_pushes_the_target(m
 def test_contacts_leave_out_objects_already_in_the_drop_tray(make_world):
     # the second box is lowered onto the first one lying in the tray: not a collision in the shelf
     world, arm = make_world({"box#0": (0.20, 0.08), "box#1": (0.40, 0.08)}, SimArmConfig(clear_dropped=False))
-    assert arm.remove(_front_location(world, "box#0")).removed_count == 1
+    assert arm.remove(_front_point(world, "box#0"), "box").removed_count == 1
     assert not world.in_shelf("box#0")
     touched = []
     record = arm.motion.on_step
@@ -287,7 +284,7 @@ def test_contacts_leave_out_objects_already_in_the_drop_tray(make_world):
         touched.extend(arm.contacts.touched)
 
     arm.motion.on_step = record_and_log
-    result = arm.remove(_front_location(world, "box#1"))
+    result = arm.remove(_front_point(world, "box#1"), "box")
     assert result.ok, result.fault
     assert world.body_id("box#0") in touched  # it was touched, and left out on purpose
     assert "box#0" not in result.contacts
@@ -308,7 +305,7 @@ def test_push_on_an_object_behind_another_does_not_shove_the_front_one_unreporte
 def test_remove_reports_the_neighbour_in_its_way(make_world):
     # box#1 stands in front of box#0's right edge: the cup gets in, the box does not get out clean
     world, arm = make_world({"box#0": (0.20, 0.12), "box#1": (0.27, 0.01)})
-    result = arm.remove(_front_location(world, "box#0"))
+    result = arm.remove(_front_point(world, "box#0"), "box")
     assert result.ok, result.fault
     assert "box#1" in result.contacts
 
@@ -317,7 +314,7 @@ def test_remove_of_an_object_behind_another_holds_neither(make_world):
     # box#1 stands right in front of box#0's face: the cup meets box#1 first and must not take it
     world, arm = make_world({"box#0": (0.40, 0.285), "box#1": (0.41, 0.14)})
     back0, front0 = (world.pose_shelf(k)[:3, 3] for k in ("box#0", "box#1"))
-    result = arm.remove(_front_location(world, "box#0"))
+    result = arm.remove(_front_point(world, "box#0"), "box")
     assert not result.ok
     assert result.fault.startswith("blocked:")
     assert result.removed_count == 0
@@ -330,15 +327,13 @@ def test_remove_of_an_object_behind_another_holds_neither(make_world):
 def test_remove_attaches_whatever_the_cup_touches(make_world):
     # perception puts box#0 at the wrong height of the same face: the cup still finds it
     world, arm = make_world({"box#0": (0.25, 0.10)})
-    loc = _front_location(world, "box#0")
-    loc = ObjectLocation(loc.detection, loc.point_cam, loc.point_shelf + [0.02, 0.0, 0.04], blocked=False)
-    result = arm.remove(loc)
+    result = arm.remove(_front_point(world, "box#0") + [0.02, 0.0, 0.04], "box")
     assert result.ok and result.removed_count == 1
 
 
 def test_clear_dropped_removes_the_body_from_the_world(make_world):
     world, arm = make_world({"box#0": (0.25, 0.10)})
-    result = arm.remove(_front_location(world, "box#0"))
+    result = arm.remove(_front_point(world, "box#0"), "box")
     assert result.removed_count == 1
     assert world.instance_keys() == []
 
@@ -397,10 +392,8 @@ def test_push_on_a_tall_narrow_carton_turns_it_without_tipping(make_world):
 
 def test_unreachable_remove_is_a_fault_and_the_arm_does_not_move(make_world):
     world, arm = make_world({"box#0": (0.25, 0.10)})
-    loc = _front_location(world, "box#0")
-    far = ObjectLocation(loc.detection, loc.point_cam, np.array([0.3, 1.6, 0.1]), blocked=False)
     q0 = arm.joint_positions()
-    result = arm.remove(far)
+    result = arm.remove(np.array([0.3, 1.6, 0.1]), "box")
     assert not result.ok
     assert result.fault.startswith("unreachable:")
     assert result.removed_count == 0
@@ -439,12 +432,10 @@ def test_shelf2base_inverts_the_configured_mount(make_world):
 # --------------------------------------------------------------------------
 
 
-def _world_front_location(world, key: str) -> ObjectLocation:
-    centre = world.pose_shelf(key)[:3, 3]
-    name, instance = key.split("#")
-    det = Detection(name, int(instance), 0.0, 20, np.zeros((4, 2)), (0.0, 0.0))
+def _world_front_point(world, key: str) -> np.ndarray:
+    """The centre of a SimWorld object's front face, (3,) m, shelf frame."""
     depth = world.object_type(key).size_m[1]
-    return ObjectLocation(det, np.zeros(3), centre - [0.0, depth / 2, 0.0], blocked=False)
+    return world.pose_shelf(key)[:3, 3] - [0.0, depth / 2, 0.0]
 
 
 def test_in_sim_world_remove_and_push_on_the_default_fridge():
@@ -454,7 +445,7 @@ def test_in_sim_world_remove_and_push_on_the_default_fridge():
         arm = SimArm.in_world(world)
         try:
             others = {k: world.pose_shelf(k)[:3, 3] for k in world.instance_keys() if k != "milk_carton#0"}
-            result = arm.remove(_world_front_location(world, "milk_carton#0"))
+            result = arm.remove(_world_front_point(world, "milk_carton#0"), "milk_carton")
             assert result.ok and result.removed_count == 1, result
             assert result.contacts == []
             assert not world.in_shelf("milk_carton#0")  # cleared through SimWorld.remove
@@ -462,8 +453,7 @@ def test_in_sim_world_remove_and_push_on_the_default_fridge():
                 assert np.linalg.norm(world.pose_shelf(key)[:3, 3] - xyz) < 2e-3, key
             key = "juice_carton#0"
             yaw0 = math.degrees(math.atan2(world.pose_shelf(key)[1, 0], world.pose_shelf(key)[0, 0]))
-            loc = _world_front_location(world, key)
-            result = arm.push(loc.point_shelf + [0.03, 0.0, 0.0], np.array([0.0, 1.0, 0.0]), 0.04)
+            result = arm.push(_world_front_point(world, key) + [0.03, 0.0, 0.0], np.array([0.0, 1.0, 0.0]), 0.04)
             assert result.ok, result.fault
             yaw1 = math.degrees(math.atan2(world.pose_shelf(key)[1, 0], world.pose_shelf(key)[0, 0]))
             assert 2.0 < abs(yaw1 - yaw0) < 4.0
@@ -483,7 +473,7 @@ def test_stop_during_a_remove_aborts_it_with_a_stopped_fault(make_world):
             arm.stop()
 
     arm.motion.on_step = record_then_stop
-    result = arm.remove(_front_location(world, "box#0"))
+    result = arm.remove(_front_point(world, "box#0"), "box")
     assert not result.ok
     assert result.fault.startswith("stopped:")
     assert result.removed_count == 0

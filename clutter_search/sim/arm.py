@@ -18,7 +18,7 @@ from collections.abc import Callable
 import numpy as np
 import pybullet as p
 
-from clutter_search.interfaces import ActionResult, ArmFault, ObjectLocation, ShelfGeometry
+from clutter_search.interfaces import ActionResult, ArmFault, ShelfGeometry
 from clutter_search.sim.arm_config import SimArmConfig
 from clutter_search.sim.arm_contacts import ContactLog
 from clutter_search.sim.arm_motion import ArmMotion, offset
@@ -82,10 +82,11 @@ class SimArm:
     # Arm protocol
     # ------------------------------------------------------------------
 
-    def remove(self, location: ObjectLocation) -> ActionResult:
-        """Take the object whose front face is at location.point_shelf (3,) m, shelf frame, to the drop zone.
+    def remove(self, point_shelf: np.ndarray, name: str) -> ActionResult:
+        """Take the object whose front face is at point_shelf (3,) m, shelf frame, to the drop zone.
 
-        The cup approaches along +y, or turned/tilted
+        name (the database name of the object there) is not used: the arm
+        acts on the place. The cup approaches along +y, or turned/tilted
         (SimArmConfig) if the straight approach would hit the shelf, holds
         whatever dynamic body it touches and pulls it out back along the
         approach line; removed_count is 1 if that body came to rest in the
@@ -93,7 +94,7 @@ class SimArm:
         that were already out of the shelf when touched (world.in_shelf), such
         as earlier drops.
         """
-        point = np.asarray(location.point_shelf, dtype=float)
+        point = np.asarray(point_shelf, dtype=float)
         return self._run_action(
             "remove",
             lambda: remove_at(self.motion, self.contacts, point, ignore=self.contacts.fixtures, clear=self._clear),

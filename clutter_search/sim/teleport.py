@@ -1,12 +1,12 @@
 """An Arm that moves simulated objects directly (``--teleport``), for fast planner studies.
 
 It implements :class:`clutter_search.interfaces.Arm` on a SimWorld without
-any motion: ``remove`` teleports the instance the location points at out of
-the shelf, ``push`` turns the object at the contact point by a few degrees.
-Like a real arm it acts on a place, not on a name it was told: the instance
-is the in-shelf object of the detected type whose footprint is nearest the
-located point, so a wrong localisation makes a failed removal, as it would
-with the arm.
+any motion: ``remove`` teleports an object at the given point out of the
+shelf, ``push`` turns the object at the contact point by a few degrees. Like
+a real arm it acts on a place: of the in-shelf objects of the named type (any
+type for ``UNKNOWN_OBJECT``) it takes the one whose footprint is nearest the
+point, so a wrong localisation makes a failed removal, as it would with the
+arm.
 """
 
 from __future__ import annotations
@@ -17,22 +17,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from clutter_search.interfaces import UNKNOWN_OBJECT, ActionResult, ObjectLocation
+from clutter_search.interfaces import UNKNOWN_OBJECT, ActionResult
 
 logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class TeleportConfig:
-    """reach_m: the located point must be within this distance (shelf x-y) of the
-    object's footprint circle. push_yaw_deg: how far a push turns the object.
-    remove_time_s, push_time_s: the arm time reported. settle_steps: physics
-    steps after each change, so what stood on or leaned against it settles."""
+    """How the teleporting arm picks its object, turns it, and what arm time it reports."""
 
+    #: the arm's point must be within this distance (shelf x-y) of the object's footprint circle, m
     reach_m: float = 0.05
+    #: how far a push turns the object about the vertical, deg
     push_yaw_deg: float = 3.0
+    #: the arm time reported for a remove, s
     remove_time_s: float = 10.0
+    #: the arm time reported for a push, s
     push_time_s: float = 8.0
+    #: physics steps after each change, so what stood on or leaned against the object settles
     settle_steps: int = 60
 
 
@@ -44,6 +46,7 @@ class TeleportArm:
         self.config = config or TeleportConfig()
 
     def _nearest(self, point_shelf: np.ndarray, name: str | None) -> str | None:
+        """The in-shelf instance of type name (any for None) with its footprint nearest point_shelf, within reach_m."""
         best, best_d = None, self.config.reach_m
         for key in self.world.instance_keys():
             if not self.world.in_shelf(key):
@@ -57,16 +60,14 @@ class TeleportArm:
                 best, best_d = key, d
         return best
 
-    def remove(self, location: ObjectLocation) -> ActionResult:
-        """Teleport out the nearest body of the detected type (of any type for an UNKNOWN_OBJECT clear)."""
-        name = location.detection.object_name
-        key = self._nearest(location.point_shelf, None if name == UNKNOWN_OBJECT else name)
+    def remove(self, point_shelf: np.ndarray, name: str) -> ActionResult:
+        """Teleport out the object of type name nearest point_shelf (3,) m, shelf frame (any type if UNKNOWN_OBJECT)."""
+        key = self._nearest(point_shelf, None if name == UNKNOWN_OBJECT else name)
         if key is None:
-            return ActionResult(ok=False, fault=f"no {location.detection.object_name} at "
-                                f"{np.round(location.point_shelf, 3).tolist()}")
+            return ActionResult(ok=False, fault=f"no {name} at {np.round(point_shelf, 3).tolist()}")
         self.world.remove(key)
         self.world.settle(self.config.settle_steps)
-        logger.debug("teleported %s (detected as %s) out of the shelf", key, location.key)
+        logger.debug("teleported %s (detected as %s) out of the shelf", key, name)
         return ActionResult(ok=True, removed_count=1, duration_s=self.config.remove_time_s)
 
     def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float) -> ActionResult:

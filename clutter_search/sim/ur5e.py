@@ -49,7 +49,9 @@ _COM_DH = np.array(
         [0.0, 0.0, -0.001159],
     ]
 )
-LINK_NAMES = ("base_link", "shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link")
+LINK_NAMES = (
+    "base_link", "shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link"
+)
 
 
 @dataclass(frozen=True)
@@ -194,11 +196,15 @@ def ur5e_urdf(tool: ToolGeometry = ToolGeometry()) -> str:
         )
     # flange = DH frame 6: the last DH offset, fixed on wrist_3_link
     flange_origin = dh_transform(0.0, UR5E_DH.d_m[5], UR5E_DH.a_m[5], UR5E_DH.alpha_rad[5])
-    tiny = '    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/><inertia ixx="1e-7" ixy="0" ixz="0" iyy="1e-7" iyz="0" izz="1e-7"/></inertial>'
+    tiny = (
+        '    <inertial><origin xyz="0 0 0" rpy="0 0 0"/><mass value="0.001"/>'
+        '<inertia ixx="1e-7" ixy="0" ixz="0" iyy="1e-7" iyz="0" izz="1e-7"/></inertial>'
+    )
     cup_pose, cup_geom = _cylinder_between(np.zeros(3), np.array([0.0, 0.0, tool.length_m]), tool.radius_m)
     tool_inertial = _inertial_xml(tool.mass_kg, cup_pose[:3, 3], tool.radius_m, tool.length_m)
     links.append(f'  <link name="flange">\n{tiny}\n  </link>')
-    links.append(f'  <link name="tool">\n{tool_inertial}\n{_shapes_xml([(cup_pose, cup_geom)], "0.1 0.1 0.1 1")}\n  </link>')
+    cup_xml = _shapes_xml([(cup_pose, cup_geom)], "0.1 0.1 0.1 1")
+    links.append(f'  <link name="tool">\n{tool_inertial}\n{cup_xml}\n  </link>')
     links.append(f'  <link name="tcp">\n{tiny}\n  </link>')
     tcp_origin = tcp2flange(tool)
     for parent, child, origin in (
@@ -245,7 +251,8 @@ def wrap_near(q: np.ndarray, seed: np.ndarray) -> np.ndarray:
 def pose_error(q: np.ndarray, tcp2base: np.ndarray, tool: ToolGeometry) -> tuple[float, float]:
     """(position error m, rotation error rad) of fk_tcp(q) against a target tcp2base."""
     t = fk_tcp(q, tool)
-    return float(np.linalg.norm(t[:3, 3] - tcp2base[:3, 3])), float(np.linalg.norm(rotation_error(t[:3, :3], tcp2base[:3, :3])))
+    pos_err_m = float(np.linalg.norm(t[:3, 3] - tcp2base[:3, 3]))
+    return pos_err_m, float(np.linalg.norm(rotation_error(t[:3, :3], tcp2base[:3, :3])))
 
 
 class ShadowIK:

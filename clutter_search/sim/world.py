@@ -94,7 +94,9 @@ def _check_placements(scene: SceneSpec, shelf: ShelfGeometry) -> None:
                 f"{shelf.width_m} x {shelf.depth_m} m compartment"
             )
         if obj.size_m[2] >= shelf.height_m:
-            raise ValueError(f"scene {scene.name!r}: {pl.key} is {obj.size_m[2]} m tall, the compartment {shelf.height_m} m")
+            raise ValueError(
+                f"scene {scene.name!r}: {pl.key} is {obj.size_m[2]} m tall, the compartment {shelf.height_m} m"
+            )
 
 
 class SimWorld:
@@ -126,7 +128,9 @@ class SimWorld:
             self.close()
             raise
 
-    def _setup(self, scene: SceneSpec, camera_config: Bumblebee2Config, noise: bool, light: LightConfig, settle_steps: int) -> None:
+    def _setup(
+        self, scene: SceneSpec, camera_config: Bumblebee2Config, noise: bool, light: LightConfig, settle_steps: int
+    ) -> None:
         self.shelf2world = np.eye(4)
         self.shelf2world[2, 3] = SHELF_FLOOR_HEIGHT_M
         self._world2shelf = np.linalg.inv(self.shelf2world)
@@ -180,7 +184,9 @@ class SimWorld:
             physicsClientId=self.client,
         )
         p.changeVisualShape(body, -1, textureUniqueId=tex, physicsClientId=self.client)
-        p.changeDynamics(body, -1, lateralFriction=0.6, rollingFriction=0.001, spinningFriction=0.001, physicsClientId=self.client)
+        p.changeDynamics(
+            body, -1, lateralFriction=0.6, rollingFriction=0.001, spinningFriction=0.001, physicsClientId=self.client
+        )
         return body
 
     # -- access -------------------------------------------------------------
@@ -232,7 +238,9 @@ class SimWorld:
         """Teleport an instance to a pose (4x4, object -> shelf), at rest."""
         pose = self.shelf2world @ pose_shelf
         body = self.body_id(key)
-        p.resetBasePositionAndOrientation(body, pose[:3, 3].tolist(), quat_from_matrix(pose[:3, :3]), physicsClientId=self.client)
+        p.resetBasePositionAndOrientation(
+            body, pose[:3, 3].tolist(), quat_from_matrix(pose[:3, :3]), physicsClientId=self.client
+        )
         p.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
 
     def in_shelf(self, key: str) -> bool:
@@ -322,6 +330,8 @@ class SimWorld:
                 alone = int(self.silhouette(key).sum())
                 fraction = min(1.0, n_visible / alone) if alone else 0.0
             truths.append(
-                InstanceTruth(key, self._types[key].name, self._instances[key], self.pose_shelf(key), bbox, round(fraction, 4))
+                InstanceTruth(
+                    key, self._types[key].name, self._instances[key], self.pose_shelf(key), bbox, round(fraction, 4)
+                )
             )
         return truths

@@ -24,6 +24,7 @@ from clutter_search.interfaces import (
     Detection,
     Done,
     ObjectLocation,
+    Observation,
     PlanObject,
     Push,
     Remove,
@@ -31,13 +32,8 @@ from clutter_search.interfaces import (
     Segment,
     StereoFrame,
 )
-from clutter_search.search import (
-    ObjectTracker,
-    Observation,
-    SearchConfig,
-    merge_frames,
-    run_episode,
-)
+from clutter_search.search import SearchConfig, run_episode
+from clutter_search.tracking import ObjectTracker, merge_frames
 
 CAM2SHELF = np.eye(4)
 
@@ -172,7 +168,7 @@ class ToyArm:
     def stop(self) -> None:
         self.stopped = True
 
-    def remove(self, point_shelf: np.ndarray, name: str) -> ActionResult:
+    def remove(self, point_shelf, name: str) -> ActionResult:
         self.calls.append(f"remove {name}")
         if self.fault_on == name:
             raise ArmFault("protective stop", code="protective_stop")
@@ -217,12 +213,13 @@ def fridge(**glossy) -> ToyWorld:
     return ToyWorld(objs)
 
 
-def run(world, tmp_path, planner=closest_first, arm=None, camera=None, truth=True, perceive=None, **cfg):
+def run(world, tmp_path, planner=closest_first, arm=None, camera=None, truth=True, perceive=None, shelf=None,
+        **cfg):
     config = SearchConfig(**{"frames": 2, "save_images": False, **cfg})
     with EpisodeLog(tmp_path / "run") as log:
         result = run_episode(
             camera or ToyCamera(world), arm or ToyArm(world), perceive or make_perceive(world), planner,
-            config, log, mapper=ToyMapper(world), truth=world.truth if truth else None,
+            config, log, mapper=ToyMapper(world), shelf=shelf, truth=world.truth if truth else None,
         )
     return result, read_episode(tmp_path / "run")
 

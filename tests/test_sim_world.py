@@ -49,7 +49,8 @@ def test_every_face_is_rich_in_features(name):
         if face in ("top", "bottom"):
             continue
         # as seen at ~1 m: about 0.8 px per texel... rendered size of the face
-        tile = cv2.resize(atlas[y : y + h, x : x + w], (max(8, int(w * 0.41)), max(8, int(h * 0.41))), interpolation=cv2.INTER_AREA)
+        size = (max(8, int(w * 0.41)), max(8, int(h * 0.41)))
+        tile = cv2.resize(atlas[y : y + h, x : x + w], size, interpolation=cv2.INTER_AREA)
         assert len(sift.detect(tile, None)) >= 15, (name, face)
 
 
@@ -133,13 +134,16 @@ def test_remove_reveals_the_hidden_object():
         assert after["tea_box#0"].visible_fraction > 0.9
         seg = world.segmentation()
         x0, y0, x1, y1 = after["tea_box#0"].bbox_px
-        assert np.all(seg[y0 : y1 + 1, x0 : x1 + 1][seg[y0 : y1 + 1, x0 : x1 + 1] >= 0] != world.body_id("cereal_box#0"))
+        box = seg[y0 : y1 + 1, x0 : x1 + 1]
+        assert np.all(box[box >= 0] != world.body_id("cereal_box#0"))
 
 
 def test_visible_fraction_of_a_half_covered_object():
     # a can behind the right half of a cereal box, as seen from the left camera
     cam_x = Bumblebee2Config().left2shelf()[0, 3]
-    scene = SceneSpec("half", (ObjectPlacement("cereal_box", 0, 0.28, 0.08), ObjectPlacement("coffee_can", 0, 0.55, 0.3)))
+    scene = SceneSpec(
+        "half", (ObjectPlacement("cereal_box", 0, 0.28, 0.08), ObjectPlacement("coffee_can", 0, 0.55, 0.3))
+    )
     with SimWorld(scene, camera_config=SMALL) as world:
         box = world.pose_shelf("cereal_box#0")
         # put the can's centre on the ray past the box's left edge

@@ -107,7 +107,7 @@ def make_arm(spec: str, *, world: Any = None, config: Any = None) -> Arm:
 
         return SimArm(p.connect(p.DIRECT), np.eye(4), config)
     if spec == "teleport":
-        from clutter_search.teleport import TeleportArm
+        from clutter_search.sim.teleport import TeleportArm
 
         if world is None:
             raise ValueError("arm spec 'teleport': needs a simulated scene")

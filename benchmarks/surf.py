@@ -104,7 +104,8 @@ def main() -> None:
         print(f"first call in a fresh process with an empty numba cache (compile): {cold_first_call():.2f} s")
 
     print(f"threads: cv2 {cv2.getNumThreads()}, ours {native_surf.get_num_threads()}; "
-          f"median and min of {args.repeat}, round robin; load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+          f"median and min of {args.repeat}, round robin; "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     for size in SIZES:
         img = motorcycle(size)
         results = time_extractors(extractors, img, args.repeat)

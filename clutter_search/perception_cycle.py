@@ -46,10 +46,12 @@ def depth_in_range(disparity: np.ndarray, rectifier: StereoRectifier, z_min_m: f
                                 z_min_m=z_min_m * 0.5, z_max_m=z_max_m * 2.0)
 
 
-def loop_depth(rectifier: StereoRectifier, frame: StereoFrame, z_min_m: float = 0.4, z_max_m: float = 2.0) -> DepthImage:
+def loop_depth(rectifier: StereoRectifier, frame: StereoFrame, z_min_m: float = 0.4,
+               z_max_m: float = 2.0) -> DepthImage:
     """The depth the search loop sees in a raw stereo frame: rectified, half-resolution SGBM, as PerceptionCycle."""
     rect = rectifier.rectify(frame)
-    disparity = compute_disparity(rect.left, rect.right, rectifier.config_for_depth_range(z_min_m, z_max_m, downscale=2))
+    config = rectifier.config_for_depth_range(z_min_m, z_max_m, downscale=2)
+    disparity = compute_disparity(rect.left, rect.right, config)
     return depth_in_range(disparity, rectifier, z_min_m, z_max_m)
 
 

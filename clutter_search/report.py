@@ -160,7 +160,7 @@ def write_report(run: str | os.PathLike[str]) -> Path:
         segs = rec.get("segments") or []
         parts.append(f"<p>map: {_esc(', '.join(f'{k} {v}' for k, v in stats.items()))}; "
                      f"unknown segments: {len(segs)}"
-                     + (f" ({_esc(', '.join(str(s.get('segment_id')) + (' pushed' if s.get('pushed') else '') for s in segs))})" if segs else "")
+                     + (f" ({_esc(', '.join(_segment_text(s) for s in segs))})" if segs else "")
                      + "</p>")
         truth = rec.get("truth")
         if truth:
@@ -170,3 +170,7 @@ def write_report(run: str | os.PathLike[str]) -> Path:
     out = atomic_write(run_dir / "report.html", "\n".join(parts))
     logger.info("wrote %s", out)
     return out
+
+
+def _segment_text(segment: dict[str, Any]) -> str:
+    return str(segment.get("segment_id")) + (" pushed" if segment.get("pushed") else "")

@@ -275,7 +275,7 @@ def build_search_state(
             remove_time_s=config.timing.remove_time_s(np.asarray(loc.point_shelf)[:2], gmap.camera_xy),
             blocked_by=blockers[loc.key],
         )
-        for loc in sorted(locations, key=lambda l: l.key)
+        for loc in sorted(locations, key=lambda loc: loc.key)
     )
     target_size = None
     if target is not None:

@@ -106,7 +106,8 @@ def _check_calibration(calib: StereoCalibration, source: str) -> None:
     for name in ("K1", "K2"):
         k = np.asarray(getattr(calib, name), dtype=np.float64)
         if k[0, 0] <= 0 or k[1, 1] <= 0 or abs(k[2, 2] - 1.0) > 1e-9 or np.any(k[2, :2] != 0):
-            raise CalibrationError(f"{source}: {name} is not a camera matrix (fx, fy > 0, last row 0 0 1): {k.tolist()}")
+            raise CalibrationError(f"{source}: {name} is not a camera matrix (fx, fy > 0, last row 0 0 1): "
+                                   f"{k.tolist()}")
     for name in ("D1", "D2"):
         d = np.asarray(getattr(calib, name), dtype=np.float64).ravel()
         if d.size not in (0, 4, 5, 8, 12, 14) or not np.all(np.isfinite(d)):

@@ -128,7 +128,8 @@ def test_partly_occluded_object_is_still_found(recognizer, textures, background)
 
 
 def test_thesis_box_grouping_separates_two_instances(textures, background, tmp_path):
-    rec = Recognizer([ModelImage("coffee", 0.0, textures["coffee"])], RecognitionConfig(feature="sift", grouping="boxes"),
+    rec = Recognizer([ModelImage("coffee", 0.0, textures["coffee"])],
+                     RecognitionConfig(feature="sift", grouping="boxes"),
                      ModelFeatureCache(tmp_path))
     scene = background.copy()
     paste(scene, textures["coffee"], similarity(1.0, 100, 100))

@@ -39,7 +39,8 @@ def test_snapshot_writes_images_depth_seg_calib_and_scene(tmp_path, capsys):
 
 def test_snapshot_random_scene_and_bad_scene(tmp_path, capsys):
     out = tmp_path / "r"
-    assert main(["sim", "snapshot", "--scene", "random", "--seed", "4", "--objects", "5", "--noise", "--size", "256x192", "--out", str(out)]) == 0
+    assert main(["sim", "snapshot", "--scene", "random", "--seed", "4", "--objects", "5", "--noise",
+                 "--size", "256x192", "--out", str(out)]) == 0
     doc = json.loads((out / "scene.json").read_text())
     assert doc["seed"] == 4 and len(doc["objects"]) == 5
     assert main(["sim", "snapshot", "--scene", "nope", "--out", str(tmp_path / "x")]) == 2

@@ -22,7 +22,8 @@ def _search_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-images", action="store_true", help="do not write per-step images")
     parser.add_argument("--no-report", action="store_true", help="do not write report.html at the end")
     parser.add_argument("--db", type=Path, default=None, help="object database (default: the shipped one)")
-    parser.add_argument("--feature", default=None, help="recogniser feature: sift, orb, surf, ... (default: recogniser's)")
+    parser.add_argument("--feature", default=None,
+                        help="recogniser feature: sift, orb, surf, ... (default: recogniser's)")
 
 
 def _scene_options(parser: argparse.ArgumentParser) -> None:

@@ -24,7 +24,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     snap = sub.add_parser("snapshot", help="render a stereo snapshot of a scene with ground truth")
     _scene_args(snap)
     snap.add_argument("--noise", action="store_true", help="add sensor noise to the images")
-    snap.add_argument("--size", type=image_size, default=None, metavar="WxH", help="image size (default 1024x768; focal length scales)")
+    snap.add_argument("--size", type=image_size, default=None, metavar="WxH",
+                      help="image size (default 1024x768; focal length scales)")
     snap.add_argument("--out", required=True, type=Path, help="output directory (created)")
     snap.set_defaults(func=_snapshot)
 
@@ -130,7 +131,8 @@ def _list(args) -> int:
     print("object types:")
     for t in OBJECT_TYPES.values():
         w, d, h = t.size_m
-        print(f"  {t.name:<16} {t.shape:<8} {w * 100:.1f} x {d * 100:.1f} x {h * 100:.1f} cm{'  glossy' if t.glossy else ''}")
+        glossy = "  glossy" if t.glossy else ""
+        print(f"  {t.name:<16} {t.shape:<8} {w * 100:.1f} x {d * 100:.1f} x {h * 100:.1f} cm{glossy}")
     return 0
 
 

@@ -674,8 +674,10 @@ def _orientation(flat, rows1, cols1, cx, cy, s, gws, ori_pts, ori_wts):
     ox, wx = _resize_haar(_HX_4, 4, gws, cols1)
     oy, wy = _resize_haar(_HY_4, 4, gws, cols1)
     # Box offsets and weights in locals: the stores below would otherwise force reloads.
-    x0a, x0b, x0c, x0d, x1a, x1b, x1c, x1d = ox[0, 0], ox[0, 1], ox[0, 2], ox[0, 3], ox[1, 0], ox[1, 1], ox[1, 2], ox[1, 3]
-    y0a, y0b, y0c, y0d, y1a, y1b, y1c, y1d = oy[0, 0], oy[0, 1], oy[0, 2], oy[0, 3], oy[1, 0], oy[1, 1], oy[1, 2], oy[1, 3]
+    x0a, x0b, x0c, x0d = ox[0, 0], ox[0, 1], ox[0, 2], ox[0, 3]
+    x1a, x1b, x1c, x1d = ox[1, 0], ox[1, 1], ox[1, 2], ox[1, 3]
+    y0a, y0b, y0c, y0d = oy[0, 0], oy[0, 1], oy[0, 2], oy[0, 3]
+    y1a, y1b, y1c, y1d = oy[1, 0], oy[1, 1], oy[1, 2], oy[1, 3]
     wx0, wx1, wy0, wy1 = wx[0], wx[1], wy[0], wy[1]
     xs = np.empty(n_ori, np.float32)
     ys = np.empty(n_ori, np.float32)

@@ -165,7 +165,8 @@ def _photo(name: str) -> np.ndarray:
 
 
 def _texture_key(obj: ObjectType) -> str:
-    text = repr((_TEXTURE_VERSION, TEXELS_PER_M, STORED_SCALE, obj.name, obj.shape, obj.size_m, obj.photo, obj.label, obj.color_bgr))
+    text = repr((_TEXTURE_VERSION, TEXELS_PER_M, STORED_SCALE, obj.name, obj.shape, obj.size_m, obj.photo, obj.label,
+                 obj.color_bgr))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -284,7 +285,8 @@ def _scatter_glyphs(img: np.ndarray, rng: np.random.Generator, density_per_mpx: 
             cv2.circle(img, (x, y), int(size * 0.3), fg, -1, cv2.LINE_AA)
         else:
             glyph = str(rng.choice(list(_GLYPHS)))
-            cv2.putText(img, glyph, (x, y), cv2.FONT_HERSHEY_SIMPLEX, size / 30.0, fg, max(1, int(size / 12)), cv2.LINE_AA)
+            cv2.putText(img, glyph, (x, y), cv2.FONT_HERSHEY_SIMPLEX, size / 30.0, fg, max(1, int(size / 12)),
+                        cv2.LINE_AA)
 
 
 def _face_texture(obj: ObjectType, face: str, index: int, w: int, h: int, rng: np.random.Generator) -> np.ndarray:

@@ -122,7 +122,8 @@ def build_shelf(client: int, shelf: ShelfGeometry, shelf2world: np.ndarray, floo
     w, d, h, t, s = shelf.width_m, shelf.depth_m, shelf.height_m, BOARD_M, SIDE_M
     ids = []
     # collision: boards, walls, the fridge block below, the ground
-    boxes = [((-3.0, -3.0, -floor_height_m - 0.05), (3.6, 3.0, -floor_height_m)), ((-s, 0, -floor_height_m), (w + s, d + t, -t))]
+    boxes = [((-3.0, -3.0, -floor_height_m - 0.05), (3.6, 3.0, -floor_height_m)),
+             ((-s, 0, -floor_height_m), (w + s, d + t, -t))]
     for level in range(2):
         z0 = level * (h + t)
         boxes += [
@@ -148,7 +149,8 @@ def build_shelf(client: int, shelf: ShelfGeometry, shelf2world: np.ndarray, floo
         (room, ("room", 150.0, 30.0, (110, 128, 145)), False),
     ):
         verts, idx, uvs, norms = _tiled_mesh(quads)
-        vis = p.createVisualShape(p.GEOM_MESH, vertices=verts, indices=idx, uvs=uvs, normals=norms, physicsClientId=client)
+        vis = p.createVisualShape(p.GEOM_MESH, vertices=verts, indices=idx, uvs=uvs, normals=norms,
+                                  physicsClientId=client)
         body = p.createMultiBody(0, col if with_col else -1, vis, basePosition=base, physicsClientId=client)
         tex = p.loadTexture(_panel_texture_path(*tex_args), physicsClientId=client)
         p.changeVisualShape(body, -1, textureUniqueId=tex, physicsClientId=client)

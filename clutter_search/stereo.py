@@ -1,6 +1,6 @@
 """Stereo depth: rectification, disparity and metric depth (thesis 4.0.3, 4.0.5).
 
-The left camera of the rectified pair is the ``cam`` frame of DESIGN.md.
+The left camera of the rectified pair is the ``cam`` frame (docs/architecture.md).
 Disparity is computed by semi-global matching (OpenCV StereoSGBM, 3-way
 mode) followed by a weighted-least-squares filter guided by the left image
 (cv2.ximgproc) whose left-right confidence decides validity; see

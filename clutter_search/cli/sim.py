@@ -13,7 +13,7 @@ import numpy as np
 
 from clutter_search.cli.arguments import image_size
 
-log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -48,7 +48,7 @@ def _scene(args):
     from clutter_search.sim.scenes import scene_by_name
 
     if args.seed is not None and args.scene != "random":
-        log.info("--seed given: using a random scene")
+        logger.info("--seed given: using a random scene")
         args.scene = "random"
     return scene_by_name(args.scene, seed=args.seed, n_objects=args.objects)
 
@@ -60,7 +60,7 @@ def _snapshot(args) -> int:
     try:
         scene = _scene(args)
     except ValueError as exc:
-        log.error("%s", exc)
+        logger.error("%s", exc)
         return 2
     config = Bumblebee2Config()
     if args.size:

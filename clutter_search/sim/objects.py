@@ -30,7 +30,7 @@ import numpy as np
 
 from clutter_search.atomic_io import atomic_path
 
-log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 #: Texels per metre of surface in the artwork (0.5 mm per texel).
 TEXELS_PER_M = 2000.0
@@ -180,7 +180,7 @@ def texture_path(obj: ObjectType) -> Path:
         with atomic_path(path) as tmp:
             if not cv2.imwrite(str(tmp), atlas):
                 raise OSError(f"cannot write texture {tmp}")
-        log.debug("generated texture %s (%dx%d)", path, atlas.shape[1], atlas.shape[0])
+        logger.debug("generated texture %s (%dx%d)", path, atlas.shape[1], atlas.shape[0])
     return path
 
 

@@ -262,6 +262,13 @@ class RobotModel:
         prev = st.pose.copy()
         if m.kind == "contact":
             step = m.velocity[:3] * dt
+            if st.contact_distance_m is not None:
+                # The surface stops the tool where it is, however long this tick was (a loaded
+                # machine gives long ticks): travel ends exactly at the contact distance.
+                speed = float(np.linalg.norm(step))
+                left = st.contact_distance_m - m.travelled_m
+                if speed > left > 0.0:
+                    step = step * (left / speed)
             st.pose = np.concatenate([st.pose[:3] + step, st.pose[3:]])
             m.travelled_m += float(np.linalg.norm(step))
             st.q = _ik(st.q, st.pose, iterations=1)

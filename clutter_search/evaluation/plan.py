@@ -1,0 +1,154 @@
+"""What a sweep runs: its configuration, and one task per (scene, planner).
+
+Scene seeds are ``first_seed, first_seed + 1, ...``; each scene's object
+count and (in random target mode) its target are drawn from generators seeded
+by the scene seed alone, so growing ``--scenes`` keeps the scenes already run
+and a rerun plans exactly the same tasks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from clutter_search.search import SearchConfig
+
+#: Second entropy word of the generators, so the object count, the target and
+#: the scene layout (``random_scene`` seeds its own generator with the seed) are
+#: independent draws.
+_COUNT_STREAM = 1
+_TARGET_STREAM = 2
+
+
+@dataclass(frozen=True)
+class EvaluationConfig:
+    """Everything that makes two episodes of the same scene and planner comparable.
+
+    A results file holds rows of one configuration (its digest is part of each
+    row's key); the scene count, first seed and planner list are not part of it,
+    so a sweep can be extended.
+    """
+
+    #: Fewest objects in a scene (inclusive).
+    objects_min: int = 4
+    #: Most objects in a scene (inclusive).
+    objects_max: int = 10
+    #: Object type to find in every scene (target mode), or None.
+    target: str | None = None
+    #: Target mode with one random object type of each scene (seeded) as the target.
+    random_target: bool = False
+    #: Remove and push by teleporting objects instead of the simulated UR5e.
+    teleport: bool = False
+    #: Observation frames per step.
+    frames: int = SearchConfig.frames
+    #: Actions before an episode gives up.
+    max_steps: int = SearchConfig.max_steps
+    #: Camera resolution, a ``clutter_search.simulation.RESOLUTIONS`` key.
+    resolution: str = "full"
+    #: ``objectdb.db_digest`` of the object database the episodes use.
+    db_digest: str = ""
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.objects_min <= self.objects_max:
+            raise ValueError(f"objects: need 1 <= min <= max, got {self.objects_min}-{self.objects_max}")
+        if self.target is not None and self.random_target:
+            raise ValueError("give either a target or random target mode, not both")
+
+    @property
+    def target_mode(self) -> bool:
+        return self.target is not None or self.random_target
+
+    def as_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def digest(self) -> str:
+        """First 16 hex digits of the SHA-256 of the canonical JSON of the fields."""
+        text = json.dumps(self.as_dict(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+    def search_config(self, target: str | None) -> SearchConfig:
+        """The loop's settings for one episode (no per-step images: a sweep keeps only the logs)."""
+        return SearchConfig(frames=self.frames, max_steps=self.max_steps, target=target, save_images=False)
+
+    def describe(self) -> str:
+        """One line for people: objects, target, arm, frames, resolution."""
+        target = ("random object type of each scene" if self.random_target
+                  else self.target if self.target is not None else "all known objects")
+        objects = (f"{self.objects_min}" if self.objects_min == self.objects_max
+                   else f"{self.objects_min}-{self.objects_max}")
+        return (f"objects {objects}, target: {target}, "
+                f"{'teleport' if self.teleport else 'simulated UR5e'}, {self.frames} frame(s) per step, "
+                f"at most {self.max_steps} steps, {self.resolution} resolution")
+
+
+@dataclass(frozen=True)
+class EpisodeTask:
+    """One episode to run: a scene (a ``sim.SceneSpec``) with one planner."""
+
+    seed: int
+    n_objects: int
+    planner: str
+    target: str | None
+    scene: Any
+
+    @property
+    def key(self) -> tuple[int, str]:
+        return self.seed, self.planner
+
+    @property
+    def run_id(self) -> str:
+        """``<scene name>-<planner>``: unique within a results folder (one configuration)."""
+        return f"{self.scene.name}-{self.planner}"
+
+    def __str__(self) -> str:
+        return self.run_id
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A planned sweep: its configuration, the database to load, and its tasks in run order."""
+
+    config: EvaluationConfig
+    #: Object database file, or None for the shipped one (resolved on each worker's machine).
+    db_path: str | os.PathLike[str] | None
+    tasks: tuple[EpisodeTask, ...]
+
+
+def object_count(seed: int, objects_min: int, objects_max: int) -> int:
+    """The object count of scene ``seed``, uniform over [objects_min, objects_max]."""
+    rng = np.random.default_rng([seed, _COUNT_STREAM])
+    return int(rng.integers(objects_min, objects_max + 1))
+
+
+def random_target(scene: Any, seed: int, known: tuple[str, ...]) -> str:
+    """One object type of ``scene`` that the database knows, drawn with the scene seed."""
+    names = sorted({pl.type_name for pl in scene.placements} & set(known))
+    if not names:
+        raise ValueError(f"scene {scene.name} has no object type the database knows")
+    return names[int(np.random.default_rng([seed, _TARGET_STREAM]).integers(len(names)))]
+
+
+def plan_sweep(config: EvaluationConfig, *, scenes: int, first_seed: int, planners: tuple[str, ...],
+               known: tuple[str, ...], db_path: str | os.PathLike[str] | None = None) -> Sweep:
+    """Tasks scene by scene, each scene with every planner (so partial sweeps compare planners).
+
+    known: the object names of the database (random targets are drawn among them).
+    Raises ValueError when a scene cannot be built (too many objects for the shelf).
+    """
+    from clutter_search.sim import random_scene
+
+    if scenes < 1:
+        raise ValueError(f"scenes must be at least 1, got {scenes}")
+    tasks = []
+    for seed in range(first_seed, first_seed + scenes):
+        n = object_count(seed, config.objects_min, config.objects_max)
+        scene = random_scene(seed, n)
+        target = random_target(scene, seed, known) if config.random_target else config.target
+        tasks.extend(EpisodeTask(seed, n, planner, target, scene) for planner in planners)
+    return Sweep(config, db_path, tuple(tasks))

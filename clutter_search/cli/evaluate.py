@@ -87,8 +87,7 @@ def _plan(args: argparse.Namespace):
                               random_target=args.target_mode == "random", teleport=args.teleport,
                               frames=args.frames, max_steps=args.max_steps, resolution=args.resolution,
                               db_digest=db_digest(db))
-    return plan_sweep(config, scenes=args.scenes, first_seed=args.first_seed, planners=planners,
-                      known=tuple(db.names), db_path=db_path)
+    return plan_sweep(config, scenes=args.scenes, first_seed=args.first_seed, planners=planners, db_path=db_path)
 
 
 def _progress(line: str) -> None:

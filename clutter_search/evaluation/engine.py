@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import socket
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -27,10 +28,14 @@ from typing import Any
 
 logger = logging.getLogger(__name__)
 
-#: Set before Ray is imported, for a private local Ray only: no usage report;
-#: and Ray's loopback mode (its flag for single-machine Windows/macOS use, which
-#: works the same on Linux) so that every server listens on 127.0.0.1 only.
-_LOCAL_RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+#: Set before Ray is imported, for a private local Ray or a head on 127.0.0.1: no
+#: usage report; and Ray's loopback mode (its flag for single-machine Windows/macOS
+#: use, which works the same on Linux), so that every server listens on 127.0.0.1
+#: only and the driver does not swap 127.0.0.1 for the machine's address.
+_LOOPBACK_RAY_ENV = {"RAY_USAGE_STATS_ENABLED": "0", "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"}
+
+#: Seconds to wait for a cluster head's port to answer before giving up (Ray itself retries for minutes).
+_CONNECT_TIMEOUT_S = 10.0
 
 #: Object store of a private Ray: results rows and logs are small.
 _LOCAL_OBJECT_STORE_BYTES = 128 * 1024**2
@@ -74,9 +79,11 @@ def ray_session(address: str | None = None, workers: int | None = None) -> Itera
     (default: one per core of this machine, or one per CPU of the cluster).
     """
     address = address or os.environ.get("RAY_ADDRESS") or None
-    if address is None:
-        for name, value in _LOCAL_RAY_ENV.items():
+    if address is None or _is_loopback(address):
+        for name, value in _LOOPBACK_RAY_ENV.items():
             os.environ.setdefault(name, value)
+    if address is not None:
+        _check_reachable(address)
     import ray
 
     quiet = logging.WARNING
@@ -88,8 +95,9 @@ def ray_session(address: str | None = None, workers: int | None = None) -> Itera
         else:
             cores = os.cpu_count() or 1
             n = workers or cores
-            ray.init(num_cpus=n, include_dashboard=False, dashboard_host="127.0.0.1", logging_level=quiet,
-                     log_to_driver=False, object_store_memory=_LOCAL_OBJECT_STORE_BYTES,
+            # "local": a new private Ray even when another one runs on this machine.
+            ray.init(address="local", num_cpus=n, include_dashboard=False, dashboard_host="127.0.0.1",
+                     logging_level=quiet, log_to_driver=False, object_store_memory=_LOCAL_OBJECT_STORE_BYTES,
                      _system_config={"enable_metrics_collection": False})
             engine = Engine(workers=n, threads=max(1, cores // n), address=None)
     except (ConnectionError, RuntimeError, ValueError) as exc:
@@ -100,6 +108,27 @@ def ray_session(address: str | None = None, workers: int | None = None) -> Itera
         yield engine
     finally:
         ray.shutdown()
+
+
+def _host_port(address: str) -> tuple[str, int] | None:
+    """(host, port) of ``HOST:PORT`` (``ray://`` prefix allowed); None for ``auto`` and other forms."""
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    return (host.strip("[]"), int(port)) if host and port.isdigit() else None
+
+
+def _is_loopback(address: str) -> bool:
+    hp = _host_port(address)
+    return hp is not None and (hp[0] == "localhost" or hp[0].startswith("127.") or hp[0] == "::1")
+
+
+def _check_reachable(address: str) -> None:
+    hp = _host_port(address)
+    if hp is None:
+        return
+    try:
+        socket.create_connection(hp, timeout=_CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        raise EngineError(f"cannot reach a Ray head at {address}: {exc}") from None
 
 
 class _Worker:

@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from clutter_search.episode_log import LOG_NAME, Episode, read_episode
-from clutter_search.evaluation.plan import EpisodeTask, EvaluationConfig
+from clutter_search.evaluation.plan import EpisodeTask, EvaluationConfig, random_target
 from clutter_search.evaluation.store import COLUMN_NAMES
 from clutter_search.simulation import SimulationSpec, simulate_episode
 
@@ -64,11 +64,12 @@ def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
-def base_row(task: EpisodeTask, config_digest: str, *, reason: str, attempts: int) -> dict[str, Any]:
+def base_row(task: EpisodeTask, config_digest: str, *, target: str | None, reason: str,
+             attempts: int) -> dict[str, Any]:
     """A row with the task's columns filled in and every measured column NULL (an episode that never ran)."""
     row: dict[str, Any] = dict.fromkeys(COLUMN_NAMES)
     row.update(seed=task.seed, planner=task.planner, config_digest=config_digest, run_id=task.run_id,
-               scene=task.scene.name, objects=task.n_objects, target=task.target, success=0, reason=reason,
+               scene=task.scene_name, objects=task.n_objects, target=target, success=0, reason=reason,
                code_version=code_version(), attempts=attempts, worker=worker_name(), finished_utc=_now())
     return row
 
@@ -132,19 +133,25 @@ class EpisodeRunner:
 
     def __call__(self, task: EpisodeTask, attempt: int) -> EpisodeOutcome:
         """Run ``task``; an exception becomes a row with reason ``error: ...`` (and the log so far)."""
-        spec = SimulationSpec(scene=task.scene, planner=task.planner, config=self.config.search_config(task.target),
-                              resolution=self.config.resolution, teleport=self.config.teleport, noise=True)
+        from clutter_search.sim import random_scene
+
         scratch = Path(tempfile.mkdtemp(prefix="clutter-search-episode-"))
         reason = "no end record"
+        target = self.config.target
         t0 = time.monotonic()
         try:
             try:
+                scene = random_scene(task.seed, task.n_objects)
+                if self.config.random_target:
+                    target = random_target(scene, task.seed, tuple(self.db.names))
+                spec = SimulationSpec(scene=scene, planner=task.planner, config=self.config.search_config(target),
+                                      resolution=self.config.resolution, teleport=self.config.teleport, noise=True)
                 _run_one(spec, scratch, task.run_id, self.db, self.recognizer)
             except Exception as exc:  # one broken episode is a row, not the end of the sweep
-                logger.exception("%s with %s failed", task.scene.name, task.planner)
+                logger.exception("%s failed", task)
                 reason = f"error: {type(exc).__name__}: {exc}"
             wall_s = time.monotonic() - t0
-            row = base_row(task, self.config_digest, reason=reason, attempts=attempt)
+            row = base_row(task, self.config_digest, target=target, reason=reason, attempts=attempt)
             row["wall_s"] = wall_s
             log_path = scratch / task.run_id / LOG_NAME
             if not log_path.is_file():

@@ -89,22 +89,30 @@ class EvaluationConfig:
 
 @dataclass(frozen=True)
 class EpisodeTask:
-    """One episode to run: a scene (a ``sim.SceneSpec``) with one planner."""
+    """One episode to run: scene ``seed`` with ``n_objects`` objects, searched with one planner.
+
+    The worker builds the scene (``sim.random_scene(seed, n_objects)``) and, in
+    random target mode, draws its target (:func:`random_target`), so planning
+    a sweep of thousands of scenes costs nothing.
+    """
 
     seed: int
     n_objects: int
     planner: str
-    target: str | None
-    scene: Any
 
     @property
     def key(self) -> tuple[int, str]:
         return self.seed, self.planner
 
     @property
+    def scene_name(self) -> str:
+        """The scene's name, as ``sim.random_scene`` gives it."""
+        return f"random-{self.seed}-{self.n_objects}"
+
+    @property
     def run_id(self) -> str:
         """``<scene name>-<planner>``: unique within a results folder (one configuration)."""
-        return f"{self.scene.name}-{self.planner}"
+        return f"{self.scene_name}-{self.planner}"
 
     def __str__(self) -> str:
         return self.run_id
@@ -135,20 +143,19 @@ def random_target(scene: Any, seed: int, known: tuple[str, ...]) -> str:
 
 
 def plan_sweep(config: EvaluationConfig, *, scenes: int, first_seed: int, planners: tuple[str, ...],
-               known: tuple[str, ...], db_path: str | os.PathLike[str] | None = None) -> Sweep:
+               db_path: str | os.PathLike[str] | None = None, check_fit: bool = True) -> Sweep:
     """Tasks scene by scene, each scene with every planner (so partial sweeps compare planners).
 
-    known: the object names of the database (random targets are drawn among them).
-    Raises ValueError when a scene cannot be built (too many objects for the shelf).
+    check_fit: build one scene of ``objects_max`` objects first, so that a
+    count the shelf cannot hold fails here (ValueError) rather than in every
+    episode (a failing ``random_scene`` takes some 15 s to give up).
     """
     from clutter_search.sim import random_scene
 
     if scenes < 1:
         raise ValueError(f"scenes must be at least 1, got {scenes}")
-    tasks = []
-    for seed in range(first_seed, first_seed + scenes):
-        n = object_count(seed, config.objects_min, config.objects_max)
-        scene = random_scene(seed, n)
-        target = random_target(scene, seed, known) if config.random_target else config.target
-        tasks.extend(EpisodeTask(seed, n, planner, target, scene) for planner in planners)
+    if check_fit:
+        random_scene(first_seed, config.objects_max)
+    tasks = [EpisodeTask(seed, object_count(seed, config.objects_min, config.objects_max), planner)
+             for seed in range(first_seed, first_seed + scenes) for planner in planners]
     return Sweep(config, db_path, tuple(tasks))

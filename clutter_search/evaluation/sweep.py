@@ -97,17 +97,21 @@ def run_sweep(sweep: Sweep, out_dir: str | os.PathLike[str], *, address: str | N
             with ray_session(address, workers) as engine:
                 progress.started_s = time.monotonic()  # the rate is the workers', not Ray's start-up
                 for done in run_tasks(todo, runner, engine):
-                    row = _keep(store, out_dir, done, digest)
+                    row = _keep(store, out_dir, done, digest, sweep.config.target)
                     if on_progress is not None:
                         on_progress(progress.add(row))
     return SweepResult(ran=len(todo), skipped=len(sweep.tasks) - len(todo), results=out_dir / RESULTS_NAME)
 
 
-def _keep(store: ResultsStore, out_dir: Path, done: Finished, digest: str) -> dict[str, Any]:
-    """Write a finished task's log, then its row; returns the row."""
+def _keep(store: ResultsStore, out_dir: Path, done: Finished, digest: str, sweep_target: str | None) -> dict[str, Any]:
+    """Write a finished task's log, then its row; returns the row.
+
+    sweep_target: the target of every episode, for the row of a task no worker
+    finished (None in random target mode: the worker draws it).
+    """
     if done.error is not None:
-        row, log = base_row(done.task, digest, reason=done.error, attempts=done.attempts), None
-        row["worker"] = "-"
+        row = base_row(done.task, digest, target=sweep_target, reason=done.error, attempts=done.attempts)
+        row["worker"], log = "-", None
     else:
         row, log = done.outcome.row, done.outcome.log
     if log is not None:

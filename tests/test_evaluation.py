@@ -19,7 +19,7 @@ import pytest
 from clutter_search.cli import main
 from clutter_search.episode_log import read_episode
 from clutter_search.evaluation.episode import EpisodeOutcome, base_row
-from clutter_search.evaluation.plan import EpisodeTask, EvaluationConfig, object_count, plan_sweep, random_target
+from clutter_search.evaluation.plan import EpisodeTask, EvaluationConfig, object_count, plan_sweep, draw_target
 from clutter_search.evaluation.report import write_report
 from clutter_search.evaluation.stats import median_quartiles, wilson_interval
 from clutter_search.evaluation.store import COLUMN_NAMES, COLUMNS, ResultsError, ResultsStore
@@ -65,17 +65,30 @@ def test_plan_is_seeded_and_extending_keeps_the_scenes_run():
                                              check_fit=False).tasks} == {4, 5, 6, 7}
 
 
-def test_random_target_is_a_known_type_of_the_scene_and_seeded():
+def test_draw_target_is_a_known_type_of_the_scene_and_seeded():
     from clutter_search.sim import random_scene
 
     known = ("cereal_box", "milk_carton", "soda_can", "tea_box")
     for seed in range(5):
         scene = random_scene(seed, 5)
-        target = random_target(scene, seed, known)
+        target = draw_target(scene, seed, known)
         assert target in known and target in {pl.type_name for pl in scene.placements}
-        assert random_target(scene, seed, known) == target
+        assert draw_target(scene, seed, known) == target
     with pytest.raises(ValueError, match="no object type the database knows"):
-        random_target(random_scene(0, 4), 0, ("nothing",))
+        draw_target(random_scene(0, 4), 0, ("nothing",))
+
+
+def test_hidden_target_is_drawn_among_the_types_nobody_sees():
+    from clutter_search.evaluation.episode import start_visibility
+    from clutter_search.sim import random_scene
+
+    scene = random_scene(3, 6)
+    known = tuple(sorted({pl.type_name for pl in scene.placements}))
+    visible = start_visibility(scene, "half")
+    assert set(visible) == set(known) and all(0.0 <= v <= 1.0 for v in visible.values())
+    assert visible[draw_target(scene, 3, known, visible)] < 0.05 or min(visible.values()) >= 0.05
+    shown = dict.fromkeys(known, 0.5) | {known[-1]: 0.2}
+    assert draw_target(scene, 3, known, shown) == known[-1]  # every type shows: the least visible one
 
 
 # -- results store ----------------------------------------------------------------
@@ -137,7 +150,7 @@ def test_docs_list_every_column():
 
 
 def test_report_writes_summary_and_plots_with_target_costs(tmp_path):
-    config = EvaluationConfig(objects_min=4, objects_max=4, random_target=True, db_digest="x")
+    config = EvaluationConfig(objects_min=4, objects_max=4, target_draw="random", db_digest="x")
     with ResultsStore.create_or_check(tmp_path / "results.sqlite", config.as_dict(), config.digest()) as store:
         for seed in range(3):
             store.add(_row(seed, "optimal", config, target="tea_box", action_time_s=20.0, steps=2))
@@ -164,6 +177,7 @@ def test_report_of_a_folder_without_results_fails_cleanly(tmp_path, capsys):
     (["--planners", "closest-first,greedy"], "unknown planner 'greedy'; valid: closest-first, optimal, utility"),
     (["--target", "beer"], "unknown target 'beer'; valid: "),
     (["--resolution", "quarter"], "unknown resolution 'quarter'; valid: full, half"),
+    (["--target-mode", "any"], "unknown target mode 'any'; valid: random, hidden"),
 ])
 def test_bad_options_list_the_valid_ones(argv, message, tmp_path, capsys):
     assert main(["evaluate", "--scenes", "1", "--out", str(tmp_path / "out"), *argv]) == 2

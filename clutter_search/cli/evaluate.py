@@ -43,8 +43,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--planners", default=None, metavar="A,B", help="planners to compare (default: all)")
     target = p.add_mutually_exclusive_group()
     target.add_argument("--target", default=None, metavar="NAME", help="target mode: find this object type")
-    target.add_argument("--target-mode", choices=("random",), default=None,
-                        help="random: target mode with a random object type of each scene (seeded)")
+    target.add_argument("--target-mode", default=None, metavar="random|hidden",
+                        help="target mode with a target drawn per scene (seeded): random, any object type of "
+                             "the scene; hidden, one that no instance of shows at the start (ground truth)")
     p.add_argument("--teleport", action="store_true", help="remove/push by teleporting objects (fast, no arm)")
     p.add_argument("--frames", type=positive_int, default=SearchConfig.frames, metavar="K",
                    help=f"observation frames per step (default: {SearchConfig.frames})")
@@ -84,7 +85,7 @@ def _plan(args: argparse.Namespace):
     db = load_db(db_path if db_path is not None else default_db_path())
     check_choice("target", args.target, list(db.names))
     config = EvaluationConfig(objects_min=args.objects[0], objects_max=args.objects[1], target=args.target,
-                              random_target=args.target_mode == "random", teleport=args.teleport,
+                              target_draw=args.target_mode, teleport=args.teleport,
                               frames=args.frames, max_steps=args.max_steps, resolution=args.resolution,
                               db_digest=db_digest(db))
     return plan_sweep(config, scenes=args.scenes, first_seed=args.first_seed, planners=planners, db_path=db_path)

@@ -24,9 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from clutter_search.episode_log import LOG_NAME, Episode, read_episode
-from clutter_search.evaluation.plan import EpisodeTask, EvaluationConfig, random_target
+from clutter_search.evaluation.plan import EpisodeTask, EvaluationConfig, draw_target
 from clutter_search.evaluation.store import COLUMN_NAMES
-from clutter_search.simulation import SimulationSpec, simulate_episode
+from clutter_search.simulation import RESOLUTIONS, SimulationSpec, simulate_episode
 
 logger = logging.getLogger(__name__)
 
@@ -96,6 +96,21 @@ def row_from_episode(row: dict[str, Any], episode: Episode) -> dict[str, Any]:
     return out
 
 
+def start_visibility(scene: Any, resolution: str) -> dict[str, float]:
+    """Type name -> largest visible fraction of its instances before any action (ground truth).
+
+    Only chooses targets for the "hidden" target mode; the episode itself never sees it.
+    """
+    from clutter_search.sim import Bumblebee2Config, SimWorld
+
+    camera_config = Bumblebee2Config().at_resolution(*RESOLUTIONS[resolution])
+    visible: dict[str, float] = {}
+    with SimWorld(scene, camera_config=camera_config, noise=False) as world:
+        for truth in world.ground_truth():
+            visible[truth.name] = max(visible.get(truth.name, 0.0), float(truth.visible_fraction))
+    return visible
+
+
 def _run_one(spec: SimulationSpec, out_dir: Path, run_id: str, db: Any, recognizer: Any) -> Path:
     """The one place a sweep builds an episode (the wiring function every entry point shares)."""
     _, run_dir = simulate_episode(spec, out_dir, run_id=run_id, db=db, recognizer=recognizer)
@@ -142,8 +157,10 @@ class EpisodeRunner:
         try:
             try:
                 scene = random_scene(task.seed, task.n_objects)
-                if self.config.random_target:
-                    target = random_target(scene, task.seed, tuple(self.db.names))
+                if self.config.target_draw is not None:
+                    hidden = self.config.target_draw == "hidden"
+                    visible = start_visibility(scene, self.config.resolution) if hidden else None
+                    target = draw_target(scene, task.seed, tuple(self.db.names), visible)
                 spec = SimulationSpec(scene=scene, planner=task.planner, config=self.config.search_config(target),
                                       resolution=self.config.resolution, teleport=self.config.teleport, noise=True)
                 _run_one(spec, scratch, task.run_id, self.db, self.recognizer)

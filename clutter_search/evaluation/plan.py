@@ -12,6 +12,7 @@ import dataclasses
 import hashlib
 import json
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,6 +25,9 @@ from clutter_search.search import SearchConfig
 #: independent draws.
 _COUNT_STREAM = 1
 _TARGET_STREAM = 2
+
+#: How a target mode draws each scene's target (see :func:`draw_target`).
+TARGET_DRAWS = ("random", "hidden")
 
 
 @dataclass(frozen=True)
@@ -41,8 +45,9 @@ class EvaluationConfig:
     objects_max: int = 10
     #: Object type to find in every scene (target mode), or None.
     target: str | None = None
-    #: Target mode with one random object type of each scene (seeded) as the target.
-    random_target: bool = False
+    #: Target mode with a target drawn per scene (seeded), one of TARGET_DRAWS: "random", any
+    #: object type of the scene; "hidden", one no instance of which is visible at the start.
+    target_draw: str | None = None
     #: Remove and push by teleporting objects instead of the simulated UR5e.
     teleport: bool = False
     #: Observation frames per step.
@@ -57,12 +62,14 @@ class EvaluationConfig:
     def __post_init__(self) -> None:
         if not 1 <= self.objects_min <= self.objects_max:
             raise ValueError(f"objects: need 1 <= min <= max, got {self.objects_min}-{self.objects_max}")
-        if self.target is not None and self.random_target:
-            raise ValueError("give either a target or random target mode, not both")
+        if self.target is not None and self.target_draw is not None:
+            raise ValueError("give either a target or a target mode, not both")
+        if self.target_draw is not None and self.target_draw not in TARGET_DRAWS:
+            raise ValueError(f"unknown target mode {self.target_draw!r}; valid: {', '.join(TARGET_DRAWS)}")
 
     @property
     def target_mode(self) -> bool:
-        return self.target is not None or self.random_target
+        return self.target is not None or self.target_draw is not None
 
     def as_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -78,8 +85,8 @@ class EvaluationConfig:
 
     def describe(self) -> str:
         """One line for people: objects, target, arm, frames, resolution."""
-        target = ("random object type of each scene" if self.random_target
-                  else self.target if self.target is not None else "all known objects")
+        target = (self.target if self.target is not None else "all known objects" if self.target_draw is None
+                  else f"a {self.target_draw} object type of each scene")
         objects = (f"{self.objects_min}" if self.objects_min == self.objects_max
                    else f"{self.objects_min}-{self.objects_max}")
         return (f"objects {objects}, target: {target}, "
@@ -92,7 +99,7 @@ class EpisodeTask:
     """One episode to run: scene ``seed`` with ``n_objects`` objects, searched with one planner.
 
     The worker builds the scene (``sim.random_scene(seed, n_objects)``) and, in
-    random target mode, draws its target (:func:`random_target`), so planning
+    a drawn target mode, draws its target (:func:`draw_target`), so planning
     a sweep of thousands of scenes costs nothing.
     """
 
@@ -134,11 +141,20 @@ def object_count(seed: int, objects_min: int, objects_max: int) -> int:
     return int(rng.integers(objects_min, objects_max + 1))
 
 
-def random_target(scene: Any, seed: int, known: tuple[str, ...]) -> str:
-    """One object type of ``scene`` that the database knows, drawn with the scene seed."""
+def draw_target(scene: Any, seed: int, known: tuple[str, ...], visible: Mapping[str, float] | None = None,
+                hidden_below: float = SearchConfig.visible_fraction_min) -> str:
+    """An object type of ``scene`` that the database knows, drawn with the scene seed.
+
+    visible: type name -> largest visible fraction of its instances at the
+    start (ground truth), for the "hidden" draw: the draw is then among the
+    types below ``hidden_below``, or, when every type shows, the least visible one.
+    """
     names = sorted({pl.type_name for pl in scene.placements} & set(known))
     if not names:
         raise ValueError(f"scene {scene.name} has no object type the database knows")
+    if visible is not None:
+        hidden = [n for n in names if visible.get(n, 0.0) < hidden_below]
+        names = hidden or [min(names, key=lambda n: (visible.get(n, 0.0), n))]
     return names[int(np.random.default_rng([seed, _TARGET_STREAM]).integers(len(names)))]
 
 

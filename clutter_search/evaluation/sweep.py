@@ -103,7 +103,8 @@ def run_sweep(sweep: Sweep, out_dir: str | os.PathLike[str], *, address: str | N
     return SweepResult(ran=len(todo), skipped=len(sweep.tasks) - len(todo), results=out_dir / RESULTS_NAME)
 
 
-def _keep(store: ResultsStore, out_dir: Path, done: Finished, digest: str, sweep_target: str | None) -> dict[str, Any]:
+def _keep(store: ResultsStore, out_dir: Path, done: Finished, digest: str,
+          sweep_target: str | None) -> dict[str, Any]:
     """Write a finished task's log, then its row; returns the row.
 
     sweep_target: the target of every episode, for the row of a task no worker

@@ -190,6 +190,12 @@ def test_a_sweep_needs_scenes_and_out(tmp_path, capsys):
     assert "needs --scenes N and --out DIR" in capsys.readouterr().err
 
 
+def test_an_address_without_a_ray_head_fails_cleanly(tmp_path, capsys):
+    address = f"127.0.0.1:{_free_port()}"
+    assert main(["evaluate", "--scenes", "1", *TINY, "--address", address, "--out", str(tmp_path)]) == 2
+    assert f"cannot reach a Ray head at {address}" in capsys.readouterr().err
+
+
 def test_bad_object_range(capsys):
     with pytest.raises(SystemExit):
         main(["evaluate", "--scenes", "1", "--objects", "9-4", "--out", "x"])

@@ -111,8 +111,8 @@ def ray_session(address: str | None = None, workers: int | None = None) -> Itera
 
 
 def _host_port(address: str) -> tuple[str, int] | None:
-    """(host, port) of ``HOST:PORT`` (``ray://`` prefix allowed); None for ``auto`` and other forms."""
-    host, _, port = address.removeprefix("ray://").rpartition(":")
+    """(host, port) of ``HOST:PORT``; None for ``auto`` and other forms Ray accepts."""
+    host, _, port = address.rpartition(":")
     return (host.strip("[]"), int(port)) if host and port.isdigit() else None
 
 

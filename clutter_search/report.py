@@ -5,43 +5,36 @@ from __future__ import annotations
 import html
 import logging
 import os
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
+from clutter_search.atomic_io import atomic_write
 from clutter_search.episode_log import Episode, read_episode
-from clutter_search.interfaces import ObjectLocation
+from clutter_search.episode_records import describe_action
+from clutter_search.interfaces import ActionKind
 
 logger = logging.getLogger(__name__)
 
-_GREEN = (60, 200, 60)
-_RED = (40, 40, 230)
+
+def _what(rec: dict[str, Any], action: dict[str, Any]) -> tuple[str, str | None]:
+    """What a step's action acted on, and the ground-truth instance of it (removals only)."""
+    kind = action.get("kind")
+    if kind == ActionKind.REMOVE:
+        what = action.get("key", "?")
+        det = next((d for d in rec.get("detections", []) if d.get("key") == what), None)
+        return what, det.get("truth_key") if det else None
+    if kind in (ActionKind.PUSH, ActionKind.CLEAR):
+        return f"segment {action.get('segment_id')}", None
+    return action.get("reason", ""), None
 
 
-def draw_detections(image: np.ndarray, locations: Sequence[ObjectLocation]) -> np.ndarray:
-    """A copy of ``image`` with each detection's quad, key and blocked flag drawn.
-
-    image: HxWx3 uint8 BGR or HxW uint8 grey, the rectified left image the
-    detections' pixel coordinates refer to. Returns HxWx3 uint8 BGR.
-    """
-    import cv2
-
-    out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
-    scale = max(out.shape[1] / 1024.0, 0.35)
-    for loc in locations:
-        det = loc.detection
-        colour = _RED if loc.blocked else _GREEN
-        quad = np.asarray(det.quad_px, dtype=np.float64).reshape(-1, 2)
-        if len(quad) >= 3 and np.all(np.isfinite(quad)):
-            cv2.polylines(out, [np.round(quad).astype(np.int32)], True, colour, max(1, round(2 * scale)))
-        u, v = (int(round(c)) for c in det.centroid_px)
-        cv2.circle(out, (u, v), max(2, round(4 * scale)), colour, -1)
-        label = f"{loc.key} {det.view_angle_deg:.0f}deg" + (" BLOCKED" if loc.blocked else "")
-        cv2.putText(out, label, (u + 6, v - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale * 1.4,
-                    colour, max(1, round(scale * 1.5)), cv2.LINE_AA)
-    return out
+def _outcome(kind: str | None, result: dict[str, Any]) -> str:
+    if kind == ActionKind.DONE:
+        return "-"
+    if result.get("ok"):
+        contacts = result.get("contacts") or []
+        return "ok" + (f" (touched {', '.join(contacts)})" if contacts else "")
+    return f"FAILED {result.get('fault') or ''}".strip()
 
 
 def removal_rows(episode: Episode) -> list[dict[str, Any]]:
@@ -50,24 +43,9 @@ def removal_rows(episode: Episode) -> list[dict[str, Any]]:
     for rec in episode.steps:
         action = rec.get("action", {})
         kind = action.get("kind", "?")
-        if kind == "remove":
-            what = action.get("key", "?")
-            det = next((d for d in rec.get("detections", []) if d.get("key") == what), None)
-            truth = det.get("truth_key") if det else None
-        elif kind in ("push", "clear"):
-            what = f"segment {action.get('segment_id')}"
-            truth = None
-        else:
-            what = action.get("reason", "")
-            truth = None
+        what, truth = _what(rec, action)
         result = rec.get("result") or {}
-        if kind == "done":
-            outcome = "-"
-        elif result.get("ok"):
-            contacts = result.get("contacts") or []
-            outcome = "ok" + (f" (touched {', '.join(contacts)})" if contacts else "")
-        else:
-            outcome = f"FAILED {result.get('fault') or ''}".strip()
+        outcome = _outcome(kind, result)
         rows.append({
             "step": rec.get("step"),
             "action": kind,
@@ -158,7 +136,7 @@ def write_report(run: str | os.PathLike[str]) -> Path:
     parts.append("</table>")
     for rec in episode.steps:
         parts.append(f"<h2 id='step{_esc(rec.get('step'))}'>Step {_esc(rec.get('step'))}: "
-                     f"{_esc(_action_text(rec.get('action', {})))}</h2>")
+                     f"{_esc(describe_action(rec.get('action', {})))}</h2>")
         images = rec.get("images") or {}
         if images:
             parts.append("<div class='imgs'>")
@@ -182,25 +160,17 @@ def write_report(run: str | os.PathLike[str]) -> Path:
         segs = rec.get("segments") or []
         parts.append(f"<p>map: {_esc(', '.join(f'{k} {v}' for k, v in stats.items()))}; "
                      f"unknown segments: {len(segs)}"
-                     + (f" ({_esc(', '.join(str(s.get('segment_id')) + (' pushed' if s.get('pushed') else '') for s in segs))})" if segs else "")
+                     + (f" ({_esc(', '.join(_segment_text(s) for s in segs))})" if segs else "")
                      + "</p>")
         truth = rec.get("truth")
         if truth:
             parts.append(f"<p>ground truth visible: {_esc(', '.join(truth.get('visible', [])))}; "
                          f"hidden: {_esc(', '.join(truth.get('hidden', [])) or 'none')}</p>")
     parts.append("</body></html>")
-    out = run_dir / "report.html"
-    tmp = out.with_suffix(".html.tmp")
-    tmp.write_text("\n".join(parts), encoding="utf-8")
-    tmp.replace(out)
+    out = atomic_write(run_dir / "report.html", "\n".join(parts))
     logger.info("wrote %s", out)
     return out
 
 
-def _action_text(action: dict[str, Any]) -> str:
-    kind = action.get("kind")
-    if kind == "remove":
-        return f"remove {action.get('key')}"
-    if kind in ("push", "clear"):
-        return f"{kind} segment {action.get('segment_id')}"
-    return f"done ({action.get('reason')})"
+def _segment_text(segment: dict[str, Any]) -> str:
+    return str(segment.get("segment_id")) + (" pushed" if segment.get("pushed") else "")

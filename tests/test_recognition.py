@@ -9,14 +9,9 @@ import numpy as np
 import pytest
 import skimage.data
 
-from clutter_search.recognition import (
-    ModelFeatureCache,
-    ModelImage,
-    RecognitionConfig,
-    RecognitionError,
-    Recognizer,
-    draw_detections,
-)
+from clutter_search.drawing import draw_detections
+from clutter_search.model_features import ModelFeatureCache, ModelImage, RecognitionError
+from clutter_search.recognition import RecognitionConfig, Recognizer
 
 SCENE_W, SCENE_H = 800, 600
 #: The synthetic scenes use OpenCV's SIFT (fast, no JIT); the simulator snapshot uses the default (native SURF).
@@ -133,7 +128,8 @@ def test_partly_occluded_object_is_still_found(recognizer, textures, background)
 
 
 def test_thesis_box_grouping_separates_two_instances(textures, background, tmp_path):
-    rec = Recognizer([ModelImage("coffee", 0.0, textures["coffee"])], RecognitionConfig(feature="sift", grouping="boxes"),
+    rec = Recognizer([ModelImage("coffee", 0.0, textures["coffee"])],
+                     RecognitionConfig(feature="sift", grouping="boxes"),
                      ModelFeatureCache(tmp_path))
     scene = background.copy()
     paste(scene, textures["coffee"], similarity(1.0, 100, 100))

@@ -28,7 +28,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-log = logging.getLogger(__name__)
+from clutter_search.atomic_io import atomic_path
+
+logger = logging.getLogger(__name__)
 
 #: Texels per metre of surface in the artwork (0.5 mm per texel).
 TEXELS_PER_M = 2000.0
@@ -163,7 +165,8 @@ def _photo(name: str) -> np.ndarray:
 
 
 def _texture_key(obj: ObjectType) -> str:
-    text = repr((_TEXTURE_VERSION, TEXELS_PER_M, STORED_SCALE, obj.name, obj.shape, obj.size_m, obj.photo, obj.label, obj.color_bgr))
+    text = repr((_TEXTURE_VERSION, TEXELS_PER_M, STORED_SCALE, obj.name, obj.shape, obj.size_m, obj.photo, obj.label,
+                 obj.color_bgr))
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
@@ -173,11 +176,11 @@ def texture_path(obj: ObjectType) -> Path:
     if not path.exists():
         path.parent.mkdir(parents=True, exist_ok=True)
         atlas = stored_atlas(obj)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.png")
-        if not cv2.imwrite(str(tmp), atlas):
-            raise OSError(f"cannot write texture {tmp}")
-        os.replace(tmp, path)
-        log.debug("generated texture %s (%dx%d)", path, atlas.shape[1], atlas.shape[0])
+        # processes that start at once generate the same texture: each writes its own temporary
+        with atomic_path(path) as tmp:
+            if not cv2.imwrite(str(tmp), atlas):
+                raise OSError(f"cannot write texture {tmp}")
+        logger.debug("generated texture %s (%dx%d)", path, atlas.shape[1], atlas.shape[0])
     return path
 
 
@@ -282,7 +285,8 @@ def _scatter_glyphs(img: np.ndarray, rng: np.random.Generator, density_per_mpx: 
             cv2.circle(img, (x, y), int(size * 0.3), fg, -1, cv2.LINE_AA)
         else:
             glyph = str(rng.choice(list(_GLYPHS)))
-            cv2.putText(img, glyph, (x, y), cv2.FONT_HERSHEY_SIMPLEX, size / 30.0, fg, max(1, int(size / 12)), cv2.LINE_AA)
+            cv2.putText(img, glyph, (x, y), cv2.FONT_HERSHEY_SIMPLEX, size / 30.0, fg, max(1, int(size / 12)),
+                        cv2.LINE_AA)
 
 
 def _face_texture(obj: ObjectType, face: str, index: int, w: int, h: int, rng: np.random.Generator) -> np.ndarray:

@@ -16,6 +16,7 @@ import cv2
 import numpy as np
 import pybullet as p
 
+from clutter_search.atomic_io import atomic_path
 from clutter_search.interfaces import ShelfGeometry
 from clutter_search.sim.objects import cache_dir
 
@@ -51,9 +52,9 @@ def _panel_texture_path(name: str, mean: float, contrast: float, tint_bgr: tuple
         img = np.stack([mean + contrast * g + (t - 128) * 0.2 for t in tint_bgr], axis=-1)
         # 1 mm texels, area-averaged: TinyRenderer samples nearest-neighbour (see objects.STORED_SCALE)
         img = cv2.resize(img, (512, 512), interpolation=cv2.INTER_AREA)
-        tmp = path.with_name(f".{path.name}.tmp.png")
-        cv2.imwrite(str(tmp), np.clip(img, 0, 255).astype(np.uint8))
-        tmp.replace(path)
+        with atomic_path(path) as tmp:
+            if not cv2.imwrite(str(tmp), np.clip(img, 0, 255).astype(np.uint8)):
+                raise OSError(f"cannot write texture {tmp}")
     return str(path)
 
 
@@ -121,7 +122,8 @@ def build_shelf(client: int, shelf: ShelfGeometry, shelf2world: np.ndarray, floo
     w, d, h, t, s = shelf.width_m, shelf.depth_m, shelf.height_m, BOARD_M, SIDE_M
     ids = []
     # collision: boards, walls, the fridge block below, the ground
-    boxes = [((-3.0, -3.0, -floor_height_m - 0.05), (3.6, 3.0, -floor_height_m)), ((-s, 0, -floor_height_m), (w + s, d + t, -t))]
+    boxes = [((-3.0, -3.0, -floor_height_m - 0.05), (3.6, 3.0, -floor_height_m)),
+             ((-s, 0, -floor_height_m), (w + s, d + t, -t))]
     for level in range(2):
         z0 = level * (h + t)
         boxes += [
@@ -147,7 +149,8 @@ def build_shelf(client: int, shelf: ShelfGeometry, shelf2world: np.ndarray, floo
         (room, ("room", 150.0, 30.0, (110, 128, 145)), False),
     ):
         verts, idx, uvs, norms = _tiled_mesh(quads)
-        vis = p.createVisualShape(p.GEOM_MESH, vertices=verts, indices=idx, uvs=uvs, normals=norms, physicsClientId=client)
+        vis = p.createVisualShape(p.GEOM_MESH, vertices=verts, indices=idx, uvs=uvs, normals=norms,
+                                  physicsClientId=client)
         body = p.createMultiBody(0, col if with_col else -1, vis, basePosition=base, physicsClientId=client)
         tex = p.loadTexture(_panel_texture_path(*tex_args), physicsClientId=client)
         p.changeVisualShape(body, -1, textureUniqueId=tex, physicsClientId=client)

@@ -71,7 +71,7 @@ def _fail(message: str) -> int:
 def _plan(args: argparse.Namespace):
     from clutter_search.evaluation.plan import EvaluationConfig, plan_sweep
     from clutter_search.objectdb import db_digest, default_db_path, load_db
-    from clutter_search.simulation import RESOLUTIONS, check_choice
+    from clutter_search.wiring import RESOLUTIONS, check_choice
     from planners import PLANNERS
 
     planners = tuple(dict.fromkeys(n.strip() for n in (args.planners or ",".join(sorted(PLANNERS))).split(",")

@@ -26,7 +26,7 @@ from typing import Any
 from clutter_search.episode_log import LOG_NAME, Episode, read_episode
 from clutter_search.evaluation.plan import EpisodeTask, EvaluationConfig, draw_target
 from clutter_search.evaluation.store import COLUMN_NAMES
-from clutter_search.simulation import RESOLUTIONS, SimulationSpec, simulate_episode
+from clutter_search.wiring import RESOLUTIONS, EpisodeSpec, run_spec
 
 logger = logging.getLogger(__name__)
 
@@ -111,9 +111,9 @@ def start_visibility(scene: Any, resolution: str) -> dict[str, float]:
     return visible
 
 
-def _run_one(spec: SimulationSpec, out_dir: Path, run_id: str, db: Any, recognizer: Any) -> Path:
-    """The one place a sweep builds an episode (the wiring function every entry point shares)."""
-    _, run_dir = simulate_episode(spec, out_dir, run_id=run_id, db=db, recognizer=recognizer)
+def _run_one(spec: EpisodeSpec, out_dir: Path, run_id: str, db: Any, recognizer: Any) -> Path:
+    """The one place a sweep builds an episode: the wiring function every entry point shares."""
+    _, run_dir = run_spec(spec, out_dir, run_id=run_id, db=db, recognizer=recognizer)
     return run_dir
 
 
@@ -161,8 +161,9 @@ class EpisodeRunner:
                     hidden = self.config.target_draw == "hidden"
                     visible = start_visibility(scene, self.config.resolution) if hidden else None
                     target = draw_target(scene, task.seed, tuple(self.db.names), visible)
-                spec = SimulationSpec(scene=scene, planner=task.planner, config=self.config.search_config(target),
-                                      resolution=self.config.resolution, teleport=self.config.teleport, noise=True)
+                spec = EpisodeSpec(scene=scene, planner=task.planner, config=self.config.search_config(target),
+                                   camera="sim", arm="teleport" if self.config.teleport else "sim",
+                                   resolution=self.config.resolution, noise=True)
                 _run_one(spec, scratch, task.run_id, self.db, self.recognizer)
             except Exception as exc:  # one broken episode is a row, not the end of the sweep
                 logger.exception("%s failed", task)

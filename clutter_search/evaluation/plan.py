@@ -54,7 +54,7 @@ class EvaluationConfig:
     frames: int = SearchConfig.frames
     #: Actions before an episode gives up.
     max_steps: int = SearchConfig.max_steps
-    #: Camera resolution, a ``clutter_search.simulation.RESOLUTIONS`` key.
+    #: Camera resolution, a ``clutter_search.wiring.RESOLUTIONS`` key.
     resolution: str = "full"
     #: ``objectdb.db_digest`` of the object database the episodes use.
     db_digest: str = ""

@@ -70,34 +70,33 @@ class ArmTimeModel:
 
 @dataclass(frozen=True)
 class StateConfig:
-    """How perception becomes a SearchState (see the module docstring).
+    """How perception becomes a SearchState (see the module docstring)."""
 
-    default_size_m: (width, depth, height) for objects of unknown size.
-    min_segment_cells, explain_margin_cells, push_height_m, push_offset,
-    push_depth_m: passed to ``segments.find_segments``. A washed-out face is
-    placed at the first valid floor in front of it, up to ~4 cm short (the
-    invalid band under the face), and the simulated UR5e pushes nothing from
-    a contact more than ~1.5 cm short of the face, but stops at the touch
-    when the contact lies beyond it: so push_depth_m is 3 cm. push_offset
-    stays 0: at 0.5 the teleport benchmark (seed 0, 10 scenes) lost 2 scenes.
-    occluder_margin_cells: passed to ``gridmap_occlusion.hidden_regions``.
-    push_time_s: arm time of one push.
-    push_corridor_half_m: half-width of a push's approach corridor, metres
-    (the pushing tool's radius plus clearance).
-    """
-
+    #: (width, depth, height) of objects whose size the database does not give, metres.
     default_size_m: Size = (0.07, 0.07, 0.12)
+    #: Clearance either side of an object's width in its approach corridor, metres.
     corridor_clearance_m: float = 0.01
+    #: Unknown segments in an object's approach corridor block it.
     segments_block: bool = True
+    #: Perception's own obstacle flag adds the blocker ``unknown`` when nothing on the map explains it.
     trust_blocked_flag: bool = False
+    #: Smallest unknown segment, grid cells (``segments.find_segments``).
     min_segment_cells: int = 6
+    #: Cells around a known footprint that it explains (``segments.find_segments``).
     explain_margin_cells: int = 2
+    #: Height of a push's contact above the floor, metres.
     push_height_m: float = 0.05
+    #: Contact offset across the segment's face, as a fraction of its half-width (0: centre).
     push_offset: float = 0.0
+    #: Contact this far past the segment's near edge, metres (a washed-out face is placed short).
     push_depth_m: float = 0.03
+    #: Cells around a footprint that count as its occluded margin (``gridmap_occlusion.hidden_regions``).
     occluder_margin_cells: int = 1
+    #: Arm time of one push, seconds.
     push_time_s: float = 8.0
+    #: Half-width of a push's approach corridor (the pushing tool's radius plus clearance), metres.
     push_corridor_half_m: float = 0.03
+    #: Arm time of a removal from the arm base's distance.
     timing: ArmTimeModel = field(default_factory=ArmTimeModel)
 
 

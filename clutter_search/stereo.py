@@ -33,39 +33,43 @@ _ROW_MARGIN = 16
 
 @dataclass(frozen=True)
 class StereoConfig:
-    """Parameters of the disparity computation.
+    """Parameters of the disparity computation (OpenCV SGBM, optionally with the WLS filter).
 
-    min_disparity, num_disparities: searched disparity range in pixels
-    (num_disparities a positive multiple of 16); derive them from the
-    working depth range with :meth:`for_depth_range`.
-    block_size: SGBM matching window (odd). mode: "sgbm", "hh" or "3way".
-    wls: apply the WLS filter with a left-right check; invalid pixels are
-    then those whose left-right confidence is at most ``min_confidence``.
-    Without WLS, SGBM's own uniqueness, left-right and speckle checks decide.
-    pad_left: pad the images on the left by the disparity range so that the
-    leftmost columns (which SGBM leaves invalid) still get a disparity.
-    downscale: match at 1/downscale of the image size (the disparity range
-    is scaled with it) and upsample the result; the disparity keeps
-    full-resolution pixel units. 2 is about 5x faster at 1024x768.
+    Derive the disparity range from the working depth range with :meth:`for_depth_range`.
     """
 
+    #: Smallest disparity searched, pixels.
     min_disparity: int = 0
+    #: Width of the disparity range searched, pixels; a positive multiple of 16.
     num_disparities: int = 64
+    #: SGBM matching window, pixels (odd).
     block_size: int = 3
+    #: SGBM mode: "sgbm", "hh" or "3way".
     mode: str = "3way"
+    #: SGBM uniqueness margin, percent.
     uniqueness_ratio: int = 5
+    #: SGBM's own left-right check: largest allowed difference, pixels.
     disp12_max_diff: int = 1
+    #: SGBM pre-filter clip of the image derivative.
     pre_filter_cap: int = 63
+    #: SGBM smoothness penalties P1 and P2 per pixel of the window (times channels x block_size^2).
     p1_per_px: int = 8
     p2_per_px: int = 32
+    #: SGBM speckle filter: largest speckle, pixels (0: off), and disparity variation within one.
     speckle_window: int = 0
     speckle_range: int = 2
+    #: Apply the WLS filter with a left-right check; then invalid pixels are those whose
+    #: left-right confidence is at most ``min_confidence`` (without it SGBM's own checks decide).
     wls: bool = True
+    #: WLS regularisation and colour sensitivity; its left-right threshold, pixels.
     wls_lambda: float = 8000.0
     wls_sigma_color: float = 0.8
     wls_lrc_thresh: int = 24
+    #: WLS confidence at or below which a pixel is invalid.
     min_confidence: float = 0.0
+    #: Pad the images on the left by the disparity range, so the leftmost columns still get a disparity.
     pad_left: bool = True
+    #: Match at 1/downscale of the image size and upsample (disparity in full-resolution pixels).
     downscale: int = 1
 
     def __post_init__(self) -> None:

@@ -165,7 +165,7 @@ def washed_out(world: SimWorld, seg: np.ndarray) -> dict[str, float]:
     glossy = [k for k in world.instance_keys() if world.object_type(k).glossy]
     if not glossy:
         return {}
-    washed = world.camera.render_left_cached().bgr.astype(np.int16)
+    washed = world.camera.render("left").bgr.astype(np.int16)
     post, world.camera.postprocess = world.camera.postprocess, None
     try:
         plain = world.camera.render("left").bgr.astype(np.int16)

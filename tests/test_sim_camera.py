@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import math
+
 import cv2
 import numpy as np
 import pytest
 
 from clutter_search.calibration import calibration_from_yaml, calibration_to_yaml
 from clutter_search.interfaces import CalibrationError, StereoCamera
+from clutter_search.sim import camera as sim_camera
 from clutter_search.sim.camera import Bumblebee2Config, gl_projection_from_K
+from clutter_search.sim.sensor_noise import GaussianNoise
 from clutter_search.sim.scenes import ObjectPlacement, SceneSpec
 from clutter_search.sim.world import SimWorld
 
@@ -151,6 +155,101 @@ def test_sgbm_recovers_face_depth_within_2_percent(rig_y_m):
             assert err < 0.02, (key, err)
             checked += 1
         assert checked >= 3
+
+
+@pytest.fixture
+def count_renders(monkeypatch):
+    """A list that grows by one entry per pybullet getCameraImage call of the camera module."""
+    calls = []
+    real = sim_camera.p.getCameraImage
+
+    def counting(*args, **kwargs):
+        calls.append(kwargs.get("physicsClientId"))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(sim_camera.p, "getCameraImage", counting)
+    return calls
+
+
+def test_frames_of_a_static_scene_share_one_render_per_view_and_differ_by_noise(count_renders):
+    config = Bumblebee2Config(noise_seed=3).at_resolution(256, 192)
+    with SimWorld(_BOXES, camera_config=config, noise=True) as world:
+        frames = [world.camera.capture() for _ in range(3)]
+        world.ground_truth()  # the same state: no render of its own
+        world.depth_truth()
+        assert len(count_renders) == 2  # left and right, once
+        assert world.camera.stats.renders == 2 and world.camera.stats.captures == 3
+        clean = world.camera.render("left").bgr.astype(int)
+        assert len(count_renders) == 2
+        diffs = [f.left.astype(int) - clean for f in frames]
+        for d in diffs:
+            assert abs(d.mean()) < 0.05 and 1.8 < d.std() < 2.3
+        assert not np.array_equal(diffs[0], diffs[1]) and not np.array_equal(diffs[1], diffs[2])
+        assert not np.array_equal(frames[0].left, frames[0].right)
+
+
+def test_a_moved_body_or_camera_renders_again(count_renders):
+    with SimWorld(_BOXES, camera_config=Bumblebee2Config().at_resolution(256, 192)) as world:
+        world.camera.capture()
+        assert len(count_renders) == 2
+        pose = world.pose_shelf("tea_box#0")
+        pose[0, 3] += 0.001
+        world.set_pose_shelf("tea_box#0", pose)
+        world.camera.capture()
+        assert len(count_renders) == 4
+        world.remove("juice_carton#0")
+        world.ground_truth()
+        assert len(count_renders) == 5  # the left view only
+        world.camera.capture()
+        assert len(count_renders) == 6  # ground truth's left render serves the capture
+        world.camera.config = Bumblebee2Config(pitch_deg=9.0).at_resolution(256, 192)
+        n = len(count_renders)
+        world.camera.capture()
+        assert len(count_renders) == n + 2
+
+
+def test_cached_renders_are_read_only_and_frames_are_own_copies():
+    with SimWorld(_BOXES, camera_config=Bumblebee2Config().at_resolution(128, 96)) as world:
+        render = world.camera.render("left")
+        with pytest.raises(ValueError):
+            render.bgr[0, 0] = 0
+        frame = world.camera.capture()  # noise off: a copy of the render
+        frame.left[0, 0] = 7
+        assert np.array_equal(world.camera.render("left").bgr, render.bgr)
+
+
+def test_noise_is_zero_mean_rounded_gaussian_independent_per_pixel():
+    sigma = 2.0
+    noise = GaussianNoise(sigma, seed=11)
+    flat = np.full((480, 640, 3), 128, np.uint8)
+    k = noise(flat).astype(float) - 128
+    assert abs(k.mean()) < 0.01
+    # rounding to whole levels adds the variance of a uniform step: 1/12
+    assert k.std() == pytest.approx(np.sqrt(sigma**2 + 1 / 12), rel=0.005)
+    for level in (0, 1, 3):  # P(k) of the discretised Gaussian
+        expected = 0.5 * (math.erf((level + 0.5) / (sigma * math.sqrt(2))) - math.erf((level - 0.5) / (sigma * math.sqrt(2))))
+        assert np.mean(k == level) == pytest.approx(expected, rel=0.02)
+        assert np.mean(k == -level) == pytest.approx(expected, rel=0.02)
+    assert np.corrcoef(k[:, :-1].ravel(), k[:, 1:].ravel())[0, 1] == pytest.approx(0.0, abs=0.005)
+    assert np.corrcoef(k[..., 0].ravel(), k[..., 1].ravel())[0, 1] == pytest.approx(0.0, abs=0.005)
+    again = noise(flat).astype(float) - 128
+    assert np.corrcoef(k.ravel(), again.ravel())[0, 1] == pytest.approx(0.0, abs=0.005)
+
+
+def test_noise_is_seeded_clips_at_the_ends_and_other_sigmas():
+    img = np.random.default_rng(0).integers(0, 256, (64, 80, 3), dtype=np.uint8)
+    assert np.array_equal(GaussianNoise(2.0, seed=5)(img), GaussianNoise(2.0, seed=5)(img))
+    assert not np.array_equal(GaussianNoise(2.0, seed=5)(img), GaussianNoise(2.0, seed=6)(img))
+    ends = GaussianNoise(2.0, seed=1)(np.array([[0, 255]] * 20000, np.uint8))
+    assert ends[:, 0].min() == 0 and ends[:, 1].max() == 255  # saturated, never wrapped around
+    assert ends[:, 0].max() < 20 and ends[:, 1].min() > 235
+    k = GaussianNoise(0.7, seed=2)(np.full(200_000, 100, np.uint8)).astype(float) - 100
+    assert abs(k.mean()) < 0.01 and k.std() == pytest.approx(np.sqrt(0.49 + 1 / 12), rel=0.01)
+    assert np.array_equal(GaussianNoise(0.0)(img), img)
+    with pytest.raises(ValueError, match="sigma"):
+        GaussianNoise(-1.0)
+    with pytest.raises(ValueError, match="uint8"):
+        GaussianNoise(2.0)(img.astype(np.float32))
 
 
 def test_calibration_yaml_round_trip(tmp_path):

@@ -25,11 +25,13 @@ import pybullet as p
 
 from clutter_search.calibration import calibration_from_yaml, calibration_to_yaml
 from clutter_search.interfaces import StereoCalibration, StereoFrame
+from clutter_search.sim.sensor_noise import GaussianNoise
 
-log = logging.getLogger(__name__)
+logger = logging.getLogger(__name__)
 
 __all__ = [
     "Bumblebee2Config",
+    "CameraStats",
     "LightConfig",
     "RenderResult",
     "SimBumblebee2",
@@ -38,6 +40,7 @@ __all__ = [
     "gl_projection_from_K",
     "gl_view_from_cam2world",
     "render_view",
+    "scene_state",
 ]
 
 #: OpenCV camera axes -> OpenGL eye axes (x same, y and z flipped).
@@ -46,19 +49,18 @@ _CV2GL = np.diag([1.0, -1.0, -1.0, 1.0])
 
 @dataclass(frozen=True)
 class LightConfig:
-    """Scene lighting, shared by the scene and the model-view renders.
+    """Scene lighting, shared by the scene and the model-view renders (TinyRenderer's light model)."""
 
-    direction_shelf: unit-free vector toward the (distant) diffuse light, shelf
-    frame, as TinyRenderer's ``lightDirection``. lamp_xy_shelf_m: position of
-    the vertical strip lamp whose mirror reflection washes out glossy faces
-    (see :mod:`clutter_search.sim.glossy`), shelf frame, metres.
-    """
-
+    #: Unit-free vector toward the (distant) diffuse light, shelf frame, as TinyRenderer's ``lightDirection``.
     direction_shelf: tuple[float, float, float] = (-0.35, -1.0, 0.9)
+    #: TinyRenderer's ambient, diffuse and specular coefficients.
     ambient: float = 0.55
     diffuse: float = 0.55
     specular: float = 0.0
+    #: Cast shadows (TinyRenderer's shadow-map pass).
     shadow: bool = True
+    #: Position of the vertical strip lamp whose mirror reflection washes out glossy faces
+    #: (see :mod:`clutter_search.sim.glossy`), shelf frame, metres.
     lamp_xy_shelf_m: tuple[float, float] = (0.0, -0.55)
     #: Glossy faces wash out fully within this angle of the mirror direction ...
     glossy_full_deg: float = 0.75
@@ -69,26 +71,26 @@ class LightConfig:
 
 @dataclass(frozen=True)
 class Bumblebee2Config:
-    """The simulated stereo head.
+    """The simulated stereo head (use :meth:`at_resolution` to change the image size)."""
 
-    image_size: (width, height) pixels; focal_px: focal length in pixels
-    at that size (use :meth:`at_resolution` to scale both together).
-    baseline_m: distance of the two optical centres. rig_xyz_shelf_m:
-    midpoint between the optical centres in the shelf frame (default: centred
-    on the default 0.6 m wide compartment, 0.62 m in front of it, 0.17 m above
-    its floor, so objects stand 0.6-1.0 m away); pitch_deg: downward tilt of
-    the (parallel) optical axes; the rig looks along +y.
-    noise_sigma_dn: Gaussian sensor noise (8-bit levels) when noise is on;
-    noise_seed: seeds the noise generator. near_m/far_m: clip planes.
-    """
-
+    #: (width, height) pixels.
     image_size: tuple[int, int] = (1024, 768)
+    #: Focal length in pixels at ``image_size``.
     focal_px: float = 819.5
+    #: Distance of the two optical centres, metres.
     baseline_m: float = 0.12
+    #: Midpoint between the optical centres, shelf frame, metres (default: centred on the
+    #: default 0.6 m wide compartment, 0.62 m in front of it, 0.17 m above its floor, so
+    #: objects stand 0.6-1.0 m away); the rig looks along +y.
     rig_xyz_shelf_m: tuple[float, float, float] = (0.30, -0.62, 0.17)
+    #: Downward tilt of the (parallel) optical axes, degrees.
     pitch_deg: float = 8.0
+    #: Standard deviation of the sensor noise when noise is on, 8-bit levels
+    #: (the model: :mod:`clutter_search.sim.sensor_noise`).
     noise_sigma_dn: float = 2.0
+    #: Seeds the noise generator.
     noise_seed: int = 0
+    #: Clip planes, metres.
     near_m: float = 0.05
     far_m: float = 8.0
 
@@ -216,6 +218,37 @@ def render_view(
 PostProcess = Callable[[RenderResult, np.ndarray], np.ndarray]
 
 
+def scene_state(client: int) -> tuple:
+    """A hashable snapshot of everything in the client that moves: per body its unique id,
+    base position and orientation, and joint positions (objects, shelf, an arm...).
+
+    Two equal snapshots render the same image: link poses follow from the base
+    pose and the joints, and bodies added or removed change the ids. Visual
+    shapes changed after creation (``changeVisualShape``) are not part of it;
+    nothing changes them once a world is built.
+    """
+    states = []
+    for i in range(p.getNumBodies(physicsClientId=client)):
+        body = p.getBodyUniqueId(i, physicsClientId=client)
+        pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=client)
+        n_joints = p.getNumJoints(body, physicsClientId=client)
+        joints = p.getJointStates(body, range(n_joints), physicsClientId=client) if n_joints else ()
+        states.append((body, *pos, *quat, tuple(s[0] for s in joints)))
+    return tuple(states)
+
+
+@dataclass
+class CameraStats:
+    """What a SimBumblebee2 has done so far (for benchmarks and evaluation records)."""
+
+    #: Stereo captures, and TinyRenderer calls (each view of a new scene state is rendered once).
+    captures: int = 0
+    renders: int = 0
+    #: Seconds spent rendering (getCameraImage, conversions, glossy washout) and adding noise.
+    render_s: float = 0.0
+    noise_s: float = 0.0
+
+
 @dataclass
 class SimBumblebee2:
     """The simulated stereo head: a :class:`clutter_search.interfaces.StereoCamera`.
@@ -223,6 +256,13 @@ class SimBumblebee2:
     client: pybullet client id; shelf2world: 4x4 pose of the shelf frame;
     postprocess(render, cam2world) -> bgr: view-dependent effects (glossy
     washout) applied to each view before noise.
+
+    Each view is rendered once per state of the scene: the camera keeps its
+    last render of each view with the :func:`scene_state` and the view
+    parameters it was made with, and renders again only when one of them
+    changed. So the k frames of a step share one render per view and differ
+    only by their sensor noise, and ground truth of the same state needs no
+    render of its own. Cached results are read-only.
     """
 
     client: int
@@ -231,13 +271,11 @@ class SimBumblebee2:
     light: LightConfig = field(default_factory=LightConfig)
     noise: bool = False
     postprocess: PostProcess | None = None
-    #: returns a hashable snapshot of the world state; the last left render is
-    #: kept with it so ground truth for the same state needs no second render
-    state_fn: Callable[[], Hashable] | None = None
 
     def __post_init__(self) -> None:
-        self._rng = np.random.default_rng(self.config.noise_seed)
-        self.last_left: tuple[Hashable, RenderResult] | None = None
+        self._noise = GaussianNoise(self.config.noise_sigma_dn, self.config.noise_seed)
+        self._renders: dict[str, tuple[Hashable, RenderResult]] = {}
+        self.stats = CameraStats()
 
     @property
     def calibration(self) -> StereoCalibration:
@@ -249,36 +287,36 @@ class SimBumblebee2:
         return self.config.left2shelf()
 
     def render(self, which: str = "left") -> RenderResult:
-        """Render the ``"left"`` or ``"right"`` view, glossy effects applied, no noise."""
-        pose_shelf = self.config.left2shelf() if which == "left" else self.config.right2shelf()
-        cam2world = self.shelf2world @ pose_shelf
+        """The ``"left"`` or ``"right"`` view of the scene now, glossy effects applied, no noise (read-only)."""
+        if which not in ("left", "right"):
+            raise ValueError(f"view must be 'left' or 'right', got {which!r}")
         c = self.config
+        cam2world = self.shelf2world @ (c.left2shelf() if which == "left" else c.right2shelf())
+        key = (cam2world.tobytes(), c, self.light, self.postprocess, scene_state(self.client))
+        cached = self._renders.get(which)
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        t0 = time.perf_counter()
         result = render_view(self.client, c.K, c.image_size, cam2world, self.light, self.shelf2world, c.near_m, c.far_m)
         if self.postprocess is not None:
             result.bgr = self.postprocess(result, cam2world)
-        if which == "left" and self.state_fn is not None:
-            self.last_left = (self.state_fn(), result)
+        for array in (result.bgr, result.z_m, result.seg):
+            array.flags.writeable = False
+        self._renders[which] = (key, result)
+        self.stats.renders += 1
+        self.stats.render_s += time.perf_counter() - t0
         return result
 
-    def render_left_cached(self) -> RenderResult:
-        """The left view of the current world state, re-rendered only if the state changed."""
-        if self.state_fn is None:
-            return self.render("left")
-        state = self.state_fn()
-        if self.last_left is None or self.last_left[0] != state:
-            return self.render("left")
-        return self.last_left[1]
-
     def capture(self) -> StereoFrame:
-        """Render both views; BGR uint8, already rectified."""
+        """Both views, BGR uint8, already rectified; with noise on, fresh noise on each."""
         t0 = time.perf_counter()
-        left = self.render("left").bgr
-        right = self.render("right").bgr
+        left, right = self.render("left").bgr, self.render("right").bgr
+        t1 = time.perf_counter()
         if self.noise:
-            left, right = self._add_noise(left), self._add_noise(right)
-        log.debug("stereo capture %dx%d in %.3f s", *self.config.image_size, time.perf_counter() - t0)
+            left, right = self._noise(left), self._noise(right)
+        else:
+            left, right = left.copy(), right.copy()
+        self.stats.captures += 1
+        self.stats.noise_s += time.perf_counter() - t1
+        logger.debug("stereo capture %dx%d in %.3f s", *self.config.image_size, time.perf_counter() - t0)
         return StereoFrame(left=left, right=right, stamp_s=time.monotonic(), rectified=True)
-
-    def _add_noise(self, img: np.ndarray) -> np.ndarray:
-        noise = self._rng.normal(0.0, self.config.noise_sigma_dn, img.shape)
-        return np.clip(img.astype(np.float32) + noise, 0, 255).astype(np.uint8)

@@ -146,7 +146,6 @@ class SimWorld:
             self._add_object(pl.type_name, pl.instance, pl.x_m, pl.y_m, pl.yaw_deg, pl.level)
         self.camera = SimBumblebee2(
             self.client, camera_config, self.shelf2world, light, noise=noise, postprocess=self._postprocess,
-            state_fn=self._state_key,
         )
         self.cam2shelf = self.camera.cam2shelf
         if settle_steps:
@@ -274,22 +273,9 @@ class SimWorld:
             return render.bgr
         return apply_washout(render, self.camera.config.K, self._world2shelf @ cam2world, bodies, self.light)
 
-    def _state_key(self) -> tuple:
-        """Poses of every body and joint in the client (objects, shelf, an arm...):
-        a cached render is reused only while nothing moved."""
-        c = self.client
-        states = []
-        for i in range(p.getNumBodies(physicsClientId=c)):
-            body = p.getBodyUniqueId(i, physicsClientId=c)
-            pos, quat = p.getBasePositionAndOrientation(body, physicsClientId=c)
-            n_joints = p.getNumJoints(body, physicsClientId=c)
-            joints = tuple(s[0] for s in p.getJointStates(body, range(n_joints), physicsClientId=c)) if n_joints else ()
-            states.append((body, *pos, *quat, joints))
-        return tuple(states)
-
     def _left_render(self) -> RenderResult:
-        """The left view for the current state, rendered once per state."""
-        return self.camera.render_left_cached()
+        """The left view for the current state: the camera's render of it, made once per state."""
+        return self.camera.render("left")
 
     def depth_truth(self) -> np.ndarray:
         """HxW float32 metric z in the left camera (far plane where nothing was hit)."""

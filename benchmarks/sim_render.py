@@ -2,11 +2,13 @@
 
 Baseline: one bare TinyRenderer getCameraImage of the same scene at the same
 size (no glossy post-process, no shadows, no conversions). Printed for
-1024x768 and 512x384: the stereo capture (two views, glossy washout,
-shadows), a ground-truth query on the same state, world build + settle,
-each in seconds and as a ratio to the baseline; then the StereoSGBM depth
-error over visible object faces of the default scene (median over each
-face, relative to the ground-truth depth).
+1024x768 and 512x384: the stereo capture of a new scene state (two views
+rendered, glossy washout, shadows, noise), a capture of the same state again
+(the camera reuses its renders: noise only, as for the 2nd and 3rd frame of
+a step), a ground-truth query on the same state, world build + settle, each
+in seconds and as a ratio to the baseline; then the StereoSGBM depth error
+over visible object faces of the default scene (median over each face,
+relative to the ground-truth depth).
 
     .venv/bin/python benchmarks/sim_render.py [--repeat N] [--scene NAME]
 """
@@ -31,6 +33,15 @@ def _bare_render(world: SimWorld) -> None:
     view = gl_view_from_cam2world(world.shelf2world @ c.left2shelf()).T.reshape(-1).tolist()
     proj = gl_projection_from_K(c.K, c.image_size, c.near_m, c.far_m).T.reshape(-1).tolist()
     p.getCameraImage(*c.image_size, view, proj, renderer=p.ER_TINY_RENDERER, physicsClientId=world.client)
+
+
+def _capture_new_state(world: SimWorld) -> None:
+    """A capture of a state the camera has not rendered yet: one object moved by a micrometre."""
+    key = world.instance_keys()[0]
+    pose = world.pose_shelf(key)
+    pose[0, 3] += 1e-6
+    world.set_pose_shelf(key, pose)
+    world.camera.capture()
 
 
 def sgbm_face_errors(world: SimWorld) -> list[tuple[str, float, float]]:
@@ -64,22 +75,19 @@ def main() -> None:
     args = parser.parse_args()
     scene = scene_by_name(args.scene)
     print(f"scene {scene.name}, best of {args.repeat}")
-    print(f"{'size':>9} {'bare render':>12} {'capture':>16} {'ground truth':>16} {'build+settle':>16}")
+    print(f"{'size':>9} {'bare render':>12} {'capture':>16} {'same state':>16} {'ground truth':>16} "
+          f"{'build+settle':>16}")
     for size in ((1024, 768), (512, 384)):
         cfg = Bumblebee2Config().at_resolution(*size)
         t0 = time.perf_counter()
-        world = SimWorld(scene, camera_config=cfg)
+        world = SimWorld(scene, camera_config=cfg, noise=True)
         t_build = time.perf_counter() - t0
         with world:
             base = best_of(lambda: _bare_render(world), args.repeat)
-            cap = best_of(world.camera.capture, args.repeat)
-
-            def truth() -> None:
-                world.camera.render("left")  # as after a capture
-                world.ground_truth()
-
-            gt = best_of(truth, args.repeat) - best_of(lambda: world.camera.render("left"), args.repeat)
-        cells = [f"{v:6.3f} s x{v / base:4.1f}" for v in (cap, gt, t_build)]
+            cap = best_of(lambda: _capture_new_state(world), args.repeat)
+            again = best_of(world.camera.capture, args.repeat)
+            gt = best_of(world.ground_truth, args.repeat)  # the state of the last capture: no render
+        cells = [f"{v:6.3f} s x{v / base:4.1f}" for v in (cap, again, gt, t_build)]
         print(f"{size[0]:>4}x{size[1]:<4} {base:10.3f} s " + " ".join(f"{c:>16}" for c in cells))
     with SimWorld(scene) as world:
         print("StereoSGBM (3-way, block 5) at 1024x768, median over each visible face:")

@@ -303,8 +303,10 @@ class SimBumblebee2:
         for array in (result.bgr, result.z_m, result.seg):
             array.flags.writeable = False
         self._renders[which] = (key, result)
+        seconds = time.perf_counter() - t0
         self.stats.renders += 1
-        self.stats.render_s += time.perf_counter() - t0
+        self.stats.render_s += seconds
+        logger.debug("rendered the %s view in %.3f s", which, seconds, extra={"render_s": seconds})
         return result
 
     def capture(self) -> StereoFrame:
@@ -316,7 +318,9 @@ class SimBumblebee2:
             left, right = self._noise(left), self._noise(right)
         else:
             left, right = left.copy(), right.copy()
+        t2 = time.perf_counter()
         self.stats.captures += 1
-        self.stats.noise_s += time.perf_counter() - t1
-        logger.debug("stereo capture %dx%d in %.3f s", *self.config.image_size, time.perf_counter() - t0)
+        self.stats.noise_s += t2 - t1
+        logger.debug("stereo capture %dx%d in %.3f s (noise %.3f s)", *self.config.image_size, t2 - t0, t2 - t1,
+                     extra={"noise_s": t2 - t1})
         return StereoFrame(left=left, right=right, stamp_s=time.monotonic(), rectified=True)

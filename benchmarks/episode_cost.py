@@ -1,6 +1,6 @@
 """Cost of one full-fidelity simulated episode, in OpenCV SIFT calls, and where it goes.
 
-One episode as ``clutter-search simulate`` runs it (simulated UR5e, full
+One episode as ``clutter-search simulate`` runs it (``wiring.run_spec``: simulated UR5e, full
 resolution 1024x768, noise on, 3 frames per step unless --frames), with the
 object database and the recogniser built beforehand, as an evaluation
 worker does once per process (their time is printed apart, not counted).
@@ -36,7 +36,7 @@ from clutter_search.objectdb import default_db_path, load_db
 from clutter_search.perception_cycle import PerceptionCycle, build_recognizer
 from clutter_search.search import SearchConfig
 from clutter_search.sim import SimWorld, scene_by_name
-from clutter_search.simulation import SimulationSpec, simulate_episode
+from clutter_search.wiring import EpisodeSpec, run_spec
 from _timing import best_of  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
 
 
@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     t_recognizer = time.perf_counter() - t0 - t_db
     with SimWorld(scene, noise=True) as world:
         frame = world.camera.capture()
-        with PerceptionCycle(world.camera.calibration, world.cam2shelf, recognizer) as perceive:
+        with PerceptionCycle.for_camera(world.camera.calibration, world.cam2shelf, recognizer) as perceive:
             perceive(frame)  # warm-up: the JIT-compiled SURF kernels load once per process
     grey = cv2.cvtColor(frame.left, cv2.COLOR_BGR2GRAY)
     sift = cv2.SIFT_create()
@@ -97,10 +97,10 @@ def main(argv: list[str] | None = None) -> int:
     camera_logger = logging.getLogger("clutter_search.sim.camera")
     camera_logger.addHandler(camera_times)
     camera_logger.setLevel(logging.DEBUG)
-    spec = SimulationSpec(scene=scene, planner=args.planner, config=SearchConfig(frames=args.frames, save_images=False))
+    spec = EpisodeSpec(scene=scene, planner=args.planner, config=SearchConfig(frames=args.frames, save_images=False))
     with tempfile.TemporaryDirectory(prefix="episode-cost-") as tmp:
         t0 = time.perf_counter()
-        result, run_dir = simulate_episode(spec, tmp, run_id="episode", db=db, recognizer=recognizer)
+        result, run_dir = run_spec(spec, tmp, run_id="episode", db=db, recognizer=recognizer)
         wall = time.perf_counter() - t0
         steps = _step_timings(run_dir / "episode.jsonl")
     camera_logger.removeHandler(camera_times)

@@ -226,8 +226,11 @@ def test_noise_is_zero_mean_rounded_gaussian_independent_per_pixel():
     assert abs(k.mean()) < 0.01
     # rounding to whole levels adds the variance of a uniform step: 1/12
     assert k.std() == pytest.approx(np.sqrt(sigma**2 + 1 / 12), rel=0.005)
+    def cdf(x: float) -> float:
+        return 0.5 * (1.0 + math.erf(x / (sigma * math.sqrt(2))))
+
     for level in (0, 1, 3):  # P(k) of the discretised Gaussian
-        expected = 0.5 * (math.erf((level + 0.5) / (sigma * math.sqrt(2))) - math.erf((level - 0.5) / (sigma * math.sqrt(2))))
+        expected = cdf(level + 0.5) - cdf(level - 0.5)
         assert np.mean(k == level) == pytest.approx(expected, rel=0.02)
         assert np.mean(k == -level) == pytest.approx(expected, rel=0.02)
     assert np.corrcoef(k[:, :-1].ravel(), k[:, 1:].ravel())[0, 1] == pytest.approx(0.0, abs=0.005)
@@ -310,11 +313,15 @@ def test_calibration_yaml_accepts_a_plain_sequence_image_size(tmp_path):
     "edit, field",
     [
         (lambda s: s.replace("K2: !!opencv-matrix", "K9: !!opencv-matrix"), "K2"),
-        (lambda s: s.replace("rows: 3\n   cols: 1", "rows: 1\n   cols: 3").replace("[ -0.12, 0., 0. ]", "[ -0.12, 0. ]"), "T"),
+        (lambda s: s.replace("rows: 3\n   cols: 1", "rows: 1\n   cols: 3")
+         .replace("[ -0.12, 0., 0. ]", "[ -0.12, 0. ]"), "T"),
         (lambda s: s.replace("image_size: [ 640, 480 ]", "image_size: [ 640 ]"), "image_size"),
-        (lambda s: s.replace("data: [ 1., 0., 0., 0., 1., 0., 0., 0., 1. ]", "data: [ 2., 0., 0., 0., 1., 0., 0., 0., 1. ]"), "R"),
-        (lambda s: s.replace("[ 800., 0., 320., 0., 800., 240., 0., 0., 1. ]", "[ 800., 0., 320., 0., 800., 240., 0., 1., 1. ]", 1), "K1"),
-        (lambda s: s.replace("cols: 5\n   dt: d\n   data: [ 0., 0., 0., 0., 0. ]", "cols: 3\n   dt: d\n   data: [ 0., 0., 0. ]", 1), "D1"),
+        (lambda s: s.replace("data: [ 1., 0., 0., 0., 1., 0., 0., 0., 1. ]",
+                             "data: [ 2., 0., 0., 0., 1., 0., 0., 0., 1. ]"), "R"),
+        (lambda s: s.replace("[ 800., 0., 320., 0., 800., 240., 0., 0., 1. ]",
+                             "[ 800., 0., 320., 0., 800., 240., 0., 1., 1. ]", 1), "K1"),
+        (lambda s: s.replace("cols: 5\n   dt: d\n   data: [ 0., 0., 0., 0., 0. ]",
+                             "cols: 3\n   dt: d\n   data: [ 0., 0., 0. ]", 1), "D1"),
     ],
 )
 def test_calibration_yaml_errors_name_file_and_field(tmp_path, edit, field):

@@ -62,11 +62,14 @@ def half_azimuth_rad(point_shelf: np.ndarray, cam_shelf: np.ndarray, light: Ligh
     pts = np.atleast_2d(point_shelf)[:, :2]
     to_cam = cam_shelf[:2] - pts
     to_lamp = np.asarray(light.lamp_xy_shelf_m, float) - pts
-    h = to_cam / np.linalg.norm(to_cam, axis=1, keepdims=True) + to_lamp / np.linalg.norm(to_lamp, axis=1, keepdims=True)
+    h = (to_cam / np.linalg.norm(to_cam, axis=1, keepdims=True)
+         + to_lamp / np.linalg.norm(to_lamp, axis=1, keepdims=True))
     return np.arctan2(h[:, 1], h[:, 0])
 
 
-def mirror_yaw_deg(x_m: float, y_m: float, z_m: float, cam_shelf: np.ndarray, light: LightConfig, face: str = "front") -> float:
+def mirror_yaw_deg(
+    x_m: float, y_m: float, z_m: float, cam_shelf: np.ndarray, light: LightConfig, face: str = "front"
+) -> float:
     """Yaw (deg) that puts a box's vertical face centred at (x, y, z) at the mirror angle."""
     face_az = {"front": -90.0, "right": 0.0, "back": 90.0, "left": 180.0}[face]
     az = math.degrees(float(half_azimuth_rad(np.array([x_m, y_m, z_m]), np.asarray(cam_shelf, float), light)[0]))

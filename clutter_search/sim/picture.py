@@ -38,7 +38,8 @@ def top_view(world: SimWorld, height_px: int = 480, margin_m: float = 0.06) -> n
         start = cam[:2] + ray * (y_min - cam[1]) / ray[1]
         end = cam[:2] + ray * (y_max - cam[1]) / ray[1]
         cv2.line(img, px(*start), px(*end), (150, 150, 150), 1, cv2.LINE_AA)
-    cv2.putText(img, f"camera {-cam[1]:.2f} m in front", (8, height_px - 30), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (40, 40, 40), 1, cv2.LINE_AA)
+    cv2.putText(img, f"camera {-cam[1]:.2f} m in front", (8, height_px - 30), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                (40, 40, 40), 1, cv2.LINE_AA)
     truth = {t.key: t for t in world.ground_truth()}
     labels = []
     for key in world.instance_keys():
@@ -64,7 +65,8 @@ def top_view(world: SimWorld, height_px: int = 480, margin_m: float = 0.06) -> n
         org = (int(cx - tw / 2), int(cy + th / 2))
         cv2.putText(img, text, org, cv2.FONT_HERSHEY_SIMPLEX, 0.45, (10, 10, 10), 1, cv2.LINE_AA)
     cv2.putText(img, "top view", (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (40, 40, 40), 1, cv2.LINE_AA)
-    cv2.putText(img, "green: visible  red: hidden", (8, height_px - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (40, 40, 40), 1, cv2.LINE_AA)
+    cv2.putText(img, "green: visible  red: hidden", (8, height_px - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                (40, 40, 40), 1, cv2.LINE_AA)
     return img
 
 

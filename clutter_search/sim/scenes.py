@@ -48,7 +48,8 @@ class SceneSpec:
     def __post_init__(self) -> None:
         keys = [pl.key for pl in self.placements]
         if len(set(keys)) != len(keys):
-            raise ValueError(f"scene {self.name!r}: duplicate instance keys {sorted(k for k in keys if keys.count(k) > 1)}")
+            duplicates = sorted(k for k in keys if keys.count(k) > 1)
+            raise ValueError(f"scene {self.name!r}: duplicate instance keys {duplicates}")
         for pl in self.placements:
             object_type(pl.type_name)
 
@@ -82,7 +83,8 @@ def _mirror_yaw(type_name: str, x: float, y: float) -> float:
     cam = Bumblebee2Config().left2shelf()[:3, 3]
     yaw = 0.0
     for _ in range(3):  # the face centre moves with yaw; iterate to the fixed point
-        front = np.array([x + 0.5 * obj.size_m[1] * math.sin(math.radians(yaw)), y - 0.5 * obj.size_m[1] * math.cos(math.radians(yaw))])
+        half_depth = 0.5 * obj.size_m[1]
+        front = np.array([x + half_depth * math.sin(math.radians(yaw)), y - half_depth * math.cos(math.radians(yaw))])
         yaw = mirror_yaw_deg(front[0], front[1], 0.5 * obj.size_m[2], cam, LightConfig())
     return round(yaw, 2)
 

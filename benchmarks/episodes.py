@@ -6,7 +6,8 @@ each registered planner, one full episode (simulated UR5e unless
 recognised, episode ended by the planner), mean steps, removals and pushes,
 failed actions, and the contact-free removal rate: removals that touched
 no object standing in the shelf (contacts with already removed objects in
-the drop zone not counted; "any body" counts every reported contact). Goals (issue 5): success >= 98%, contact-free >= 95%.
+the drop zone not counted; "any body" counts every reported contact). Goals (issue 5): success >= 98%,
+contact-free >= 95%.
 
 Target mode (--targets): on the scenes of up to 7 objects, the SearchState
 perceived at the first step is built once per target (every object type of
@@ -71,14 +72,15 @@ def all_objects(args, db, recognizer, out: Path) -> None:
             rows[name].append(result)
             print(f"  {scene.name:14s} {name:13s} {'ok  ' if result.success else 'FAIL'} {result.status:12s} "
                   f"steps {result.steps:2d} removals {result.removals:2d} pushes {result.pushes:2d} "
-                  f"clears {result.clears} failed {result.failed_actions:2d} missed {','.join(result.truth_missed or []) or '-'}",
+                  f"clears {result.clears} failed {result.failed_actions:2d} "
+                  f"missed {','.join(result.truth_missed or []) or '-'}",
                   flush=True)
     wall = time.perf_counter() - t0
     print(f"\nall-objects mode: {args.scenes} random scenes (4-10 objects, seed {args.seed}), "
           f"{'teleport' if args.teleport else 'simulated UR5e'}, {args.resolution} resolution, "
           f"{args.frames} frame(s) per step; {wall:.0f} s")
-    print(f"{'planner':13s} {'success':>8s} {'steps':>6s} {'removals':>8s} {'pushes':>6s} {'clears':>6s} {'failed':>6s} "
-          f"{'contact-free':>12s} {'(any body)':>10s} {'missed objects':>14s}")
+    print(f"{'planner':13s} {'success':>8s} {'steps':>6s} {'removals':>8s} {'pushes':>6s} {'clears':>6s} "
+          f"{'failed':>6s} {'contact-free':>12s} {'(any body)':>10s} {'missed objects':>14s}")
     for name in planners:
         rs = rows[name]
         n_runs = len(rs) + errors[name]
@@ -144,7 +146,8 @@ def target_mode(args, db, recognizer) -> None:
                     ratios[name].append(e / best)
                     line += f"  {name} {e / best:.3f}"
                 print(line, flush=True)
-    print(f"\ntarget mode: {n_states} perceived states (scenes of up to 7 objects, each type not seen at the first step as target); "
+    print(f"\ntarget mode: {n_states} perceived states (scenes of up to 7 objects, each type not seen at the first "
+          "step as target); "
           "ratio = E(planner) / E(exhaustive)")
     print(f"{'planner':13s} {'mean':>6s} {'worst':>6s} {'optimal':>8s}")
     for name in planners:

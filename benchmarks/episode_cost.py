@@ -35,6 +35,7 @@ import cv2
 from clutter_search.objectdb import default_db_path, load_db
 from clutter_search.perception_cycle import PerceptionCycle, build_recognizer
 from clutter_search.search import SearchConfig
+from clutter_search.search_state import GridMapper
 from clutter_search.sim import SimWorld, scene_by_name
 from clutter_search.wiring import EpisodeSpec, run_spec
 from _timing import best_of  # noqa: E402  (benchmarks/ is on sys.path when run as a script)
@@ -73,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scene", default="fridge-default")
     parser.add_argument("--planner", default="optimal")
     parser.add_argument("--frames", type=int, default=3)
-    parser.add_argument("--sift-repeat", type=int, default=5)
+    parser.add_argument("--sift-repeat", type=int, default=10, help="SIFT calls before and after (best of all)")
     args = parser.parse_args(argv)
     scene = scene_by_name(args.scene)
 
@@ -84,8 +85,11 @@ def main(argv: list[str] | None = None) -> int:
     t_recognizer = time.perf_counter() - t0 - t_db
     with SimWorld(scene, noise=True) as world:
         frame = world.camera.capture()
+        # warm-up: the JIT-compiled SURF and grid map kernels load (or compile) once per process
         with PerceptionCycle.for_camera(world.camera.calibration, world.cam2shelf, recognizer) as perceive:
-            perceive(frame)  # warm-up: the JIT-compiled SURF kernels load once per process
+            mapper = GridMapper(world.shelf, {e.name: e.size_m for e in db})
+            mapper.reset()
+            mapper.add(perceive(frame))
     grey = cv2.cvtColor(frame.left, cv2.COLOR_BGR2GRAY)
     sift = cv2.SIFT_create()
 

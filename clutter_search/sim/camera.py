@@ -219,13 +219,13 @@ PostProcess = Callable[[RenderResult, np.ndarray], np.ndarray]
 
 
 def scene_state(client: int) -> tuple:
-    """A hashable snapshot of everything in the client that moves: per body its unique id,
-    base position and orientation, and joint positions (objects, shelf, an arm...).
+    """Hashable snapshot of what can move in a client: per body its id, base pose and joint positions.
 
-    Two equal snapshots render the same image: link poses follow from the base
-    pose and the joints, and bodies added or removed change the ids. Visual
-    shapes changed after creation (``changeVisualShape``) are not part of it;
-    nothing changes them once a world is built.
+    Every body counts (objects, shelf, an arm...). Two equal snapshots render
+    the same image: link poses follow from the base pose and the joints, and
+    bodies added or removed change the ids. Visual shapes changed after
+    creation (``changeVisualShape``) are not part of it; nothing changes them
+    once a world is built.
     """
     states = []
     for i in range(p.getNumBodies(physicsClientId=client)):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 
 import cv2
 import numpy as np
@@ -183,7 +182,7 @@ def test_frames_of_a_static_scene_share_one_render_per_view_and_differ_by_noise(
         assert len(count_renders) == 2
         diffs = [f.left.astype(int) - clean for f in frames]
         for d in diffs:
-            assert abs(d.mean()) < 0.05 and 1.8 < d.std() < 2.3
+            assert d.mean() == pytest.approx(-0.5, abs=0.1) and 1.8 < d.std() < 2.3  # truncation: -0.5 DN
         assert not np.array_equal(diffs[0], diffs[1]) and not np.array_equal(diffs[1], diffs[2])
         assert not np.array_equal(frames[0].left, frames[0].right)
 
@@ -218,36 +217,38 @@ def test_cached_renders_are_read_only_and_frames_are_own_copies():
         assert np.array_equal(world.camera.render("left").bgr, render.bgr)
 
 
-def test_noise_is_zero_mean_rounded_gaussian_independent_per_pixel():
+def test_noise_is_the_cameras_gaussian_draw_bit_for_bit():
+    # The formula the camera used before the noise got its own module: seeded episodes must see the same images.
+    img = np.random.default_rng(0).integers(0, 256, (96, 128, 3), dtype=np.uint8)
+    rng = np.random.default_rng(5)
+    noise = GaussianNoise(2.0, seed=5)
+    for _ in range(3):
+        legacy = np.clip(img.astype(np.float32) + rng.normal(0.0, 2.0, img.shape), 0, 255).astype(np.uint8)
+        assert np.array_equal(noise(img), legacy)
+
+
+def test_noise_statistics_independent_per_pixel():
     sigma = 2.0
     noise = GaussianNoise(sigma, seed=11)
     flat = np.full((480, 640, 3), 128, np.uint8)
     k = noise(flat).astype(float) - 128
-    assert abs(k.mean()) < 0.01
-    # rounding to whole levels adds the variance of a uniform step: 1/12
+    assert k.mean() == pytest.approx(-0.5, abs=0.01)  # truncation to a whole level
     assert k.std() == pytest.approx(np.sqrt(sigma**2 + 1 / 12), rel=0.005)
-    def cdf(x: float) -> float:
-        return 0.5 * (1.0 + math.erf(x / (sigma * math.sqrt(2))))
-
-    for level in (0, 1, 3):  # P(k) of the discretised Gaussian
-        expected = cdf(level + 0.5) - cdf(level - 0.5)
-        assert np.mean(k == level) == pytest.approx(expected, rel=0.02)
-        assert np.mean(k == -level) == pytest.approx(expected, rel=0.02)
     assert np.corrcoef(k[:, :-1].ravel(), k[:, 1:].ravel())[0, 1] == pytest.approx(0.0, abs=0.005)
     assert np.corrcoef(k[..., 0].ravel(), k[..., 1].ravel())[0, 1] == pytest.approx(0.0, abs=0.005)
     again = noise(flat).astype(float) - 128
     assert np.corrcoef(k.ravel(), again.ravel())[0, 1] == pytest.approx(0.0, abs=0.005)
 
 
-def test_noise_is_seeded_clips_at_the_ends_and_other_sigmas():
+def test_noise_is_seeded_clips_at_the_ends_and_checks_its_input():
     img = np.random.default_rng(0).integers(0, 256, (64, 80, 3), dtype=np.uint8)
+    before = img.copy()
     assert np.array_equal(GaussianNoise(2.0, seed=5)(img), GaussianNoise(2.0, seed=5)(img))
     assert not np.array_equal(GaussianNoise(2.0, seed=5)(img), GaussianNoise(2.0, seed=6)(img))
+    assert np.array_equal(img, before)
     ends = GaussianNoise(2.0, seed=1)(np.array([[0, 255]] * 20000, np.uint8))
     assert ends[:, 0].min() == 0 and ends[:, 1].max() == 255  # saturated, never wrapped around
     assert ends[:, 0].max() < 20 and ends[:, 1].min() > 235
-    k = GaussianNoise(0.7, seed=2)(np.full(200_000, 100, np.uint8)).astype(float) - 100
-    assert abs(k.mean()) < 0.01 and k.std() == pytest.approx(np.sqrt(0.49 + 1 / 12), rel=0.01)
     assert np.array_equal(GaussianNoise(0.0)(img), img)
     with pytest.raises(ValueError, match="sigma"):
         GaussianNoise(-1.0)

@@ -31,6 +31,10 @@ FAULT_CODES = {
     "no_remote": "not_remote",
 }
 
+#: Stream watchdog for the tests that are not about it: an emulator process starved of CPU on a loaded
+#: test machine must not turn the fault under test into ``stream_stopped`` (the default is 0.5 s).
+PATIENT_STREAM_S = 3.0
+
 
 @pytest.fixture(scope="module")
 def emulator():
@@ -58,7 +62,7 @@ def test_connects_and_reports_controller_state(controller):
 @pytest.mark.parametrize("face_offset_m", [0.0, -0.015, 0.02], ids=["at-face", "face-nearer", "face-farther"])
 def test_remove_touches_the_face_then_takes_the_object(controller, face_offset_m):
     host, admin = controller
-    config = URArmConfig()
+    config = URArmConfig(stream_timeout_s=PATIENT_STREAM_S)
     # The face stands face_offset_m from where perception put it (within remove_obstruction_m in front).
     admin.request("set", contact_distance_m=config.remove_touch_start_m + face_offset_m)
     point = np.array([0.30, 0.20, 0.08])
@@ -87,7 +91,7 @@ def test_remove_touches_the_face_then_takes_the_object(controller, face_offset_m
 
 def test_remove_blocked_in_front_of_the_face_retreats_without_grasping(controller):
     host, admin = controller
-    config = URArmConfig(gripper_digital_out=2, gripper_settle_s=0.05)
+    config = URArmConfig(stream_timeout_s=PATIENT_STREAM_S, gripper_digital_out=2, gripper_settle_s=0.05)
     # Another object stands 30 mm in front of the face: the touch stops 20 mm after the pre-touch pose.
     admin.request("set", contact_distance_m=config.remove_touch_start_m - 0.03)
     point = np.array([0.30, 0.20, 0.08])
@@ -111,7 +115,7 @@ def test_remove_blocked_in_front_of_the_face_retreats_without_grasping(controlle
 
 def test_remove_without_contact_aborts_before_grasping(controller):
     host, admin = controller
-    config = URArmConfig(gripper_digital_out=2, gripper_settle_s=0.05)
+    config = URArmConfig(stream_timeout_s=PATIENT_STREAM_S, gripper_digital_out=2, gripper_settle_s=0.05)
     admin.request("set", contact_distance_m=None)
     with URArm(host, config) as arm:
         with pytest.raises(ArmFault) as info:
@@ -126,7 +130,7 @@ def test_remove_without_contact_aborts_before_grasping(controller):
 
 def test_push_touches_with_move_until_contact_then_pushes(controller):
     host, admin = controller
-    config = URArmConfig()
+    config = URArmConfig(stream_timeout_s=PATIENT_STREAM_S)
     contact, direction = np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0])
     with URArm(host, config) as arm:
         assert arm.push(contact, direction, 0.04).ok
@@ -193,7 +197,7 @@ def test_excess_push_force_aborts_the_push(controller):
 def test_no_contact_within_touch_travel_aborts(controller):
     host, admin = controller
     admin.request("set", contact_distance_m=None)
-    with URArm(host) as arm:
+    with URArm(host, URArmConfig(stream_timeout_s=PATIENT_STREAM_S)) as arm:
         with pytest.raises(ArmFault) as info:
             arm.push(np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0]), 0.05)
         assert info.value.code == "no_contact"
@@ -251,7 +255,7 @@ def test_refuses_to_connect_out_of_remote_control(controller):
 
 def test_remove_closes_and_opens_the_gripper_output(controller):
     host, admin = controller
-    config = URArmConfig(gripper_digital_out=2, gripper_settle_s=0.05)
+    config = URArmConfig(stream_timeout_s=PATIENT_STREAM_S, gripper_digital_out=2, gripper_settle_s=0.05)
     admin.request("set", contact_distance_m=config.remove_touch_start_m)
     with URArm(host, config) as arm:
         assert arm.remove(np.array([0.30, 0.20, 0.08]), "milk").ok

@@ -68,7 +68,7 @@ def result_record(result: ActionResult) -> dict[str, Any]:
 def describe_action(action: Mapping[str, Any]) -> str:
     """An action record in words: ``remove tea_box#0``, ``push segment 3``, ``done (...)``."""
     kind = action.get("kind")
-    match ActionKind(kind) if kind in tuple(ActionKind) else None:
+    match kind:  # a StrEnum member equals its string, as read back from the log
         case ActionKind.REMOVE:
             return f"remove {action.get('key')}"
         case ActionKind.PUSH:

@@ -367,9 +367,10 @@ def _plan(ep: _Episode, state: EpisodeState, step: _Step) -> None:
     config = ep.config
     t0 = time.monotonic()
     perceived = ep.mapper.state(step.locations, config.target)
+    match = config.segment_match
     pushed_ids, cleared_ids = (frozenset(
         s.segment_id for s in perceived.segments
-        if times_handled(s, history, config.segment_match) >= enough
+        if times_handled(s, history, match) >= enough
     ) for history, enough in ((state.pushed, config.pushes_per_segment), (state.cleared, 1)))
     unreachable = {k for k, n in state.remove_failures.items() if n >= config.max_remove_attempts}
     objects = tuple(

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+import hardware
 from clutter_search.episode_log import EpisodeLog, make_run_dir, new_run_id
 from clutter_search.interfaces import Arm, ShelfGeometry, StereoCamera
 from clutter_search.objectdb import ObjectDB, db_digest, default_db_path, load_db
@@ -40,8 +41,8 @@ RESOLUTIONS: dict[str, tuple[int, int]] = {"full": (1024, 768), "half": (512, 38
 
 #: Arms that need a simulated world: the simulated UR5e and the teleporting one.
 SIM_ARMS = ("sim", "teleport")
-ARM_SPECS = "sim | teleport | ur:HOST | dry-run"
-CAMERA_SPECS = "sim | bumblebee2 | replay:DIR"
+ARM_SPECS = f"{' | '.join(SIM_ARMS)} | {hardware.ARM_SPECS}"
+CAMERA_SPECS = f"sim | {hardware.CAMERA_SPECS}"
 
 
 @dataclass(frozen=True)
@@ -113,8 +114,6 @@ def make_arm(spec: str, *, world: Any = None, config: Any = None) -> Arm:
             raise ValueError("arm spec 'teleport': needs a simulated scene")
         return TeleportArm(world)
     if spec.startswith("ur:") or spec == "dry-run":
-        import hardware
-
         return hardware.make_arm(spec, config=config)
     raise ValueError(f"arm spec {spec!r}: expected {ARM_SPECS}")
 
@@ -126,8 +125,6 @@ def make_camera(spec: str, *, world: Any = None, config: Any = None) -> StereoCa
             raise ValueError("camera spec 'sim': needs a simulated scene")
         return world.camera
     if spec == "bumblebee2" or spec.startswith("replay:"):
-        import hardware
-
         return hardware.make_camera(spec, config=config)
     raise ValueError(f"camera spec {spec!r}: expected {CAMERA_SPECS}")
 

@@ -111,17 +111,23 @@ def cmd_run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"clutter-search run: {exc}", file=sys.stderr)
         return 2
-    sim = args.camera == "sim" or args.arm in ("sim", "teleport")
-    return _run(args, "run", camera=args.camera, arm=args.arm, cam2shelf=cam2shelf, with_scene=sim)
+    return _run(args, "run", camera=args.camera, arm=args.arm, cam2shelf=cam2shelf)
 
 
-def _run(args: argparse.Namespace, command: str, *, with_scene: bool = True, **devices: Any) -> int:
-    """Build the episode from the options (``wiring.run_spec``), run it, print the removal table."""
+def _run(args: argparse.Namespace, command: str, **devices: Any) -> int:
+    """Build the episode from the options (``wiring.run_spec``), run it, print the removal table.
+
+    The scene options count only where a device is simulated.
+    """
+    from dataclasses import replace
+
     from clutter_search.wiring import EpisodeSpec, run_spec
 
     try:
-        spec = EpisodeSpec(scene=_scene(args) if with_scene else None, planner=args.planner, config=_config(args),
-                           db_path=args.db, feature=args.feature, **devices)
+        spec = EpisodeSpec(planner=args.planner, config=_config(args), db_path=args.db, feature=args.feature,
+                           **devices)
+        if spec.needs_world:
+            spec = replace(spec, scene=_scene(args))
         result, run_dir = run_spec(spec, args.out)
     except ValueError as exc:
         print(f"clutter-search {command}: {exc}", file=sys.stderr)

@@ -111,12 +111,6 @@ def start_visibility(scene: Any, resolution: str) -> dict[str, float]:
     return visible
 
 
-def _run_one(spec: EpisodeSpec, out_dir: Path, run_id: str, db: Any, recognizer: Any) -> Path:
-    """The one place a sweep builds an episode: the wiring function every entry point shares."""
-    _, run_dir = run_spec(spec, out_dir, run_id=run_id, db=db, recognizer=recognizer)
-    return run_dir
-
-
 class EpisodeRunner:
     """Runs tasks of one sweep in this process; the database and recogniser are built once.
 
@@ -164,7 +158,7 @@ class EpisodeRunner:
                 spec = EpisodeSpec(scene=scene, planner=task.planner, config=self.config.search_config(target),
                                    camera="sim", arm="teleport" if self.config.teleport else "sim",
                                    resolution=self.config.resolution, noise=True)
-                _run_one(spec, scratch, task.run_id, self.db, self.recognizer)
+                run_spec(spec, scratch, run_id=task.run_id, db=self.db, recognizer=self.recognizer)
             except Exception as exc:  # one broken episode is a row, not the end of the sweep
                 logger.exception("%s failed", task)
                 reason = f"error: {type(exc).__name__}: {exc}"

@@ -67,8 +67,14 @@ class EpisodeSpec:
     db_path: str | os.PathLike[str] | None = None
     #: Recogniser feature name (None: the recogniser's default).
     feature: str | None = None
-    #: Real camera: 4x4 float64 rectified left camera -> shelf (None: the simulated rig's mounting, warned).
+    #: Real camera: 4x4 float64 rectified left camera -> shelf (None: the simulated rig's mounting, warned;
+    #: refused for ``bumblebee2`` and with a ``ur:`` arm).
     cam2shelf: np.ndarray | None = None
+    #: The arm's settings: URArmConfig for ``ur:``/``dry-run``, SimArmConfig for ``sim`` (None: defaults, which
+    #: are placeholders a ``ur:`` arm refuses, see hardware.readiness).
+    arm_config: Any = None
+    #: ``bumblebee2``: a BB2CaptureConfig (calibration file, Bayer tile); None is refused (no calibration).
+    camera_config: Any = None
 
     @property
     def needs_world(self) -> bool:
@@ -79,6 +85,25 @@ def check_choice(kind: str, value: str | None, valid: list[str] | tuple[str, ...
     """ValueError listing the valid names when ``value`` is not one of them."""
     if value is not None and value not in valid:
         raise ValueError(f"unknown {kind} {value!r}; valid: {', '.join(valid)}")
+
+
+def check_real_devices(spec: EpisodeSpec) -> None:
+    """ValueError listing every placeholder a real device of ``spec`` would run with (hardware.readiness).
+
+    Called before any device is built, so a refused episode sends nothing to a robot.
+    """
+    from hardware import readiness
+
+    gaps = []
+    real_arm = spec.arm.startswith("ur:")
+    if real_arm:
+        gaps += readiness.ur_arm_gaps(spec.arm_config)
+    if spec.camera == "bumblebee2":
+        gaps += readiness.bumblebee2_gaps(spec.camera_config)
+    if spec.camera != "sim" and spec.cam2shelf is None and (real_arm or spec.camera == "bumblebee2"):
+        gaps.append(readiness.NO_CAM2SHELF)
+    if gaps:
+        raise ValueError("refusing to run real devices with placeholder settings:\n  - " + "\n  - ".join(gaps))
 
 
 def scene_record(scene: Any) -> dict[str, Any] | None:
@@ -129,6 +154,12 @@ def make_camera(spec: str, *, world: Any = None, config: Any = None) -> StereoCa
     raise ValueError(f"camera spec {spec!r}: expected {CAMERA_SPECS}")
 
 
+def _close_at_exit(stack: ExitStack, device: Any) -> None:
+    close = getattr(device, "close", None)
+    if close is not None:
+        stack.callback(close)
+
+
 def _cam2shelf(spec: EpisodeSpec, world: Any) -> np.ndarray:
     if spec.camera == "sim":
         return world.cam2shelf
@@ -152,10 +183,12 @@ def run_spec(
 
     db, recognizer: prebuilt ones to reuse across episodes (benchmarks,
     evaluation workers); None builds them from ``spec.db_path`` / ``spec.feature``.
-    Bad names (planner, target, resolution, device) raise ValueError listing the valid ones.
+    Bad names (planner, target, resolution, device) raise ValueError listing the valid ones, and so do
+    placeholder settings of real devices (:func:`check_real_devices`).
     """
     from planners import PLANNERS
 
+    check_real_devices(spec)
     check_choice("planner", spec.planner, sorted(PLANNERS))
     check_choice("resolution", spec.resolution, list(RESOLUTIONS))
     if db is None:
@@ -172,11 +205,11 @@ def run_spec(
 
             camera_config = Bumblebee2Config().at_resolution(*RESOLUTIONS[spec.resolution])
             world = stack.enter_context(SimWorld(spec.scene, camera_config=camera_config, noise=spec.noise))
-        camera = make_camera(spec.camera, world=world)
-        arm = make_arm(spec.arm, world=world)
-        close = getattr(arm, "close", None)
-        if close is not None:
-            stack.callback(close)
+        camera = make_camera(spec.camera, world=world, config=spec.camera_config)
+        if spec.camera != "sim":  # the world closes its own camera
+            _close_at_exit(stack, camera)
+        arm = make_arm(spec.arm, world=world, config=spec.arm_config)
+        _close_at_exit(stack, arm)
         cam2shelf = _cam2shelf(spec, world)
         shelf = world.shelf if world is not None else ShelfGeometry()
         scene_name = spec.scene.name if spec.scene is not None else spec.camera.split(":")[0]

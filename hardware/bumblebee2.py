@@ -39,6 +39,9 @@ _CV2_BAYER = {
     "GBRG": cv2.COLOR_BayerGR2BGR,
 }
 
+#: Values of ``BB2CaptureConfig.bayer_pattern`` (YYYY: a monochrome head).
+BAYER_PATTERNS = (*sorted(_CV2_BAYER), "YYYY")
+
 # libdc1394-2 constants (dc1394/types.h, video.h, capture.h)
 _VIDEO_MODE_FORMAT7_3 = 91
 _COLOR_CODING_MONO16, _COLOR_CODING_RAW16 = 357, 362
@@ -120,6 +123,11 @@ class BB2CaptureConfig:
     capture_timeout_s: float = 2.0
     #: capture library: ``auto`` (PyCapture2 where importable, else libdc1394), ``libdc1394`` or ``pycapture2``
     backend: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.bayer_pattern is not None and self.bayer_pattern not in BAYER_PATTERNS:
+            raise ValueError(f"BB2CaptureConfig.bayer_pattern {self.bayer_pattern!r}: expected one of "
+                             f"{', '.join(BAYER_PATTERNS)} (or None: read from the camera)")
 
 
 class _Frame(ctypes.Structure):

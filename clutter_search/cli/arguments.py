@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
+from typing import Any
 
 
 def image_size(text: str) -> tuple[int, int]:
@@ -26,3 +28,41 @@ def positive_int(text: str) -> int:
     if n <= 0:
         raise argparse.ArgumentTypeError(f"expected at least 1, got {n}")
     return n
+
+
+def add_arm_config_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--arm-config", type=Path, default=None,
+                        help="ur:HOST and dry-run: JSON of URArmConfig fields (shelf2base, gripper_digital_out, "
+                             "drop_q, envelope, ...); see docs/hardware.md")
+
+
+def arm_config(args: argparse.Namespace, arm_spec: str) -> Any:
+    """The URArmConfig of ``--arm-config`` (None without it); ValueError for a simulated arm or a bad file."""
+    if args.arm_config is None:
+        return None
+    if not (arm_spec.startswith("ur:") or arm_spec == "dry-run"):
+        raise ValueError("--arm-config applies to ur:HOST and dry-run only")
+    from hardware.ur_config import arm_config_from_json
+
+    return arm_config_from_json(str(args.arm_config))
+
+
+def add_bumblebee2_options(parser: argparse.ArgumentParser, calib_help: str) -> None:
+    from hardware.bumblebee2 import BAYER_PATTERNS
+
+    parser.add_argument("--calib", type=Path, default=None, help=calib_help)
+    parser.add_argument("--bayer", type=str.upper, default=None, metavar="PATTERN",
+                        help=f"bumblebee2: top-left Bayer tile of the sensors, {', '.join(BAYER_PATTERNS)} "
+                             f"(default: read from the camera's register 0x1040)")
+
+
+def bumblebee2_config(args: argparse.Namespace, camera_spec: str) -> Any:
+    """The BB2CaptureConfig of ``--calib`` / ``--bayer`` for ``bumblebee2`` (else None); ValueError if misplaced."""
+    if camera_spec != "bumblebee2":
+        if args.calib is not None or args.bayer is not None:
+            raise ValueError("--calib and --bayer apply to --camera bumblebee2 only")
+        return None
+    from hardware.bumblebee2 import BB2CaptureConfig
+
+    return BB2CaptureConfig(calibration_path=None if args.calib is None else str(args.calib),
+                            bayer_pattern=args.bayer)

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from clutter_search.cli.arguments import add_arm_config_option, arm_config
 from hardware import ARM_SPECS
 
 #: ``arm check`` also takes the simulated UR5e (built by ``wiring.make_arm``: hardware builds only real devices)
@@ -23,8 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "then move to the configured home pose inside the safety envelope.",
     )
     check.add_argument("spec", help=f"{ARM_SPECS} | {SIM_ARM_SPEC}")
-    check.add_argument("--arm-config", type=Path,
-                       help="JSON of URArmConfig fields (shelf2base, envelope, home_q, ...)")
+    add_arm_config_option(check)
     check.add_argument("--no-move", action="store_true", help="report only, do not move home")
     check.set_defaults(func=_arm_check)
 
@@ -61,16 +61,9 @@ def _fmt(values, digits: int = 4) -> str:
 def _arm_check(args: argparse.Namespace) -> int:
     from clutter_search.interfaces import ArmFault
     from clutter_search.wiring import make_arm
-    from hardware.ur_config import arm_config_from_json
 
-    config = None
     try:
-        if args.arm_config is not None:
-            if args.spec == SIM_ARM_SPEC:
-                print("--arm-config applies to ur:HOST and dry-run only", file=sys.stderr)
-                return 2
-            config = arm_config_from_json(str(args.arm_config))
-        arm = make_arm(args.spec, config=config)
+        arm = make_arm(args.spec, config=arm_config(args, args.spec))
     except ValueError as exc:
         print(f"arm check: {exc}", file=sys.stderr)
         return 2

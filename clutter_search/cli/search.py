@@ -7,8 +7,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from clutter_search.cli.arguments import add_arm_config_option, add_bumblebee2_options, arm_config, bumblebee2_config
 from clutter_search.episode_log import EpisodeLogError, read_episode
+from clutter_search.interfaces import ArmFault
 from clutter_search.search import SearchConfig
+from hardware.bumblebee2 import Bumblebee2Error
+
 
 def _search_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--planner", default="closest-first", help="removal planner (default: closest-first)")
@@ -51,13 +55,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "run", help="run one search episode with real or simulated devices",
         description="Run one search episode. --camera bumblebee2 | replay:DIR | sim, "
-                    "--arm ur:HOST | sim | dry-run (sim devices need a simulated scene).",
+                    "--arm ur:HOST | sim | dry-run (sim devices need a simulated scene). "
+                    "A real arm (ur:HOST) needs --arm-config and --cam2shelf (unless the camera is sim), "
+                    "the Bumblebee2 --calib and --cam2shelf; placeholder settings are refused before "
+                    "anything moves (docs/hardware.md, first-run checklist).",
     )
     p.add_argument("--camera", required=True, help="bumblebee2 | replay:DIR | sim")
     p.add_argument("--arm", required=True, help="ur:HOST | sim | dry-run")
     p.add_argument("--cam2shelf", type=Path, default=None,
-                   help="4x4 camera-to-shelf transform (.npy, or 16 numbers in a text file); "
-                        "default: the simulated rig's mounting")
+                   help="4x4 rectified-left-camera-to-shelf transform (clutter-search calibrate extrinsics: .yml; "
+                        "or .npy, or 16 numbers in a text file); required for bumblebee2 and ur:HOST; "
+                        "default for replay:DIR with a simulated or dry-run arm: the simulated rig's mounting")
+    add_arm_config_option(p)
+    add_bumblebee2_options(p, "bumblebee2: stereo calibration calib.yml (clutter-search calibrate); required")
     _scene_options(p)
     _search_options(p)
     p.set_defaults(func=cmd_run)
@@ -108,10 +118,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     try:
         cam2shelf = None if args.cam2shelf is None else transform_from_file(args.cam2shelf, "cam2shelf")
+        devices = dict(camera=args.camera, arm=args.arm, cam2shelf=cam2shelf,
+                       arm_config=arm_config(args, args.arm), camera_config=bumblebee2_config(args, args.camera))
     except ValueError as exc:
         print(f"clutter-search run: {exc}", file=sys.stderr)
         return 2
-    return _run(args, "run", camera=args.camera, arm=args.arm, cam2shelf=cam2shelf)
+    return _run(args, "run", **devices)
 
 
 def _run(args: argparse.Namespace, command: str, **devices: Any) -> int:
@@ -132,6 +144,12 @@ def _run(args: argparse.Namespace, command: str, **devices: Any) -> int:
     except ValueError as exc:
         print(f"clutter-search {command}: {exc}", file=sys.stderr)
         return 2
+    except ArmFault as exc:  # the arm could not start (a fault during the episode ends it with a log)
+        print(f"clutter-search {command}: arm fault ({exc.code}): {exc.reason}", file=sys.stderr)
+        return 1
+    except Bumblebee2Error as exc:
+        print(f"clutter-search {command}: camera: {exc}", file=sys.stderr)
+        return 1
     return _finish(result, run_dir, not args.no_report)
 
 

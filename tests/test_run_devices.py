@@ -1,0 +1,106 @@
+"""``clutter-search run`` with real devices: their settings pass through, placeholders are refused.
+
+The UR tests run the real ur_rtde client against the loopback emulator; the
+Bumblebee2 is never opened here (its refusals come before the camera is).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from clutter_search.cli import main
+from clutter_search.episode_log import read_episode
+from hardware import readiness
+from hardware.bumblebee2 import BB2CaptureConfig
+from hardware.ur_config import DEFAULT_SHELF2BASE, URArmConfig
+from hardware.ur_emulator.process import EmulatorProcess
+from hardware.ur_plan import plan_remove
+
+#: A measured shelf2base: the nominal one 4 mm off (what a real measurement gives).
+MEASURED_SHELF2BASE = DEFAULT_SHELF2BASE + np.array([[0, 0, 0, 0.004], [0, 0, 0, -0.002], [0, 0, 0, 0.001],
+                                                     [0, 0, 0, 0]])
+#: Where the complete config releases objects: home with the base turned 0.4 rad (inside the workspace box).
+DROP_Q = [0.4, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
+MOTION = {"moveJ", "moveL", "moveUntilContact", "moveJ_IK", "moveL_FK", "speedL", "speedJ", "servoL", "servoJ"}
+
+
+def _write_config(path, **fields):
+    path.write_text(json.dumps({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in fields.items()}))
+    return path
+
+
+def _run(host, out, *extra):
+    return main(["run", "--camera", "sim", "--arm", f"ur:{host}", "--scene", "fridge-default", "--frames", "1",
+                 "--no-images", "--no-report", "--out", str(out), *extra])
+
+
+@pytest.fixture(scope="module")
+def emulator():
+    with EmulatorProcess(time_scale=4.0) as emu:
+        yield emu
+
+
+@pytest.mark.hardware
+def test_run_with_a_ur_arm_refuses_placeholders_before_anything_moves(emulator, tmp_path, capsys):
+    """Fails on the code before issue 16: that ran a whole episode with the placeholder transform, no gripper."""
+    emulator.admin.request("reset")
+    assert _run(emulator.host, tmp_path / "runs") == 2
+    err = capsys.readouterr().err
+    for gap in (readiness.NO_ARM_CONFIG, readiness.PLACEHOLDER_SHELF2BASE, readiness.NO_GRIPPER):
+        assert gap in err
+    partial = _write_config(tmp_path / "partial.json", gripper_digital_out=2)
+    assert _run(emulator.host, tmp_path / "runs", "--arm-config", str(partial)) == 2
+    err = capsys.readouterr().err
+    assert readiness.PLACEHOLDER_SHELF2BASE in err and readiness.NO_DROP_Q in err
+    assert "measure it (docs/hardware.md#measure-shelf2base)" in err and readiness.NO_GRIPPER not in err
+    assert [c["name"] for c in emulator.admin.commands() if c["name"] in MOTION] == []
+    assert not (tmp_path / "runs").exists()
+
+
+@pytest.mark.hardware
+def test_run_with_a_complete_ur_config_uses_it(emulator, tmp_path, capsys):
+    emulator.admin.request("reset")
+    config = _write_config(tmp_path / "arm.json", shelf2base=MEASURED_SHELF2BASE, gripper_digital_out=2,
+                           gripper_settle_s=0.05, drop_q=DROP_Q, stream_timeout_s=3.0)
+    code = _run(emulator.host, tmp_path / "runs", "--arm-config", str(config), "--max-steps", "1")
+    assert code in (0, 1), capsys.readouterr().err  # 1: the step limit, not a refusal (2)
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    ep = read_episode(run_dir)
+    assert ep.steps[0]["action"]["kind"] == "remove" and ep.steps[0]["result"]["ok"]
+    moves = [c for c in emulator.admin.commands() if c["name"] in MOTION]
+    drops = [c for c in moves if c["name"] == "moveJ" and np.allclose(c["target"], DROP_Q)]
+    assert len(drops) == 1  # the configured drop pose, not "released after the pull-out"
+    # The remove approached the detected face through the measured shelf2base, not the placeholder.
+    key = ep.steps[0]["action"]["key"]
+    point = np.asarray(next(d["point_shelf"] for d in ep.steps[0]["detections"] if d["key"] == key))
+    approach = next(c for c in moves if c["name"] == "moveL")
+    measured = plan_remove(point, URArmConfig(shelf2base=MEASURED_SHELF2BASE)).reach[0].target
+    placeholder = plan_remove(point, URArmConfig()).reach[0].target
+    np.testing.assert_allclose(approach["target"], measured, atol=1e-6)
+    assert np.linalg.norm(measured[:3] - placeholder[:3]) > 0.004
+
+
+def test_run_with_a_bumblebee2_needs_calibration_and_cam2shelf(tmp_path, capsys):
+    assert main(["run", "--camera", "bumblebee2", "--arm", "dry-run", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert readiness.NO_CALIBRATION in err and readiness.NO_CAM2SHELF in err
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--camera", "sim", "--arm", "sim", "--arm-config", "arm.json"], "--arm-config applies to ur:HOST and dry-run"),
+    (["--camera", "sim", "--arm", "sim", "--calib", "calib.yml"], "--calib and --bayer apply to --camera bumblebee2"),
+    (["--camera", "bumblebee2", "--arm", "dry-run", "--bayer", "rgbg"], "bayer_pattern 'RGBG': expected one of"),
+])
+def test_run_refuses_misplaced_device_options(argv, message, tmp_path, capsys):
+    assert main(["run", *argv, "--out", str(tmp_path)]) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_a_complete_config_has_no_gaps():
+    assert readiness.ur_arm_gaps(URArmConfig(shelf2base=MEASURED_SHELF2BASE, gripper_digital_out=0,
+                                             drop_q=tuple(DROP_Q))) == []
+    assert readiness.bumblebee2_gaps(BB2CaptureConfig(calibration_path="calib.yml")) == []
+    assert readiness.bumblebee2_gaps(None) == [readiness.NO_CALIBRATION]

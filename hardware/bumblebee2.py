@@ -7,6 +7,11 @@ high byte the left one (as in Point Grey's libdc1394 stereo examples). Each
 sensor image is a Bayer mosaic; the tile pattern is read from the camera's
 BAYER_TILE_MAPPING register (0x1040) unless configured.
 
+``capture()`` returns the newest frame whose own stamp is later than the
+call (``newest_frame``: the DMA ring is drained, then polled until such a
+frame arrives or ``capture_timeout_s`` passes), so a step never sees the
+scene from before the arm's last move.
+
 Frames come out unrectified (``StereoFrame.rectified`` False): the stereo
 step rectifies with the calibration (``clutter_search.stereo.StereoRectifier``);
 ``rectify_frame`` does the same here for recordings and checks.
@@ -18,6 +23,7 @@ import ctypes
 import ctypes.util
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -48,7 +54,9 @@ _COLOR_CODING_MONO16, _COLOR_CODING_RAW16 = 357, 362
 _ISO_SPEED_400 = 2
 _USE_RECOMMENDED = -3
 _CAPTURE_FLAGS_DEFAULT = 0x04
-_CAPTURE_POLICY_WAIT = 672
+_CAPTURE_POLICY_POLL = 673
+#: DMA ring buffers: a free-running camera fills them and then drops new frames until one is given back
+RING_BUFFERS = 4
 _ON, _OFF = 1, 0
 # Point Grey registers
 _BAYER_TILE_MAPPING = 0x1040
@@ -119,19 +127,27 @@ class BB2CaptureConfig:
     bayer_pattern: str | None = None
     #: calib.yml for the ``calibration`` property; None: capture only
     calibration_path: str | None = None
-    #: seconds to wait for a frame (not enforced yet: both backends block until a frame arrives)
+    #: seconds ``capture`` waits for a frame taken after it was called before it fails (Bumblebee2Error)
     capture_timeout_s: float = 2.0
+    #: a frame's stamp marks the end of its transfer; it must be this much later than the capture request so
+    #: that its exposure began after it (1024x768x2 bytes take ~32 ms at 400 Mbit/s, plus the exposure), seconds
+    transfer_margin_s: float = 0.05
     #: capture library: ``auto`` (PyCapture2 where importable, else libdc1394), ``libdc1394`` or ``pycapture2``
     backend: str = "auto"
 
     def __post_init__(self) -> None:
+        if not self.capture_timeout_s > 0:
+            raise ValueError(f"BB2CaptureConfig.capture_timeout_s: expected > 0 s, got {self.capture_timeout_s}")
+        if not 0 <= self.transfer_margin_s < self.capture_timeout_s:
+            raise ValueError(f"BB2CaptureConfig.transfer_margin_s: expected in [0, capture_timeout_s) s, "
+                             f"got {self.transfer_margin_s}")
         if self.bayer_pattern is not None and self.bayer_pattern not in BAYER_PATTERNS:
             raise ValueError(f"BB2CaptureConfig.bayer_pattern {self.bayer_pattern!r}: expected one of "
                              f"{', '.join(BAYER_PATTERNS)} (or None: read from the camera)")
 
 
 class _Frame(ctypes.Structure):
-    # Leading fields of dc1394video_frame_t (libdc1394-2).
+    # Leading fields of dc1394video_frame_t (libdc1394-2, dc1394/video.h), up to the frame's timestamp.
     _fields_ = [
         ("image", ctypes.POINTER(ctypes.c_ubyte)),
         ("size", ctypes.c_uint32 * 2),
@@ -144,6 +160,12 @@ class _Frame(ctypes.Structure):
         ("video_mode", ctypes.c_int),
         ("total_bytes", ctypes.c_uint64),
         ("image_bytes", ctypes.c_uint32),
+        ("padding_bytes", ctypes.c_uint32),
+        ("packet_size", ctypes.c_uint32),
+        ("packets_per_frame", ctypes.c_uint32),
+        # unix time in microseconds at which the frame was captured in the DMA ring
+        ("timestamp", ctypes.c_uint64),
+        ("frames_behind", ctypes.c_uint32),
     ]
 
 
@@ -153,6 +175,49 @@ class _CameraId(ctypes.Structure):
 
 class _CameraList(ctypes.Structure):
     _fields_ = [("num", ctypes.c_uint32), ("ids", ctypes.POINTER(_CameraId))]
+
+
+def newest_frame(
+    poll: Callable[[], tuple[np.ndarray, float] | None],
+    timeout_s: float,
+    *,
+    after_s: float = 0.0,
+    clock: Callable[[], float] = time.time,
+    sleep: Callable[[float], None] = time.sleep,
+    poll_interval_s: float = 0.002,
+) -> tuple[np.ndarray, float]:
+    """The newest frame ``poll`` yields that was taken after this call: (raw frame, its stamp in clock's seconds).
+
+    A free-running camera fills its DMA ring and then drops new frames until
+    a buffer is given back, so the ring holds the oldest frames, from before
+    the arm's last move. Every waiting frame is dequeued (poll: the oldest
+    waiting frame, or None); the newest is kept if its own stamp is more than
+    ``after_s`` later than the moment of the call, otherwise the ring is
+    polled again until such a frame arrives, or ``timeout_s`` passes
+    (Bumblebee2Error).
+    """
+    called_s = clock()
+    requested_s, deadline = called_s + after_s, called_s + timeout_s
+    newest = None
+    stale = 0
+    while True:
+        while (frame := poll()) is not None:
+            if newest is not None:
+                stale += 1
+            newest = frame
+        if newest is not None and newest[1] > requested_s:
+            if stale:
+                logger.debug("dropped %d older frames for one stamped %.3f s after the request", stale,
+                             newest[1] - called_s)
+            return newest
+        remaining = deadline - clock()
+        if remaining <= 0:
+            latest = ("no frame at all" if newest is None
+                      else f"the newest is stamped {newest[1] - called_s:+.3f} s from the request, "
+                           f"more than +{after_s} s needed")
+            raise Bumblebee2Error(f"no frame taken after the capture request within capture_timeout_s = "
+                                  f"{timeout_s} s ({latest}); is the camera transmitting?")
+        sleep(min(poll_interval_s, remaining))
 
 
 def _load_libdc1394() -> ctypes.CDLL:
@@ -169,6 +234,10 @@ def _load_libdc1394() -> ctypes.CDLL:
 
 class _DC1394Camera:
     """A Bumblebee2 opened through libdc1394-2; ``grab()`` returns the raw HxW uint16 frame."""
+
+    #: host clock of the frames' stamps (libdc1394 stamps them in unix time) and the poll loop's sleep
+    clock = staticmethod(time.time)
+    sleep = staticmethod(time.sleep)
 
     def __init__(self, config: BB2CaptureConfig) -> None:
         lib = self._lib = _load_libdc1394()
@@ -206,7 +275,7 @@ class _DC1394Camera:
             ("Format7 mode 3", lambda: lib.dc1394_video_set_mode(cam, _VIDEO_MODE_FORMAT7_3)),
             ("Format7 ROI", lambda: lib.dc1394_format7_set_roi(
                 cam, _VIDEO_MODE_FORMAT7_3, coding, _USE_RECOMMENDED, 0, 0, WIDTH, HEIGHT)),
-            ("capture setup", lambda: lib.dc1394_capture_setup(cam, 4, _CAPTURE_FLAGS_DEFAULT)),
+            ("capture setup", lambda: lib.dc1394_capture_setup(cam, RING_BUFFERS, _CAPTURE_FLAGS_DEFAULT)),
             ("transmission", lambda: lib.dc1394_video_set_transmission(cam, _ON)),
         ]
         for what, call in steps:
@@ -224,18 +293,25 @@ class _DC1394Camera:
             raise Bumblebee2Error("libdc1394: cannot read BAYER_TILE_MAPPING; set bayer_pattern in the config")
         return value.value.to_bytes(4, "big").decode("ascii", errors="replace")
 
-    def grab(self) -> np.ndarray:
+    def poll(self) -> tuple[np.ndarray, float] | None:
+        """The oldest frame waiting in the DMA ring (copied, its buffer given back) and its stamp, or None.
+
+        Returns (HxW uint16 raw frame, the frame's own capture time in unix seconds).
+        """
         frame = ctypes.POINTER(_Frame)()
-        err = self._lib.dc1394_capture_dequeue(ctypes.c_void_p(self._cam), _CAPTURE_POLICY_WAIT, ctypes.byref(frame))
-        if err != 0 or not frame:
+        err = self._lib.dc1394_capture_dequeue(ctypes.c_void_p(self._cam), _CAPTURE_POLICY_POLL, ctypes.byref(frame))
+        if err != 0:
             raise Bumblebee2Error(f"libdc1394: capture failed (error {err})")
+        if not frame:
+            return None
         try:
             f = frame.contents
             w, h = int(f.size[0]), int(f.size[1])
             data = np.ctypeslib.as_array(f.image, shape=(h * w * 2,)).copy()
+            stamp_s = f.timestamp * 1e-6
         finally:
             self._lib.dc1394_capture_enqueue(ctypes.c_void_p(self._cam), frame)
-        return data.view("<u2").reshape(h, w)
+        return data.view("<u2").reshape(h, w), stamp_s
 
     def close(self) -> None:
         if getattr(self, "_cam", None):
@@ -268,12 +344,26 @@ class _PyCapture2Camera:
         self._cam.writeRegister(_IMAGE_DATA_FORMAT, 0x80000000)
         self.bayer_pattern = (config.bayer_pattern
                               or self._cam.readRegister(_BAYER_TILE_MAPPING).to_bytes(4, "big").decode())
+        # Keep only the newest image, and let retrieveBuffer return at once (an Fc2error) when none is waiting:
+        # the wait for a fresh frame is newest_frame's, bounded by capture_timeout_s.
+        self._cam.setConfiguration(numBuffers=RING_BUFFERS, grabMode=PyCapture2.GRAB_MODE.DROP_FRAMES,
+                                   grabTimeout=0)
+        self._no_image = PyCapture2.Fc2error
         self._cam.startCapture()
 
-    def grab(self) -> np.ndarray:
-        image = self._cam.retrieveBuffer()
+    #: FlyCapture2 stamps images with the host's unix time
+    clock = staticmethod(time.time)
+    sleep = staticmethod(time.sleep)
+
+    def poll(self) -> tuple[np.ndarray, float] | None:
+        """The newest frame not yet retrieved and its stamp (unix seconds), or None (as ``_DC1394Camera.poll``)."""
+        try:
+            image = self._cam.retrieveBuffer()
+        except self._no_image:
+            return None
+        stamp = image.getTimeStamp()
         data = np.array(image.getData(), dtype=np.uint8)
-        return data.view("<u2").reshape(image.getRows(), image.getCols())
+        return data.view("<u2").reshape(image.getRows(), image.getCols()), stamp.seconds + stamp.microSeconds * 1e-6
 
     def close(self) -> None:
         self._cam.stopCapture()
@@ -307,13 +397,19 @@ class Bumblebee2:
             raise Bumblebee2Error("no calibration: set BB2CaptureConfig.calibration_path (clutter-search calibrate)")
         return self._calibration
 
-    def capture_raw(self) -> np.ndarray:
-        """One raw HxW uint16 stereo frame."""
-        return self._device.grab()
+    def capture_raw(self) -> tuple[np.ndarray, float]:
+        """The newest raw HxW uint16 stereo frame taken after this call, and its stamp (unix seconds).
+
+        Bumblebee2Error when none arrives within ``capture_timeout_s``. The
+        loop captures only after the arm's action has returned, so the frame
+        shows the scene after the last move.
+        """
+        d = self._device
+        return newest_frame(d.poll, self.config.capture_timeout_s, after_s=self.config.transfer_margin_s,
+                            clock=d.clock, sleep=d.sleep)
 
     def capture(self) -> StereoFrame:
-        raw = self.capture_raw()
-        stamp = time.time()
+        raw, stamp = self.capture_raw()
         left, right = deinterleave(raw)
         pattern = self._device.bayer_pattern
         if pattern == "YYYY":
@@ -321,5 +417,14 @@ class Bumblebee2:
         return StereoFrame(demosaic(left, pattern), demosaic(right, pattern), stamp)
 
     def close(self) -> None:
-        self._device.close()
+        """Stop the transmission and free the camera; a second call does nothing."""
+        if self._device is not None:
+            self._device.close()
+            self._device = None
+
+    def __enter__(self) -> Bumblebee2:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 

@@ -104,3 +104,27 @@ def test_a_complete_config_has_no_gaps():
                                              drop_q=tuple(DROP_Q))) == []
     assert readiness.bumblebee2_gaps(BB2CaptureConfig(calibration_path="calib.yml")) == []
     assert readiness.bumblebee2_gaps(None) == [readiness.NO_CALIBRATION]
+
+
+def test_the_episode_closes_a_real_camera(tmp_path, monkeypatch):
+    from clutter_search import wiring
+    from clutter_search.search import SearchConfig
+    from clutter_search.sim import SimWorld
+    from clutter_search.sim.scenes import ObjectPlacement, SceneSpec
+    from hardware.replay import ReplayCamera, record
+
+    scene = SceneSpec("one-box", (ObjectPlacement("cereal_box", 0, 0.30, 0.09),))
+    with SimWorld(scene) as world:
+        record(world.camera, 1, tmp_path / "rec")
+        cam2shelf = world.cam2shelf
+    closed = []
+
+    class ClosingReplay(ReplayCamera):
+        def close(self) -> None:
+            closed.append(self.directory)
+
+    monkeypatch.setattr(wiring.hardware, "make_camera", lambda spec, config=None: ClosingReplay(spec[7:]))
+    spec = wiring.EpisodeSpec(camera=f"replay:{tmp_path / 'rec'}", arm="dry-run", cam2shelf=cam2shelf,
+                              config=SearchConfig(frames=1, save_images=False))
+    wiring.run_spec(spec, tmp_path / "runs")
+    assert closed == [tmp_path / "rec"]

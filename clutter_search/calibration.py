@@ -110,13 +110,52 @@ def calibration_from_yaml(path: str | os.PathLike) -> StereoCalibration:
     )
 
 
-def transform_from_file(path: str | os.PathLike, name: str = "cam2shelf") -> np.ndarray:
-    """Read a 4x4 float64 transform (e.g. ``cam2shelf``) from a .npy or text file.
+#: Largest |R^T R - I| entry and |det R - 1| of a rigid transform's rotation: a measured matrix printed
+#: with 5 decimals passes, a scaled, sheared or mirrored one does not.
+RIGID_ATOL = 1e-4
+#: Largest translation accepted, metres: a bigger one was almost surely written in millimetres.
+MAX_TRANSLATION_M = 10.0
+#: File suffixes read and written as OpenCV FileStorage (the transform is the node named after it).
+_STORAGE_SUFFIXES = (".yml", ".yaml", ".xml")
 
-    A text file holds 16 numbers, row by row, in any whitespace layout.
-    Raises CalibrationError naming the file and what was expected.
+
+def check_rigid(m: np.ndarray, where: str) -> np.ndarray:
+    """``m`` as a 4x4 float64 rigid transform (rotation, translation in metres), or CalibrationError.
+
+    where: the file and field named in the message, e.g. ``"cam2shelf.yml: cam2shelf"``.
+    """
+    m = np.asarray(m, dtype=np.float64)
+    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+        raise CalibrationError(f"{where}: expected a 4x4 matrix of finite numbers, got shape {m.shape}")
+    if not np.allclose(m[3], [0.0, 0.0, 0.0, 1.0], rtol=0.0, atol=1e-9):
+        raise CalibrationError(f"{where}: last row must be 0 0 0 1, got {m[3].tolist()}")
+    r = m[:3, :3]
+    err = float(np.max(np.abs(r.T @ r - np.eye(3))))
+    if err > RIGID_ATOL:
+        raise CalibrationError(f"{where}: rotation part is not orthonormal (|R^T R - I| up to {err:.2g}, "
+                               f"tolerance {RIGID_ATOL}); expected a rigid transform, not a scaled or sheared one")
+    det = float(np.linalg.det(r))
+    if abs(det - 1.0) > RIGID_ATOL:
+        raise CalibrationError(f"{where}: rotation part has determinant {det:+.4f}, expected +1 "
+                               "(a mirrored frame: is an axis flipped?)")
+    dist = float(np.linalg.norm(m[:3, 3]))
+    if dist > MAX_TRANSLATION_M:
+        raise CalibrationError(f"{where}: translation {dist:.1f} m is implausible; expected metres "
+                               "(millimetres written?)")
+    return m
+
+
+def transform_from_file(path: str | os.PathLike, name: str = "cam2shelf") -> np.ndarray:
+    """Read a rigid 4x4 float64 transform ``name`` (e.g. ``cam2shelf``) from a file, checked by :func:`check_rigid`.
+
+    .yml/.yaml/.xml: OpenCV FileStorage with a node ``name`` (as
+    :func:`transform_to_yaml` writes); .npy; else a text file of 16 numbers,
+    row by row, in any whitespace layout. Raises CalibrationError naming the
+    file, the field and what was expected.
     """
     path = Path(path)
+    if path.suffix.lower() in _STORAGE_SUFFIXES:
+        return check_rigid(_read_storage_node(path, name), f"{path}: field {name!r}")
     try:
         m = np.load(path) if path.suffix == ".npy" else np.loadtxt(path)
     except (OSError, ValueError) as exc:
@@ -124,4 +163,39 @@ def transform_from_file(path: str | os.PathLike, name: str = "cam2shelf") -> np.
     m = np.asarray(m, dtype=np.float64).reshape(-1)
     if m.size != 16 or not np.all(np.isfinite(m)):
         raise CalibrationError(f"{path}: expected 16 finite numbers (a 4x4 {name}), got {m.size}")
-    return m.reshape(4, 4)
+    return check_rigid(m.reshape(4, 4), f"{path}: {name}")
+
+
+def _read_storage_node(path: Path, name: str) -> np.ndarray:
+    if not path.is_file():
+        raise CalibrationError(f"{path}: no such file (expected the 4x4 {name} transform)")
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as exc:
+        raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file ({exc})") from None
+    try:
+        node = fs.getNode(name)
+        if node.empty() or node.isNone():
+            raise CalibrationError(f"{path}: field {name!r} is missing")
+        m = _read_array(node, path, name)
+        return m.reshape(4, 4) if m.size == 16 else m
+    finally:
+        fs.release()
+
+
+def transform_to_yaml(path: str | os.PathLike, name: str, m: np.ndarray, **extra: float) -> Path:
+    """Write the rigid transform ``m`` (4x4) as node ``name`` of an OpenCV YAML file, atomically.
+
+    extra: numbers stored beside it (e.g. ``reprojection_rms_px``), for the record.
+    """
+    path = Path(path)
+    m = check_rigid(m, f"{path}: {name}")
+    with atomic_path(path, suffix=path.suffix or ".yml") as tmp:
+        fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
+        try:
+            fs.write(name, m)
+            for key, value in extra.items():
+                fs.write(key, float(value))
+        finally:
+            fs.release()
+    return path

@@ -53,13 +53,22 @@ def board_points(board: tuple[int, int], square_m: float) -> np.ndarray:
 
 
 def find_corners(image: np.ndarray, board: tuple[int, int]) -> np.ndarray | None:
-    """Nx1x2 float32 sub-pixel inner corners of the board in image, or None."""
+    """Nx1x2 float32 sub-pixel inner corners of the board in image, or None.
+
+    The sub-pixel window is at most 11x11 px and smaller than the board's
+    squares look in the image: a board lying on the shelf floor, seen at a
+    grazing angle, has squares only a few pixels tall, and a window reaching
+    the next corner biases the refinement.
+    """
     grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     flags = cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
     found, corners = cv2.findChessboardCorners(grey, board, flags=flags)
     if not found:
         return None
-    return cv2.cornerSubPix(grey, corners, (5, 5), (-1, -1), _SUBPIX)
+    grid = corners.reshape(board[1], board[0], 2)
+    spacing = min(np.linalg.norm(np.diff(grid, axis=a), axis=2).min() for a in (0, 1))
+    half = int(np.clip(spacing * 0.4, 2, 5))
+    return cv2.cornerSubPix(grey, corners, (half, half), (-1, -1), _SUBPIX)
 
 
 def image_pairs(directory: str | os.PathLike) -> list[tuple[Path, Path]]:
@@ -128,7 +137,9 @@ def render_board_view(
     """HxW uint8 image of a checkerboard (white margin) seen by a pinhole camera (tests, demos).
 
     K: 3x3 intrinsics. board2cam: 4x4 pose of the board frame (origin at the
-    first inner corner, z = 0 plane) in the camera frame.
+    first inner corner, x along the columns, z = 0 plane) in the camera frame.
+    Rendered at 4x the resolution and averaged down, as a sensor integrates
+    light over its pixels (plain warping aliases squares seen at a grazing angle).
     """
     cols, rows = board
     s_px, margin_px = 40, 40
@@ -140,6 +151,127 @@ def render_board_view(
     offset = (margin_px + s_px - 0.5) * scale
     tex2board = np.array([[scale, 0, -offset], [0, scale, -offset], [0, 0, 1]])
     plane2img = K @ np.column_stack([board2cam[:3, 0], board2cam[:3, 1], board2cam[:3, 3]])
-    h = plane2img @ tex2board
-    img = cv2.warpPerspective(texture, h, image_size, flags=cv2.INTER_LINEAR, borderValue=128)
-    return img
+    ss = 4
+    # pixel centres: pixel i of the large image covers [i - 0.5, i + 0.5] / ss - 0.5 ... of the small one
+    big2small = np.array([[1.0 / ss, 0, 0.5 / ss - 0.5], [0, 1.0 / ss, 0.5 / ss - 0.5], [0, 0, 1]])
+    h = np.linalg.inv(big2small) @ plane2img @ tex2board
+    big = cv2.warpPerspective(texture, h, (image_size[0] * ss, image_size[1] * ss), flags=cv2.INTER_LINEAR,
+                              borderValue=128)
+    return cv2.resize(big, image_size, interpolation=cv2.INTER_AREA)
+
+
+# ---------------------------------------------------------------------------
+# Extrinsics: camera -> shelf from one view of a board lying on the shelf floor
+# ---------------------------------------------------------------------------
+
+#: Largest RMS reprojection error of the board's corners accepted for cam2shelf, pixels.
+MAX_EXTRINSICS_RMS_PX = 0.5
+
+
+@dataclass(frozen=True)
+class ExtrinsicsResult:
+    """cam2shelf: 4x4 float64 rectified left camera -> shelf; rms_px: RMS reprojection error of the corners."""
+
+    cam2shelf: np.ndarray
+    rms_px: float
+    corners: int
+
+
+def board2shelf(origin_shelf_m: tuple[float, float, float]) -> np.ndarray:
+    """4x4 pose of a board lying on the floor, axes along the shelf's, in the shelf frame.
+
+    origin_shelf_m: shelf position (metres) of the board's front-left inner
+    corner; its z is the board's thickness.
+    """
+    t = np.eye(4)
+    t[:3, 3] = origin_shelf_m
+    return t
+
+
+def _shelf_ordered(corners: np.ndarray, board: tuple[int, int], square_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(Nx3 float32 board points, Nx2 float32 image points) in shelf-aligned order.
+
+    findChessboardCorners may start its row-by-row order at any corner of
+    the board. A board on the floor seen from the front has the shelf's x
+    (to the right) pointing right in the image and y (into the shelf) up, so
+    the grid axis closer to the image's horizontal becomes x, its sign to the
+    right; the other becomes y, its sign up. The origin is then the front-left
+    inner corner whatever the detection order.
+    """
+    cols, rows = board
+    grid = corners.reshape(rows, cols, 2)
+    along_cols = grid[:, -1] - grid[:, 0]
+    along_rows = grid[-1, :] - grid[0, :]
+    horizontal = [abs(v[:, 0]).mean() / np.linalg.norm(v, axis=1).mean() for v in (along_cols, along_rows)]
+    if horizontal[1] > horizontal[0]:
+        grid = grid.transpose(1, 0, 2)  # x runs along the detected rows' index instead
+    if (grid[:, -1, 0] - grid[:, 0, 0]).mean() < 0:
+        grid = grid[:, ::-1]
+    if (grid[-1, :, 1] - grid[0, :, 1]).mean() > 0:  # image v grows downwards: y must decrease it
+        grid = grid[::-1]
+    ny, nx = grid.shape[:2]
+    obj = board_points((nx, ny), square_m)
+    return obj, np.ascontiguousarray(grid.reshape(-1, 2), dtype=np.float32)
+
+
+def cam2shelf_from_board(
+    image: np.ndarray,
+    calib: StereoCalibration,
+    board: tuple[int, int],
+    square_m: float,
+    origin_shelf_m: tuple[float, float, float],
+    *,
+    rectified: bool = False,
+    max_rms_px: float = MAX_EXTRINSICS_RMS_PX,
+) -> ExtrinsicsResult:
+    """cam2shelf from the left image of a board lying on the shelf floor, axes along the shelf's.
+
+    image: HxW(x3) uint8 left image, unrectified (a Bumblebee2 recording)
+    unless ``rectified``. The board's front-left inner corner lies at
+    origin_shelf_m. The corners are found in the image as taken and moved
+    into the rectified image (cv2.undistortPoints with the rectification),
+    where the board's pose is solved (cv2.solvePnP, refined with
+    Levenberg-Marquardt) with the rectified intrinsics: the result maps the
+    rectified left camera, the perception's ``cam`` frame. Resampling the
+    image instead would blur squares only a few pixels tall. CalibrationError
+    when the board is not found or the RMS reprojection error exceeds max_rms_px.
+    """
+    from clutter_search.stereo import StereoRectifier
+
+    rect = StereoRectifier(calib)
+    grey = image if image.ndim == 2 else cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+    if (grey.shape[1], grey.shape[0]) != rect.image_size:
+        raise CalibrationError(f"image is {grey.shape[1]}x{grey.shape[0]}, calibration is for "
+                               f"{rect.image_size[0]}x{rect.image_size[1]}")
+    corners = find_corners(grey, board)
+    if corners is None:
+        raise CalibrationError(f"board {board[0]}x{board[1]} (inner corners) not found in the image")
+    if not rectified:
+        corners = cv2.undistortPoints(corners, calib.K1, calib.D1, R=rect.R1, P=rect.P1)
+    obj, img = _shelf_ordered(corners, board, square_m)
+    ok, rvec, tvec = cv2.solvePnP(obj, img, rect.K_rect, None, flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok:
+        raise CalibrationError("cv2.solvePnP found no board pose")
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, rect.K_rect, None, rvec, tvec)
+    projected, _ = cv2.projectPoints(obj, rvec, tvec, rect.K_rect, None)
+    rms = float(np.sqrt(np.mean(np.sum((projected.reshape(-1, 2) - img) ** 2, axis=1))))
+    if rms > max_rms_px:
+        raise CalibrationError(f"board corners reproject with {rms:.2f} px RMS, more than {max_rms_px} px: "
+                               "blurred or moving image, a bent board, or a wrong calibration")
+    board2cam = np.eye(4)
+    board2cam[:3, :3], board2cam[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()
+    cam2shelf = board2shelf(origin_shelf_m) @ np.linalg.inv(board2cam)
+    logger.info("cam2shelf from %d corners: RMS %.3f px, camera at %s m in the shelf frame", len(obj), rms,
+                np.round(cam2shelf[:3, 3], 4).tolist())
+    return ExtrinsicsResult(cam2shelf, rms, len(obj))
+
+
+def transform_disagreement(a2b: np.ndarray, a2b_estimate: np.ndarray) -> tuple[float, float]:
+    """(distance in metres, angle in degrees) between two 4x4 estimates of one rigid transform.
+
+    E.g. the camera->base chain ``shelf2base @ cam2shelf`` against a camera->base
+    from hand-eye calibration: they disagree by this much where the camera is.
+    """
+    delta = np.linalg.inv(np.asarray(a2b_estimate, dtype=float)) @ np.asarray(a2b, dtype=float)
+    cos = np.clip((np.trace(delta[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)
+    return float(np.linalg.norm(delta[:3, 3])), float(np.degrees(np.arccos(cos)))

@@ -155,7 +155,7 @@ def test_calibrate_writes_calib_yml(tmp_path, capsys):
 
 
 def test_calibrate_reports_missing_images(tmp_path, capsys):
-    assert main(["calibrate", "--images", str(tmp_path), "-o", str(tmp_path / "c.yml")]) == 1
+    assert main(["calibrate", "--images", str(tmp_path), "--square-mm", "25", "-o", str(tmp_path / "c.yml")]) == 1
     assert "no left_*.png" in capsys.readouterr().err
 
 

@@ -42,9 +42,13 @@ def arm_config(args: argparse.Namespace, arm_spec: str) -> Any:
         return None
     if not (arm_spec.startswith("ur:") or arm_spec == "dry-run"):
         raise ValueError("--arm-config applies to ur:HOST and dry-run only")
+    from clutter_search.calibration import check_rigid
     from hardware.ur_config import arm_config_from_json
 
-    return arm_config_from_json(str(args.arm_config))
+    config = arm_config_from_json(str(args.arm_config))
+    # URArmConfig checks orthonormality only: a mirrored (det -1) measurement would pass there
+    check_rigid(config.shelf2base, f"{args.arm_config}: field 'shelf2base'")
+    return config
 
 
 def add_bumblebee2_options(parser: argparse.ArgumentParser, calib_help: str) -> None:
@@ -66,3 +70,8 @@ def bumblebee2_config(args: argparse.Namespace, camera_spec: str) -> Any:
 
     return BB2CaptureConfig(calibration_path=None if args.calib is None else str(args.calib),
                             bayer_pattern=args.bayer)
+
+
+def fmt_numbers(values, digits: int = 4) -> str:
+    """``[v0, v1, ...]`` with ``digits`` decimals, for printing poses and vectors."""
+    return "[" + ", ".join(f"{v:.{digits}f}" for v in values) + "]"

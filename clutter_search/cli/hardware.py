@@ -1,4 +1,4 @@
-"""``clutter-search arm check``, ``record`` and ``calibrate``: the real devices' entry points."""
+"""``clutter-search arm check`` and ``record``: the real devices' entry points (``calibrate``: cli/calibrate.py)."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from clutter_search.cli.arguments import add_arm_config_option, arm_config
+from clutter_search.cli.arguments import add_arm_config_option, arm_config, fmt_numbers as _fmt
 from hardware import ARM_SPECS
 
 #: ``arm check`` also takes the simulated UR5e (built by ``wiring.make_arm``: hardware builds only real devices)
@@ -37,25 +37,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rec.add_argument("--bayer", help="bumblebee2: Bayer tile (RGGB, GBRG, ...); default: read from the camera")
     rec.set_defaults(func=_record)
 
-    cal = subparsers.add_parser(
-        "calibrate",
-        help="checkerboard stereo calibration of left_*/right_* image pairs",
-        description="cv2.findChessboardCorners + cv2.stereoCalibrate; writes calib.yml and reports the RMS error.",
-    )
-    cal.add_argument("--images", type=Path, required=True, help="directory with left_*.png / right_*.png pairs")
-    cal.add_argument("--board", default="9x6", help="inner corners COLSxROWS (default 9x6)")
-    cal.add_argument("--square-mm", type=float, default=25.0, help="square size in millimetres")
-    cal.add_argument("-o", "--output", type=Path, default=Path("calib.yml"))
-    cal.set_defaults(func=_calibrate)
-
 
 def _usage(parser: argparse.ArgumentParser) -> int:
     parser.print_help()
     return 2
 
 
-def _fmt(values, digits: int = 4) -> str:
-    return "[" + ", ".join(f"{v:.{digits}f}" for v in values) + "]"
 
 
 def _arm_check(args: argparse.Namespace) -> int:
@@ -129,27 +116,4 @@ def _record(args: argparse.Namespace) -> int:
         print(f"record: {exc}", file=sys.stderr)
         return 2
     print(f"recorded {args.frames} frame(s) to {out}")
-    return 0
-
-
-def _calibrate(args: argparse.Namespace) -> int:
-    from clutter_search.calibration import calibration_to_yaml
-    from clutter_search.interfaces import CalibrationError
-    from hardware.calibrate import calibrate_stereo, image_pairs, parse_board
-
-    try:
-        board = parse_board(args.board)
-        result = calibrate_stereo(image_pairs(args.images), board, args.square_mm / 1000.0)
-    except (CalibrationError, ValueError) as exc:
-        print(f"calibrate: {exc}", file=sys.stderr)
-        return 1
-    calibration_to_yaml(result.calibration, args.output)
-    c = result.calibration
-    skipped = f" (board not found: {', '.join(result.skipped)})" if result.skipped else ""
-    print(f"pairs used   {len(result.used)} of {len(result.used) + len(result.skipped)}{skipped}")
-    print(f"RMS error    {result.rms_px:.3f} px")
-    print(f"left  fx fy  {c.K1[0, 0]:.1f} {c.K1[1, 1]:.1f}  cx cy {c.K1[0, 2]:.1f} {c.K1[1, 2]:.1f}")
-    print(f"right fx fy  {c.K2[0, 0]:.1f} {c.K2[1, 1]:.1f}  cx cy {c.K2[0, 2]:.1f} {c.K2[1, 2]:.1f}")
-    print(f"baseline     {c.baseline_m * 1000:.1f} mm   T {_fmt(c.T)} m")
-    print(f"wrote        {args.output}")
     return 0

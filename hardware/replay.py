@@ -13,10 +13,12 @@ import json
 import logging
 import os
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 import cv2
 
+from clutter_search.atomic_io import atomic_write
 from clutter_search.calibration import calibration_from_yaml, calibration_to_yaml
 from clutter_search.interfaces import StereoCalibration, StereoCamera, StereoFrame
 
@@ -40,23 +42,38 @@ def _write_png(path: Path, image) -> None:
         raise OSError(f"{path}: could not write PNG")
 
 
-def record(camera: StereoCamera, n_frames: int, out_dir: str | os.PathLike) -> Path:
-    """Capture n_frames from camera into out_dir (created); returns the directory."""
+def record(
+    camera: StereoCamera,
+    n_frames: int,
+    out_dir: str | os.PathLike,
+    *,
+    with_calibration: bool = True,
+    before_frame: Callable[[int], None] | None = None,
+) -> Path:
+    """Capture n_frames from camera into out_dir (created); returns the directory.
+
+    with_calibration False: no calib.yml (an uncalibrated camera's raw pairs, for
+    ``clutter-search calibrate``; such a directory does not replay).
+    before_frame(i): called before frame i is taken (e.g. to wait while the board is moved).
+    """
     if n_frames < 1:
         raise ValueError(f"n_frames: expected >= 1, got {n_frames}")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if any(out.glob("left_*.png")):
         raise ReplayError(f"{out}: already holds a recording; choose an empty directory")
-    calibration_to_yaml(camera.calibration, out / CALIB_NAME)
+    if with_calibration:
+        calibration_to_yaml(camera.calibration, out / CALIB_NAME)
     index = []
     for i in range(n_frames):
+        if before_frame is not None:
+            before_frame(i)
         frame = camera.capture()
         _write_png(out / f"left_{i:06d}.png", frame.left)
         _write_png(out / f"right_{i:06d}.png", frame.right)
         index.append({"frame": i, "stamp_s": frame.stamp_s, "rectified": frame.rectified})
         logger.info("recorded frame %d", i)
-    (out / INDEX_NAME).write_text(json.dumps(index, indent=1))
+    atomic_write(out / INDEX_NAME, json.dumps(index, indent=1))
     return out
 
 

@@ -1,125 +1,37 @@
 """Bumblebee2 capture returns the newest frame taken after the request, or fails within the timeout.
 
-libdc1394 and a FireWire camera cannot run here, so ``_FakeDC1394`` stands in
-for the library (a mock, the only one): it implements the dc1394 calls the
-driver makes, through ctypes pointers as the real library would, and models a
-free-running camera on a fake clock. The camera takes a frame every
-``period_s``; a frame goes into a free buffer of the 4-buffer DMA ring or, with
-the ring full, is dropped, so an untouched ring holds the oldest frames (what
-``dc1394_capture_dequeue(POLICY_WAIT)`` used to return: from before the arm's
-last move). Each frame's pixels hold its number.
+libdc1394 and a FireWire camera cannot run here, so ``fake_dc1394.FakeDC1394``
+stands in for the library (a mock, the only one): it implements the dc1394
+calls the driver makes, through ctypes pointers as the real library would, and
+models a free-running camera with a 4-buffer DMA ring on a fake clock. A full
+ring drops new frames, so it holds the oldest ones: what
+``dc1394_capture_dequeue(POLICY_WAIT)`` used to return, from before the arm's
+last move. Each frame's pixels hold its number.
 """
 
 from __future__ import annotations
 
 import ctypes
-from collections import deque
 
 import numpy as np
 import pytest
 
+from fake_dc1394 import H, W, FakeDC1394 as _FakeDC1394
+from clutter_search.cli import main
 from hardware import bumblebee2
 from hardware.bumblebee2 import RING_BUFFERS, BB2CaptureConfig, Bumblebee2, Bumblebee2Error
 
-W, H = 1024, 768
 
-
-class _Fn:
-    """A callable that accepts ``argtypes``/``restype`` like a ctypes function."""
-
-    def __init__(self, fn):
-        self.fn = fn
-
-    def __call__(self, *args):
-        return self.fn(*args)
-
-
-class _FakeDC1394:
-    """libdc1394-2 with one free-running Bumblebee2 on a fake clock (see the module docstring)."""
-
-    def __init__(self, period_s: float = 1 / 15, stop_at_s: float = float("inf")) -> None:
-        self.now_s = 1000.0
-        self.period_s, self.stop_at_s = period_s, stop_at_s
-        self._next_frame, self._next_at_s = 0, self.now_s
-        self._buffers = [bumblebee2._Frame() for _ in range(RING_BUFFERS)]
-        self._pixels = [np.zeros((H, W), np.uint16) for _ in range(RING_BUFFERS)]
-        for f, px in zip(self._buffers, self._pixels):
-            f.image = px.ctypes.data_as(ctypes.POINTER(ctypes.c_ubyte))
-            f.size[0], f.size[1] = W, H
-        self._free = deque(range(RING_BUFFERS))
-        self._filled: deque[int] = deque()
-        self._ids = (bumblebee2._CameraId * 1)(bumblebee2._CameraId(0, 0xB2))
-        self._list = bumblebee2._CameraList(1, ctypes.cast(self._ids, ctypes.POINTER(bumblebee2._CameraId)))
-        self.calls: list[str] = []
-        self.taken: list[tuple[int, float]] = []  # (frame number, stamp) of every frame the camera took
-
-    # -- the camera, on the fake clock
-    def clock(self) -> float:
-        return self.now_s
-
-    def sleep(self, seconds: float) -> None:
-        self.now_s += seconds
-        self._run_camera()
-
-    def run_for(self, seconds: float) -> None:
-        self.sleep(seconds)
-
-    def _run_camera(self) -> None:
-        while self._next_at_s <= min(self.now_s, self.stop_at_s):
-            stamp = self._next_at_s
-            self.taken.append((self._next_frame, stamp))
-            if self._free:  # a full ring drops the new frame
-                k = self._free.popleft()
-                self._pixels[k][:] = (self._next_frame % 256) * 257  # both sensor bytes
-                self._buffers[k].timestamp = round(stamp * 1e6)
-                self._filled.append(k)
-            self._next_frame += 1
-            self._next_at_s += self.period_s
-
-    # -- the library
-    def __getattr__(self, name: str):
-        if not name.startswith("dc1394_"):
-            raise AttributeError(name)
-        impl = getattr(type(self), "_" + name, None)
-        fn = _Fn((lambda *a: impl(self, *a)) if impl else (lambda *a: self.calls.append(name) or 0))
-        setattr(self, name, fn)
-        return fn
-
-    def _dc1394_new(self):
-        return 1
-
-    def _dc1394_camera_enumerate(self, ctx, out):
-        out._obj.contents = self._list
-        return 0
-
-    def _dc1394_camera_new(self, ctx, guid):
-        return 2
-
-    def _dc1394_capture_dequeue(self, cam, policy, out):
-        self.calls.append(f"dequeue {policy}")
-        self._run_camera()
-        if policy == bumblebee2._CAPTURE_POLICY_POLL and not self._filled:
-            return 0  # leaves the frame pointer NULL
-        while not self._filled:  # POLICY_WAIT blocks until the camera fills a buffer
-            if self.now_s > self.stop_at_s:
-                raise RuntimeError("fake camera stopped: POLICY_WAIT would block forever")
-            self.sleep(self.period_s / 4)
-        out._obj.contents = self._buffers[self._filled[0]]
-        return 0
-
-    def _dc1394_capture_enqueue(self, cam, frame):
-        k = next(i for i, f in enumerate(self._buffers) if ctypes.addressof(f) == ctypes.addressof(frame.contents))
-        assert k == self._filled[0], "buffers are given back in the order they were dequeued"
-        self._free.append(self._filled.popleft())
-        return 0
+def _install(monkeypatch, fake: _FakeDC1394) -> None:
+    monkeypatch.setattr(bumblebee2, "_load_libdc1394", lambda: fake)
+    monkeypatch.setattr(bumblebee2._DC1394Camera, "clock", staticmethod(fake.clock))
+    monkeypatch.setattr(bumblebee2._DC1394Camera, "sleep", staticmethod(fake.sleep))
 
 
 @pytest.fixture
 def camera(monkeypatch):
     def open_camera(fake: _FakeDC1394, **config) -> Bumblebee2:
-        monkeypatch.setattr(bumblebee2, "_load_libdc1394", lambda: fake)
-        monkeypatch.setattr(bumblebee2._DC1394Camera, "clock", staticmethod(fake.clock))
-        monkeypatch.setattr(bumblebee2._DC1394Camera, "sleep", staticmethod(fake.sleep))
+        _install(monkeypatch, fake)
         return Bumblebee2(BB2CaptureConfig(backend="libdc1394", bayer_pattern="YYYY", **config))
 
     return open_camera
@@ -194,3 +106,15 @@ def test_close_stops_the_camera_once(camera):
     cam.close()
     assert fake.calls.count("dc1394_capture_stop") == 1
 
+
+
+def test_record_without_calibration_writes_raw_pairs_for_calibrate(monkeypatch, tmp_path, capsys):
+    fake = _FakeDC1394()
+    _install(monkeypatch, fake)
+    monkeypatch.setitem(__import__("sys").modules, "PyCapture2", None)  # the auto backend falls back to libdc1394
+    out = tmp_path / "pairs"
+    assert main(["record", "--camera", "bumblebee2", "--frames", "2", "--out", str(out)]) == 0
+    assert "raw (no calib.yml: for calibrate)" in capsys.readouterr().out
+    assert sorted(p.name for p in out.iterdir()) == ["frames.json", "left_000000.png", "left_000001.png",
+                                                     "right_000000.png", "right_000001.png"]
+    assert fake.calls.count("dc1394_capture_stop") == 1  # closed after recording

@@ -169,9 +169,9 @@ def test_record_sim_then_replay(tmp_path, capsys):
     assert frame.left.shape[:2] == (h, w) and frame.right.shape == frame.left.shape
 
 
-def test_record_bumblebee2_needs_calibration(tmp_path, capsys):
-    assert main(["record", "--camera", "bumblebee2", "--out", str(tmp_path / "r")]) == 2
-    assert "--calib" in capsys.readouterr().err
+def test_record_options_for_the_bumblebee2_only(tmp_path, capsys):
+    assert main(["record", "--camera", "sim", "--calib", "calib.yml", "--out", str(tmp_path / "r")]) == 2
+    assert "--calib and --bayer apply to --camera bumblebee2 only" in capsys.readouterr().err
 
 
 def test_shelf2base_from_touched_points():

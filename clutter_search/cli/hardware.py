@@ -6,7 +6,14 @@ import argparse
 import sys
 from pathlib import Path
 
-from clutter_search.cli.arguments import add_arm_config_option, arm_config, fmt_numbers as _fmt
+from clutter_search.cli.arguments import (
+    add_arm_config_option,
+    add_bumblebee2_options,
+    arm_config,
+    bumblebee2_config,
+    positive_int,
+)
+from clutter_search.cli.arguments import fmt_numbers as _fmt
 from hardware import ARM_SPECS
 
 #: ``arm check`` also takes the simulated UR5e (built by ``wiring.make_arm``: hardware builds only real devices)
@@ -28,13 +35,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     check.add_argument("--no-move", action="store_true", help="report only, do not move home")
     check.set_defaults(func=_arm_check)
 
-    rec = subparsers.add_parser("record", help="record stereo frames (and calib.yml) for replay or calibration")
+    rec = subparsers.add_parser(
+        "record", help="record stereo frames (and calib.yml) for replay or calibration",
+        description="Record --frames stereo pairs to --out (left_NNNNNN.png, right_NNNNNN.png, frames.json). "
+                    "With a calibration (sim, or bumblebee2 --calib) calib.yml is stored too and the directory "
+                    "replays with --camera replay:DIR; bumblebee2 without --calib records raw pairs for "
+                    "`clutter-search calibrate` (use --prompt to move the board between frames).",
+    )
     rec.add_argument("--camera", choices=["sim", "bumblebee2"], required=True)
-    rec.add_argument("--frames", type=int, default=1, help="number of frames")
+    rec.add_argument("--frames", type=positive_int, default=1, help="number of frames")
     rec.add_argument("--out", type=Path, required=True, help="output directory (new or empty)")
     rec.add_argument("--scene", default="fridge-default", help="sim scene name (clutter-search sim scenes)")
-    rec.add_argument("--calib", type=Path, help="bumblebee2: calib.yml to store with the frames")
-    rec.add_argument("--bayer", help="bumblebee2: Bayer tile (RGGB, GBRG, ...); default: read from the camera")
+    add_bumblebee2_options(rec, "bumblebee2: calib.yml to store with the frames (for replay); without it the "
+                                "frames are raw pairs for calibrate")
+    rec.add_argument("--prompt", action="store_true", help="wait for Enter before each frame (board poses)")
     rec.set_defaults(func=_record)
 
 
@@ -87,33 +101,34 @@ def _arm_check(args: argparse.Namespace) -> int:
 
 
 def _record(args: argparse.Namespace) -> int:
-    from clutter_search.interfaces import CalibrationError
-    from hardware.replay import ReplayError, record
+    from hardware.bumblebee2 import Bumblebee2, Bumblebee2Error
+    from hardware.replay import record
 
+    before = _prompt_frame if args.prompt else None
     try:
+        config = bumblebee2_config(args, args.camera)
         if args.camera == "sim":
             from clutter_search.sim.scenes import scene_by_name
             from clutter_search.sim.world import SimWorld
 
             with SimWorld(scene_by_name(args.scene)) as world:
-                out = record(world.camera, args.frames, args.out)
+                out = record(world.camera, args.frames, args.out, before_frame=before)
         else:
-            from hardware.bumblebee2 import BB2CaptureConfig, Bumblebee2, Bumblebee2Error
-
-            if args.calib is None:
-                print("record --camera bumblebee2 needs --calib calib.yml (clutter-search calibrate)", file=sys.stderr)
-                return 2
             try:
-                cam = Bumblebee2(BB2CaptureConfig(calibration_path=str(args.calib), bayer_pattern=args.bayer))
+                cam = Bumblebee2(config)
             except Bumblebee2Error as exc:
                 print(f"record: {exc}", file=sys.stderr)
                 return 1
-            try:
-                out = record(cam, args.frames, args.out)
-            finally:
-                cam.close()
-    except (ReplayError, CalibrationError, ValueError, KeyError) as exc:
+            with cam:
+                out = record(cam, args.frames, args.out, with_calibration=config.calibration_path is not None,
+                             before_frame=before)
+    except (ValueError, KeyError) as exc:  # ReplayError and CalibrationError are ValueErrors
         print(f"record: {exc}", file=sys.stderr)
         return 2
-    print(f"recorded {args.frames} frame(s) to {out}")
+    kind = "" if args.camera == "sim" or config.calibration_path else " raw (no calib.yml: for calibrate)"
+    print(f"recorded {args.frames}{kind} frame(s) to {out}")
     return 0
+
+
+def _prompt_frame(index: int) -> None:
+    input(f"frame {index}: place the board, then press Enter ")

@@ -122,13 +122,13 @@ def test_arm_check_refuses_bad_config(tmp_path, capsys):
 def test_arm_check_against_the_emulator(capsys):
     with EmulatorProcess(time_scale=4.0) as emu:
         emu.admin.request("set", q=[0.3, -1.4, 1.5, -1.6, -1.5, 0.1])
-        assert main(["arm", "check", f"ur:{emu.host}"]) == 0
+        assert main(["arm", "check", f"ur:{emu.host}", "--yes"]) == 0
         out = capsys.readouterr().out
         assert "PolyScope 5.11" in out and "Safetystatus: NORMAL" in out and "arm check OK" in out
         home = [c for c in emu.admin.commands() if c["name"] == "moveJ"]
         np.testing.assert_allclose(home[-1]["target"], URArmConfig().home_q)
         emu.admin.request("fault", fault="emergency_stop")
-        assert main(["arm", "check", f"ur:{emu.host}"]) == 1
+        assert main(["arm", "check", f"ur:{emu.host}", "--yes"]) == 1
         assert "FAILED (emergency_stop)" in capsys.readouterr().err
 
 

@@ -128,3 +128,28 @@ def test_the_episode_closes_a_real_camera(tmp_path, monkeypatch):
                               config=SearchConfig(frames=1, save_images=False))
     wiring.run_spec(spec, tmp_path / "runs")
     assert closed == [tmp_path / "rec"]
+
+
+@pytest.mark.hardware
+def test_arm_check_prints_what_it_uses_and_asks_before_it_moves(emulator, tmp_path, capsys, monkeypatch):
+    emulator.admin.request("reset")
+    config = _write_config(tmp_path / "arm.json", shelf2base=MEASURED_SHELF2BASE, gripper_digital_out=2,
+                           drop_q=DROP_Q, envelope={"max_push_force_n": 12.0})
+    argv = ["arm", "check", f"ur:{emulator.host}", "--arm-config", str(config)]
+
+    def move_js():
+        return [c for c in emulator.admin.commands() if c["name"] == "moveJ"]
+
+    assert main([*argv, "--no-move"]) == 0
+    out = capsys.readouterr().out
+    assert "envelope.max_push_force_n        12.0" in out and "shelf2base" in out and "joints" in out
+    assert "would refuse" not in out  # a complete config
+    assert main(argv) == 1  # no terminal and no --yes: nothing moves
+    assert "pass --yes" in capsys.readouterr().err
+    monkeypatch.setattr("sys.stdin.isatty", lambda: True)
+    monkeypatch.setattr("builtins.input", lambda prompt: "n")
+    assert main(argv) == 1
+    assert move_js() == []
+    monkeypatch.setattr("builtins.input", lambda prompt: "yes")
+    assert main(argv) == 0
+    assert len(move_js()) == 1

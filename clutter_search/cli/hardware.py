@@ -26,13 +26,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     actions = arm.add_subparsers(title="actions", metavar="ACTION")
     check = actions.add_parser(
         "check",
-        help="connect, report state, move to the home pose; non-zero exit on any fault",
-        description="Connect to the arm, report controller version, robot and safety state and the TCP pose, "
-        "then move to the configured home pose inside the safety envelope.",
+        help="print the config, connect, report state, ask, move to the home pose; non-zero exit on any fault",
+        description="Print the arm config (transforms, poses, speeds, safety envelope) and what an episode "
+        "would refuse in it, connect to the arm, report controller version, robot and safety state, the TCP "
+        "pose and the joints, then, after asking (--yes: without), move to the configured home pose inside "
+        "the safety envelope. --no-move: report only.",
     )
     check.add_argument("spec", help=f"{ARM_SPECS} | {SIM_ARM_SPEC}")
     add_arm_config_option(check)
     check.add_argument("--no-move", action="store_true", help="report only, do not move home")
+    check.add_argument("--yes", action="store_true", help="move home without asking (scripts)")
     check.set_defaults(func=_arm_check)
 
     rec = subparsers.add_parser(
@@ -64,7 +67,10 @@ def _arm_check(args: argparse.Namespace) -> int:
     from clutter_search.wiring import make_arm
 
     try:
-        arm = make_arm(args.spec, config=arm_config(args, args.spec))
+        config = arm_config(args, args.spec)
+        if args.spec != SIM_ARM_SPEC:
+            _print_arm_config(config, args.arm_config)
+        arm = make_arm(args.spec, config=config)
     except ValueError as exc:
         print(f"arm check: {exc}", file=sys.stderr)
         return 2
@@ -72,22 +78,27 @@ def _arm_check(args: argparse.Namespace) -> int:
         print(f"arm check FAILED ({exc.code}): {exc.reason}", file=sys.stderr)
         return 1
     try:
-        if args.spec.startswith("ur:"):
+        real = args.spec.startswith("ur:")
+        if real:
             status = arm.status()
             print(f"controller   PolyScope {status['polyscope']} at {arm.host}")
             print(f"robot        {arm.info['robot_mode']} (RTDE robot_mode {status.get('robot_mode')})")
             print(f"safety       {arm.info['safety_status']} (RTDE safety_mode {status.get('safety_mode')})")
             print(f"remote       {status.get('remote')}")
             print(f"TCP pose     {_fmt(arm.tcp_pose())} (base, m / rad)")
+            print(f"joints       {_fmt(status['q'], 4)} rad (e.g. for drop_q)")
         elif args.spec == "dry-run":
             print("dry run: no robot; commands are checked against the envelope and logged")
         else:
             print("simulated UR5e (pybullet DIRECT)")
         if not args.no_move:
+            if real and not (args.yes or _confirm(arm.config)):
+                print("arm check: not moved (answer was not yes)", file=sys.stderr)
+                return 1
             arm.home()
             q = arm.joint_positions() if hasattr(arm, "joint_positions") else arm.config.home_q
             print(f"home         reached, joints {_fmt(q, 3)} rad")
-            if args.spec.startswith("ur:"):
+            if real:
                 print(f"TCP pose     {_fmt(arm.tcp_pose())}")
         print("arm check OK")
         return 0
@@ -98,6 +109,45 @@ def _arm_check(args: argparse.Namespace) -> int:
         close = getattr(arm, "close", None)
         if close is not None:
             close()
+
+
+def _confirm(config) -> bool:
+    """Ask on the terminal before the first motion; a script without a terminal must pass --yes."""
+    if not sys.stdin.isatty():
+        print("arm check: stdin is not a terminal; pass --yes to move without asking", file=sys.stderr)
+        return False
+    answer = input(f"move the arm to home_q {_fmt(config.home_q, 3)} rad with moveJ at {config.joint_speed_rps} "
+                   "rad/s? Clear the path; hand on the emergency stop. [y/N] ")
+    return answer.strip().lower() in ("y", "yes")
+
+
+def _print_arm_config(config, path: Path | None) -> None:
+    """Every URArmConfig and SafetyEnvelope field, and what an episode would refuse (hardware.readiness)."""
+    import dataclasses
+
+    import numpy as np
+
+    from hardware.readiness import ur_arm_gaps
+    from hardware.ur_config import URArmConfig
+
+    shown = config or URArmConfig()
+    print(f"arm config   {path if path is not None else 'none given: the defaults (placeholders)'}")
+    for owner, prefix in ((shown, ""), (shown.envelope, "envelope.")):
+        for f in dataclasses.fields(owner):
+            value = getattr(owner, f.name)
+            if f.name == "envelope":
+                continue
+            if isinstance(value, np.ndarray) and value.ndim == 2:
+                rows = [_fmt(row) for row in value]
+                print(f"  {prefix + f.name:<32} {rows[0]}")
+                for row in rows[1:]:
+                    print(f"  {'':<32} {row}")
+            elif isinstance(value, tuple):
+                print(f"  {prefix + f.name:<32} {_fmt(value)}")
+            else:
+                print(f"  {prefix + f.name:<32} {value}")
+    for gap in ur_arm_gaps(config):
+        print(f"warning      a ur:HOST episode would refuse this: {gap}")
 
 
 def _record(args: argparse.Namespace) -> int:

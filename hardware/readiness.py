@@ -33,10 +33,6 @@ NO_CALIBRATION = (f"camera bumblebee2: no stereo calibration; record raw board p
 NO_CAM2SHELF = (f"no cam2shelf: the simulated rig's camera mounting would be assumed; measure it with "
                 f"`clutter-search calibrate extrinsics` and pass --cam2shelf cam2shelf.yml ({DOC}#measure-cam2shelf)")
 
-#: Every section the messages cite (tests check docs/hardware.md has them).
-ANCHORS = ("the-arm-config", "measure-shelf2base", "gripper-and-drop-pose", "stereo-calibration",
-           "measure-cam2shelf")
-
 
 def ur_arm_gaps(config: URArmConfig | None) -> list[str]:
     """Messages for each placeholder a real UR arm must not run with; [] when config is complete."""

@@ -164,3 +164,17 @@ def test_calibrate_check_reports_the_disagreement_of_the_two_chains(tmp_path, ca
 def test_stereo_calibration_needs_the_square_size(tmp_path, capsys):
     assert main(["calibrate", "--images", str(tmp_path)]) == 2
     assert "--square-mm" in capsys.readouterr().err
+
+
+def test_calibrate_shelf2base_from_three_pendant_readings(tmp_path, capsys):
+    measured = DEFAULT_SHELF2BASE.copy()
+    measured[:3, 3] += [0.012, -0.004, 0.003]
+    pts_mm = [(measured @ [x, y, 0.0, 1.0])[:3] * 1000 for x, y in ((0, 0), (0.5, 0), (0.01, 0.3))]
+    opts = [f"--{name}={','.join(f'{v:.2f}' for v in p)}" for name, p in zip(("origin", "x-point", "y-point"), pts_mm)]
+    out = tmp_path / "shelf2base.yml"
+    assert main(["calibrate", "shelf2base", *opts, "-o", str(out)]) == 0
+    entry = capsys.readouterr().out.splitlines()[0].split("\"shelf2base\": ")[1]
+    np.testing.assert_allclose(np.array(json.loads(entry)), measured, atol=1e-4)
+    np.testing.assert_allclose(transform_from_file(out, "shelf2base"), measured, atol=1e-4)
+    assert main(["calibrate", "shelf2base", "--origin=1,2", "--x-point=0,0,0", "--y-point=0,0,0"]) == 2
+    assert "expected X,Y,Z in millimetres" in capsys.readouterr().err

@@ -60,6 +60,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ext.add_argument("-o", "--output", type=Path, default=Path("cam2shelf.yml"), help="default: cam2shelf.yml")
     ext.set_defaults(func=_extrinsics)
 
+    s2b = actions.add_parser(
+        "shelf2base", help="shelf2base from three TCP positions touched on the compartment floor",
+        description="Jog the tool tip (pendant in Local mode, the installation's TCP set to the tool tip) to three "
+                    "points on the compartment floor and read their positions in the base frame from the Move "
+                    "tab (mm): the front-left corner, a point along the front edge to the right, a point along the "
+                    "left edge into the shelf (each at least 5 cm from the corner). Prints the shelf2base entry "
+                    "for the arm config and writes it as OpenCV YAML.",
+    )
+    for name, what in (("origin", "the front-left floor corner"), ("x-point", "a point along the front edge"),
+                       ("y-point", "a point along the left edge, into the shelf")):
+        s2b.add_argument(f"--{name}", required=True, metavar="X,Y,Z", help=f"{what}: base frame, mm")
+    s2b.add_argument("-o", "--output", type=Path, default=Path("shelf2base.yml"), help="default: shelf2base.yml")
+    s2b.set_defaults(func=_shelf2base)
+
     chk = actions.add_parser(
         "check", help="compare camera -> shelf -> base with an independent camera -> base estimate",
         description="Prints how far shelf2base @ cam2shelf (the chain an episode uses) and --cam2base (e.g. from "
@@ -135,6 +149,34 @@ def _extrinsics(args: argparse.Namespace) -> int:
     print(f"camera at    {fmt_numbers(result.cam2shelf[:3, 3])} m in the shelf frame")
     print(f"view axis    {fmt_numbers(result.cam2shelf[:3, 2], 3)} (shelf frame)")
     print(f"wrote        {args.output}")
+    return 0
+
+
+def _point_m(text: str, option: str) -> np.ndarray:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 3:
+        raise ValueError(f"--{option} {text!r}: expected X,Y,Z in millimetres, e.g. -400,-300,100")
+    return np.asarray(values) / 1000.0
+
+
+def _shelf2base(args: argparse.Namespace) -> int:
+    import json
+
+    from clutter_search.calibration import transform_to_yaml
+    from hardware.ur_config import shelf2base_from_points
+
+    try:
+        points = [_point_m(getattr(args, name.replace("-", "_")), name) for name in ("origin", "x-point", "y-point")]
+        shelf2base = shelf2base_from_points(*points)
+    except ValueError as exc:
+        return _fail(exc, 2)
+    transform_to_yaml(args.output, "shelf2base", shelf2base)
+    rows = [[round(float(v), 6) for v in row] for row in shelf2base]
+    print(f"arm config entry   \"shelf2base\": {json.dumps(rows)}")
+    print(f"wrote              {args.output}")
     return 0
 
 

@@ -20,6 +20,7 @@ import dataclasses
 import logging
 import os
 from contextlib import ExitStack
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -75,6 +76,8 @@ class EpisodeSpec:
     arm_config: Any = None
     #: ``bumblebee2``: a BB2CaptureConfig (calibration file, Bayer tile); None is refused (no calibration).
     camera_config: Any = None
+    #: ``--step``: called with a description of each next motion; False ends the episode (ConfirmingArm).
+    confirm: Callable[[str], bool] | None = None
 
     @property
     def needs_world(self) -> bool:
@@ -210,6 +213,10 @@ def run_spec(
             _close_at_exit(stack, camera)
         arm = make_arm(spec.arm, world=world, config=spec.arm_config)
         _close_at_exit(stack, arm)
+        if spec.confirm is not None:
+            from clutter_search.confirming_arm import ConfirmingArm
+
+            arm = ConfirmingArm(arm, spec.confirm, getattr(getattr(arm, "config", None), "shelf2base", None))
         cam2shelf = _cam2shelf(spec, world)
         shelf = world.shelf if world is not None else ShelfGeometry()
         scene_name = spec.scene.name if spec.scene is not None else spec.camera.split(":")[0]

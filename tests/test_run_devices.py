@@ -7,6 +7,7 @@ Bumblebee2 is never opened here (its refusals come before the camera is).
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -153,3 +154,26 @@ def test_arm_check_prints_what_it_uses_and_asks_before_it_moves(emulator, tmp_pa
     monkeypatch.setattr("builtins.input", lambda prompt: "yes")
     assert main(argv) == 0
     assert len(move_js()) == 1
+
+
+def test_step_shows_each_motion_and_a_refusal_ends_the_episode(tmp_path, capsys, monkeypatch):
+    from clutter_search.sim import SimWorld
+    from clutter_search.sim.scenes import ObjectPlacement, SceneSpec
+    from hardware.replay import record
+
+    scene = SceneSpec("one-box", (ObjectPlacement("cereal_box", 0, 0.30, 0.09),))
+    with SimWorld(scene) as world:
+        record(world.camera, 2, tmp_path / "rec")
+        np.save(tmp_path / "cam2shelf.npy", world.cam2shelf)
+    answers = iter(["", "q"])  # go home, then decline the remove
+    monkeypatch.setattr("builtins.input", lambda prompt: next(answers))
+    code = main(["run", "--camera", f"replay:{tmp_path / 'rec'}", "--arm", "dry-run", "--step",
+                 "--cam2shelf", str(tmp_path / "cam2shelf.npy"), "--frames", "1", "--no-images", "--no-report",
+                 "--out", str(tmp_path / "runs")])
+    assert code == 130
+    err = capsys.readouterr().err
+    assert "next motion 1: move home" in err
+    assert re.search(r"next motion 2: remove cereal_box at shelf \(\+0\.\d+, [+-]0\.\d+, \+0\.\d+\) m = base \(", err)
+    (run_dir,) = (tmp_path / "runs").iterdir()
+    ep = read_episode(run_dir)
+    assert ep.end["status"] == "interrupted" and ep.end["removals"] == 0

@@ -68,6 +68,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "default for replay:DIR with a simulated or dry-run arm: the simulated rig's mounting")
     add_arm_config_option(p)
     add_bumblebee2_options(p, "bumblebee2: stereo calibration calib.yml (clutter-search calibrate); required")
+    p.add_argument("--step", action="store_true",
+                   help="first real runs: print each next motion (stderr) and wait for Enter; q + Enter ends "
+                        "the episode")
     _scene_options(p)
     _search_options(p)
     p.set_defaults(func=cmd_run)
@@ -119,11 +122,18 @@ def cmd_run(args: argparse.Namespace) -> int:
     try:
         cam2shelf = None if args.cam2shelf is None else transform_from_file(args.cam2shelf, "cam2shelf")
         devices = dict(camera=args.camera, arm=args.arm, cam2shelf=cam2shelf,
-                       arm_config=arm_config(args, args.arm), camera_config=bumblebee2_config(args, args.camera))
+                       arm_config=arm_config(args, args.arm), camera_config=bumblebee2_config(args, args.camera),
+                       confirm=_confirm_on_terminal if args.step else None)
     except ValueError as exc:
         print(f"clutter-search run: {exc}", file=sys.stderr)
         return 2
     return _run(args, "run", **devices)
+
+
+def _confirm_on_terminal(description: str) -> bool:
+    """--step: the next motion on stderr, Enter to go on, anything else to end the episode."""
+    print(description, file=sys.stderr)
+    return input("Enter: move; q + Enter: end the episode ").strip() == ""
 
 
 def _run(args: argparse.Namespace, command: str, **devices: Any) -> int:

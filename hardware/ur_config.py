@@ -207,7 +207,8 @@ def arm_config_from_json(path: str) -> URArmConfig:
     env = data.pop("envelope", {})
     unknown |= {f"envelope.{k}" for k in set(env) - env_fields}
     if unknown:
-        raise ValueError(f"{path}: unknown arm config keys {sorted(unknown)}")
+        raise ValueError(f"{path}: unknown arm config keys {sorted(unknown)}; valid: {', '.join(sorted(fields))}; "
+                         f"in envelope: {', '.join(sorted(env_fields))}")
     for key in ("shelf2base", "tool2shelf"):
         if key in data:
             data[key] = np.asarray(data[key], dtype=float)

@@ -94,7 +94,10 @@ def test_arm_config_from_json(tmp_path):
     config = arm_config_from_json(str(path))
     assert config.envelope.max_push_force_n == 12.0 and isinstance(config, URArmConfig)
     path.write_text(json.dumps({"envelope": {"max_force": 1}}))
-    with pytest.raises(ValueError, match="envelope.max_force"):
+    with pytest.raises(ValueError, match="envelope.max_force.*in envelope: .*max_push_force_n"):
+        arm_config_from_json(str(path))
+    path.write_text(json.dumps({"gripper_output": 1}))
+    with pytest.raises(ValueError, match=r"\['gripper_output'\]; valid: .*gripper_digital_out"):
         arm_config_from_json(str(path))
 
 

@@ -2,7 +2,9 @@
 
 Requests (one JSON object a line, port 30099 by default): ``{"op":
 "commands"}``, ``{"op": "state"}``, ``{"op": "fault", "fault": NAME}`` (one
-of ``robot.FAULTS``), ``{"op": "clear_faults"}``, ``{"op": "reset"}``,
+of ``robot.FAULTS``), ``{"op": "clear_faults"}``, ``{"op": "release_estop"}`` (the operator turns
+the emergency-stop button back: safety normal, the robot still powered
+off), ``{"op": "reset"}``,
 ``{"op": "set", "contact_distance_m": .., "push_force_n": .., "time_scale":
 .., "q": [..]}``. Each reply is a JSON object with ``ok``. ``AdminClient``
 is the client side (tests, demos).
@@ -48,6 +50,9 @@ def admin_reply(controller: FakeURController, request: dict) -> dict:
         return {}
     if op == "clear_faults":
         controller.clear_faults()
+        return {}
+    if op == "release_estop":
+        controller.robot.release_estop()
         return {}
     if op == "set":
         with st.lock:

@@ -2,14 +2,22 @@
 
 Plain text, one command a line; the replies are PolyScope 5.11's. ``stop``
 and ``pause`` halt the ``RobotModel``; ``unlock protective stop`` clears a
-protective stop.
+protective stop once ``PROTECTIVE_UNLOCK_DELAY_S`` have passed (scaled by
+the emulator's time scale); ``power on`` (to IDLE), ``brake release`` (to
+RUNNING) and ``power off`` change the robot mode; ``restart safety`` clears
+a safety violation (the robot then powers off, as a real one does).
 """
 
 from __future__ import annotations
 
 import socket
 
+import time
+
 from hardware.ur_emulator.robot import (
+    PROTECTIVE_UNLOCK_DELAY_S,
+    ROBOT_MODE_IDLE,
+    ROBOT_MODE_POWER_OFF,
     ROBOT_MODE_RUNNING,
     RUNTIME_PAUSED,
     RUNTIME_PLAYING,
@@ -17,13 +25,16 @@ from hardware.ur_emulator.robot import (
     SAFETY_NORMAL,
     SAFETY_PROTECTIVE_STOP,
     SAFETY_ROBOT_EMERGENCY_STOP,
+    SAFETY_VIOLATION,
     RobotModel,
 )
 
 DASHBOARD_PORT = 29999
 POLYSCOPE_VERSION = "URSoftware 5.11.1.108318 (Nov 04 2021)"
 SERIAL_NUMBER = "20235500001"
-_POWER_REPLIES = {"power on": "Powering on", "power off": "Powering off", "brake release": "Brake releasing"}
+_ROBOT_MODES = {ROBOT_MODE_POWER_OFF: "POWER_OFF", ROBOT_MODE_IDLE: "IDLE", ROBOT_MODE_RUNNING: "RUNNING"}
+_SAFETY_NAMES = {SAFETY_NORMAL: "NORMAL", SAFETY_PROTECTIVE_STOP: "PROTECTIVE_STOP",
+                 SAFETY_ROBOT_EMERGENCY_STOP: "ROBOT_EMERGENCY_STOP", SAFETY_VIOLATION: "VIOLATION"}
 
 
 def serve_dashboard(conn: socket.socket, robot: RobotModel) -> None:
@@ -52,10 +63,9 @@ def dashboard_reply(robot: RobotModel, line: str) -> tuple[str, bool]:
         if cmd == "is in remote control":
             return "true" if st.in_remote else "false", False
         if cmd == "robotmode":
-            return "Robotmode: " + ("RUNNING" if st.robot_mode == ROBOT_MODE_RUNNING else "POWER_OFF"), False
+            return "Robotmode: " + _ROBOT_MODES[st.robot_mode], False
         if cmd in ("safetystatus", "safetymode"):
-            name = {SAFETY_NORMAL: "NORMAL", SAFETY_PROTECTIVE_STOP: "PROTECTIVE_STOP",
-                    SAFETY_ROBOT_EMERGENCY_STOP: "ROBOT_EMERGENCY_STOP"}[st.safety_mode]
+            name = _SAFETY_NAMES[st.safety_mode]
             return ("Safetystatus: " if cmd == "safetystatus" else "Safetymode: ") + name, False
         if cmd == "programstate":
             playing = st.runtime_state == RUNTIME_PLAYING
@@ -73,15 +83,31 @@ def dashboard_reply(robot: RobotModel, line: str) -> tuple[str, bool]:
         if cmd == "play":
             return "Failed to execute: play", False
         if cmd == "unlock protective stop":
-            if st.safety_mode == SAFETY_PROTECTIVE_STOP:
+            waited_s = (time.monotonic() - st.protective_since) * st.time_scale
+            if st.safety_mode == SAFETY_PROTECTIVE_STOP and waited_s >= PROTECTIVE_UNLOCK_DELAY_S:
                 robot.set_normal()
                 return "Protective stop releasing", False
             return ("Cannot unlock protective stop until 5s after occurrence. "
                     "Always inspect cause of protective stop before unlocking"), False
         if cmd == "close safety popup":
             return "closing safety popup", False
-        if cmd in _POWER_REPLIES:
-            return _POWER_REPLIES[cmd], False
+        if cmd == "restart safety":
+            if st.safety_mode == SAFETY_VIOLATION:
+                st.safety_mode, st.safety_bits = SAFETY_NORMAL, 1
+                st.robot_mode = ROBOT_MODE_POWER_OFF
+            return "Restarting safety", False
+        if cmd == "power on":
+            if st.safety_mode == SAFETY_NORMAL and st.robot_mode == ROBOT_MODE_POWER_OFF:
+                st.robot_mode = ROBOT_MODE_IDLE
+            return "Powering on", False
+        if cmd == "brake release":
+            if st.safety_mode == SAFETY_NORMAL and st.robot_mode == ROBOT_MODE_IDLE:
+                st.robot_mode = ROBOT_MODE_RUNNING
+            return "Brake releasing", False
+        if cmd == "power off":
+            robot.halt(RUNTIME_STOPPED)
+            st.robot_mode = ROBOT_MODE_POWER_OFF
+            return "Powering off", False
         if cmd == "get loaded program":
             return "No program loaded", False
         if cmd == "quit":

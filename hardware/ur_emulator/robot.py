@@ -38,8 +38,8 @@ from clutter_search.kinematics import (
 logger = logging.getLogger(__name__)
 
 # Robot, safety and runtime codes as RTDE reports them
-ROBOT_MODE_POWER_OFF, ROBOT_MODE_RUNNING = 3, 7
-SAFETY_NORMAL, SAFETY_PROTECTIVE_STOP, SAFETY_ROBOT_EMERGENCY_STOP = 1, 3, 7
+ROBOT_MODE_POWER_OFF, ROBOT_MODE_IDLE, ROBOT_MODE_RUNNING = 3, 5, 7
+SAFETY_NORMAL, SAFETY_PROTECTIVE_STOP, SAFETY_ROBOT_EMERGENCY_STOP, SAFETY_VIOLATION = 1, 3, 7, 8
 RUNTIME_STOPPED, RUNTIME_PLAYING, RUNTIME_PAUSED = 1, 2, 4
 BIT_NORMAL, BIT_PROTECTIVE, BIT_ROBOT_ESTOP, BIT_ESTOP, BIT_SAFETY_STOP = 0, 2, 6, 7, 10
 
@@ -52,7 +52,9 @@ CMD_NAMES = {
     51: "moveUntilContact", 255: "stopScript",
 }
 _REALTIME_CMDS = {24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71}
-FAULTS = ("protective_stop", "emergency_stop", "drop_connection", "stop_stream", "no_remote")
+FAULTS = ("protective_stop", "emergency_stop", "violation", "drop_connection", "stop_stream", "no_remote")
+#: A protective stop can be unlocked this long after it happened (PolyScope's rule), seconds of real time
+PROTECTIVE_UNLOCK_DELAY_S = 5.0
 
 
 def _ik(q: np.ndarray, target_pose: np.ndarray, iterations: int) -> np.ndarray:
@@ -88,6 +90,8 @@ class ControllerState:
     robot_mode: int = ROBOT_MODE_RUNNING
     safety_mode: int = SAFETY_NORMAL
     safety_bits: int = 1 << BIT_NORMAL
+    protective_since: float = 0.0
+    estop_pressed: bool = False
     runtime_state: int = RUNTIME_STOPPED
     in_remote: bool = True
     stream_stopped: bool = False
@@ -309,7 +313,7 @@ class RobotModel:
             if first.startswith("def rtde_control"):
                 m = re.search(r"reg_offset_int\s*=\s*(?:#[^\n\d]*)?\s*(\d+)", text)
                 st.reg_offset = int(m.group(1)) if m else 0
-                if st.safety_mode != SAFETY_NORMAL or not st.in_remote:
+                if st.safety_mode != SAFETY_NORMAL or not st.in_remote or st.robot_mode != ROBOT_MODE_RUNNING:
                     logger.info("control script refused: robot not ready")
                     return
                 st.motion = None
@@ -327,10 +331,17 @@ class RobotModel:
                 self.halt(RUNTIME_PAUSED)
                 st.safety_mode = SAFETY_PROTECTIVE_STOP
                 st.safety_bits = (1 << BIT_PROTECTIVE) | (1 << BIT_SAFETY_STOP)
+                st.protective_since = time.monotonic()
             elif fault == "emergency_stop":
                 self.halt(RUNTIME_STOPPED)
                 st.safety_mode = SAFETY_ROBOT_EMERGENCY_STOP
                 st.safety_bits = (1 << BIT_ROBOT_ESTOP) | (1 << BIT_ESTOP) | (1 << BIT_SAFETY_STOP)
+                st.robot_mode = ROBOT_MODE_POWER_OFF
+                st.estop_pressed = True
+            elif fault == "violation":
+                self.halt(RUNTIME_STOPPED)
+                st.safety_mode = SAFETY_VIOLATION
+                st.safety_bits = 1 << BIT_SAFETY_STOP
                 st.robot_mode = ROBOT_MODE_POWER_OFF
             elif fault == "stop_stream":
                 st.stream_stopped = True
@@ -340,11 +351,20 @@ class RobotModel:
                 raise ValueError(f"unknown fault {fault!r}; expected one of {FAULTS}")
         logger.warning("fault injected: %s", fault)
 
+    def release_estop(self) -> None:
+        """The emergency-stop button turned back: safety normal, the robot still powered off."""
+        st = self.state
+        with st.lock:
+            if st.estop_pressed:
+                st.estop_pressed = False
+                st.safety_mode, st.safety_bits = SAFETY_NORMAL, 1 << BIT_NORMAL
+
     def clear_faults(self) -> None:
         """Back to a healthy robot (stream on, remote, safety normal); keeps the record."""
         st = self.state
         with st.lock:
             self.set_normal()
+            st.estop_pressed = False
             st.in_remote = True
             st.stream_stopped = False
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import time
 
 import pytest
@@ -112,3 +114,29 @@ def test_recovery_out_of_remote_control_says_how_to_get_it(controller):
 def test_no_controller_is_a_clear_error():
     with pytest.raises(RecoveryError, match="no dashboard server"):
         connect_dashboard(free_loopback_host(), timeout_s=0.5)  # an address nothing listens on
+
+
+def _cli(*args: str, answers: str = "") -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "clutter_search.cli", "arm", *args], input=answers,
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_arm_recover_command_asks_and_recovers(controller):
+    host, admin = controller
+    admin.request("fault", fault="protective_stop")
+    refused = _cli("recover", f"ur:{host}", answers="n\n")
+    assert refused.returncode == 1 and "stopped by the operator" in refused.stderr
+    assert _status(host).safety_status == "PROTECTIVE_STOP"
+    done = _cli("recover", f"ur:{host}", answers="y\n")
+    assert done.returncode == 0, done.stderr
+    assert "ready" in done.stdout and _status(host).ready
+
+
+def test_arm_power_on_command_with_yes(controller):
+    host, admin = controller
+    admin.request("fault", fault="violation")
+    assert _cli("power-on", f"ur:{host}", "--yes").returncode == 1  # safety first: power-on refuses
+    result = _cli("recover", f"ur:{host}", "--yes")
+    assert result.returncode == 0, result.stderr
+    assert _status(host).robot_mode == "RUNNING"
+    assert _cli("power-on", "127.0.0.1").returncode == 2  # not a ur: spec

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from clutter_search.cli import arm_recovery
 from hardware import ARM_SPECS
 
 #: ``arm check`` also takes the simulated UR5e (built by ``wiring.make_arm``: hardware builds only real devices)
@@ -27,6 +28,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                        help="JSON of URArmConfig fields (shelf2base, envelope, home_q, ...)")
     check.add_argument("--no-move", action="store_true", help="report only, do not move home")
     check.set_defaults(func=_arm_check)
+    arm_recovery.register(actions)
 
     rec = subparsers.add_parser("record", help="record stereo frames (and calib.yml) for replay or calibration")
     rec.add_argument("--camera", choices=["sim", "bumblebee2"], required=True)

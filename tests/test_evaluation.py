@@ -331,3 +331,64 @@ def test_dead_workers_are_retried_once_and_errors_become_rows(ray_head, tmp_path
     assert rows[2]["reason"].startswith("error: worker died 2 times") and rows[2]["success"] == 0
     assert rows[3]["reason"] == "error: ValueError: a broken scene"
     assert set(rows[2]) == set(COLUMN_NAMES)
+
+
+def _process_table() -> dict[int, tuple[int, str]]:
+    """pid -> (parent pid, state letter) of every process now."""
+    table = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        table[int(stat.parent.name)] = (int(fields[1]), fields[0])
+    return table
+
+
+def _descendants(pid: int) -> set[int]:
+    """The processes started by pid and by its children (a sweep's Ray head, raylet and workers)."""
+    table = _process_table()
+    found, frontier = set(), {pid}
+    while frontier:
+        frontier = {p for p, (parent, _) in table.items() if parent in frontier} - found
+        found |= frontier
+    return found
+
+
+def _alive(pids: set[int]) -> set[int]:
+    table = _process_table()
+    return {p for p in pids if p in table and table[p][1] != "Z"}
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_an_interrupted_sweep_keeps_its_rows_and_leaves_no_ray_behind(sig, tmp_path):
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "clutter_search.cli", "evaluate", "--scenes", "6", "--planners", "closest-first",
+           *TINY, "--workers", "1", "--out", str(out)]
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        lines = []
+        for line in proc.stderr:  # the first finished episode, then the signal
+            lines.append(line)
+            if line.startswith("[1/6]"):
+                break
+        assert lines and lines[-1].startswith("[1/6]"), "".join(lines)
+        started = _descendants(proc.pid)
+        assert started, "the sweep runs its episodes in Ray worker processes"
+        proc.send_signal(sig)
+        rest = proc.stderr.read()
+        assert proc.wait(timeout=120) == 130, rest
+        assert "interrupted; every finished episode is kept" in rest
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    kept = _rows(out)
+    assert 1 <= len(kept) < 6
+    _check_rows_against_logs(out, kept)
+    deadline = time.monotonic() + 30
+    while _alive(started) and time.monotonic() < deadline:  # Ray's processes end with the driver
+        time.sleep(0.5)
+    left = _alive(started)
+    for pid in left:
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"left running after the sweep ended: {left}"

@@ -20,7 +20,9 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import signal
 import socket
+import threading
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -104,10 +106,20 @@ def ray_session(address: str | None = None, workers: int | None = None) -> Itera
         ray.shutdown()
         raise EngineError(f"cannot {'join Ray at ' + address if address else 'start a local Ray'}: {exc}") from exc
     logger.info("Ray %s: %d worker(s), %d thread(s) each", address or "local", engine.workers, engine.threads)
+    # Ray's core installs a SIGTERM handler in the driver that aborts it, leaving a private Ray's workers
+    # running; a batch scheduler's or kill's SIGTERM should end the sweep like Ctrl-C instead.
+    main_thread = threading.current_thread() is threading.main_thread()  # only it may set signal handlers
+    previous = signal.signal(signal.SIGTERM, _terminate_as_interrupt) if main_thread else None
     try:
         yield engine
     finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
         ray.shutdown()
+
+
+def _terminate_as_interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 def _host_port(address: str) -> tuple[str, int] | None:

@@ -41,6 +41,7 @@ class DryRunArm:
         return ActionResult(ok=True, removed_count=1)
 
     def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float) -> ActionResult:
+        """The push at contact_shelf (3,) m along direction_shelf (3,), shelf frame: ``URArm.push``'s whole plan."""
         plan = check_push(contact_shelf, direction_shelf, distance_m, self.config)
         self._send(plan.reach + plan.push)
         return ActionResult(ok=True)

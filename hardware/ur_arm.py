@@ -255,8 +255,9 @@ class URArm:
     def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float) -> ActionResult:
         """Push distance_m metres at contact_shelf (3,) m along direction_shelf (3,), shelf frame.
 
-        The push starts where the touch found contact, and the TCP force is
-        watched while it runs.
+        The simulated arm's plan (``ur_plan.plan_push``): in front of the
+        shelf, through the opening to the touch, the stroke from where the
+        touch found contact (the TCP force watched), back out and home.
         """
         t0 = time.monotonic()
         plan = check_push(contact_shelf, direction_shelf, distance_m, self.config)

@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from clutter_search.interfaces import ArmFault
+from clutter_search.approach_plan import ApproachSettings
+from clutter_search.interfaces import ArmFault, ShelfGeometry
 from clutter_search.kinematics import UR5E_HOME_Q, fk_pose
 
 # Shelf in front of the robot: shelf y (into the shelf) is base -x, shelf z is base z.
@@ -129,8 +130,12 @@ class URArmConfig:
     remove_obstruction_m: float = 0.025
     #: lift after the grasp, metres
     lift_m: float = 0.03
-    #: a push starts this far before the contact point, against the push direction, metres
-    push_approach_m: float = 0.05
+    #: a push's transit and opening poses, height and standoff: the simulated arm's (``SimArmConfig.approach``)
+    approach: ApproachSettings = field(default_factory=ApproachSettings)
+    #: inner size of the compartment: a push's tool path must cross the shelf front inside its opening
+    shelf: ShelfGeometry = field(default_factory=ShelfGeometry)
+    #: ... at least this far from the opening's edges (the tool's radius and slack), metres
+    opening_margin_m: float = 0.02
     #: frequency of ur_rtde's receive and control interfaces, Hz
     rtde_frequency_hz: float = 125.0
     #: seconds to wait for the ur_rtde client to connect before the fault ``lost_connection``
@@ -162,6 +167,13 @@ class URArmConfig:
         if not 0 < self.remove_touch_start_m < env.max_touch_travel_m:
             raise ValueError(f"URArmConfig.remove_touch_start_m: expected in (0, envelope.max_touch_travel_m = "
                              f"{env.max_touch_travel_m}) m, got {self.remove_touch_start_m}")
+        if not self.approach.push_standoff_m < env.max_touch_travel_m:
+            raise ValueError(f"URArmConfig.approach.push_standoff_m: expected below envelope.max_touch_travel_m = "
+                             f"{env.max_touch_travel_m} m (the touch must reach the contact), "
+                             f"got {self.approach.push_standoff_m}")
+        if not 0 <= self.opening_margin_m < 0.5 * min(self.shelf.width_m, self.shelf.height_m):
+            raise ValueError(f"URArmConfig.opening_margin_m: expected in [0, half the opening), "
+                             f"got {self.opening_margin_m}")
         if not 0 < self.remove_obstruction_m < self.remove_touch_start_m:
             raise ValueError(f"URArmConfig.remove_obstruction_m: expected in (0, remove_touch_start_m = "
                              f"{self.remove_touch_start_m}) m, got {self.remove_obstruction_m}")
@@ -190,9 +202,10 @@ def shelf2base_from_points(origin_base: np.ndarray, x_point_base: np.ndarray, y_
 
 
 def arm_config_from_json(path: str) -> URArmConfig:
-    """URArmConfig from a JSON file: URArmConfig field names, ``envelope`` a dict of SafetyEnvelope fields.
+    """URArmConfig from a JSON file of its field names (``envelope``, ``approach``, ``shelf``: nested objects).
 
-    Angles in the file are radians (``home_q``, ``drop_q``); ``shelf2base`` a
+    The nested objects hold SafetyEnvelope, ApproachSettings and ShelfGeometry
+    fields. Angles in the file are radians (``home_q``, ``drop_q``); ``shelf2base`` a
     4x4 nested list. Unknown keys are refused with their names.
     """
     try:
@@ -202,10 +215,14 @@ def arm_config_from_json(path: str) -> URArmConfig:
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a JSON object of URArmConfig fields")
     fields = {f.name for f in dataclasses.fields(URArmConfig)}
-    env_fields = {f.name for f in dataclasses.fields(SafetyEnvelope)}
     unknown = set(data) - fields
-    env = data.pop("envelope", {})
-    unknown |= {f"envelope.{k}" for k in set(env) - env_fields}
+    parts = {}
+    for key, cls in _NESTED.items():
+        part = data.pop(key, {})
+        if not isinstance(part, dict):
+            raise ValueError(f"{path}: {key}: expected a JSON object of {cls.__name__} fields")
+        unknown |= {f"{key}.{k}" for k in set(part) - {f.name for f in dataclasses.fields(cls)}}
+        parts[key] = part
     if unknown:
         raise ValueError(f"{path}: unknown arm config keys {sorted(unknown)}")
     for key in ("shelf2base", "tool2shelf"):
@@ -214,10 +231,15 @@ def arm_config_from_json(path: str) -> URArmConfig:
     for key in ("home_q", "drop_q"):
         if data.get(key) is not None:
             data[key] = tuple(float(v) for v in data[key])
+    env = parts["envelope"]
     for key in ("workspace_min_base", "workspace_max_base"):
         if key in env:
             env[key] = tuple(float(v) for v in env[key])
     try:
-        return URArmConfig(envelope=SafetyEnvelope(**env), **data)
-    except (ValueError, ArmFault) as exc:
+        return URArmConfig(**{key: cls(**parts[key]) for key, cls in _NESTED.items()}, **data)
+    except (ValueError, ArmFault, TypeError) as exc:
         raise ValueError(f"{path}: {exc}") from None
+
+
+#: URArmConfig fields that are dataclasses of their own, read from nested JSON objects
+_NESTED = {"envelope": SafetyEnvelope, "approach": ApproachSettings, "shelf": ShelfGeometry}

@@ -4,6 +4,7 @@
 ``check_push`` before anything is sent, then the parts of the plan that
 follow the touch, computed again from where the touch stopped
 (``plan_remove(..., touch_depth_m=...)``, ``plan_push(..., touch_base=...)``).
+A push follows the simulated arm's waypoints (``clutter_search.approach_plan``).
 Poses are UR poses ``[x, y, z, rx, ry, rz]`` of the TCP in ``base`` (metres,
 axis-angle); points in ``shelf`` (metres).
 """
@@ -14,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from clutter_search.approach_plan import PushWaypoints, crossing_outside_opening, plan_push_waypoints
 from clutter_search.interfaces import ArmFault
 from clutter_search.kinematics import pose_from_matrix
 from hardware.ur_config import SafetyEnvelope, URArmConfig
@@ -141,17 +143,21 @@ def check_remove(point_shelf: np.ndarray, config: URArmConfig) -> RemovePlan:
 
 @dataclass(frozen=True)
 class PushPlan:
-    """The commands of a push, in two parts.
+    """The commands of a push, in two parts, from the simulated arm's waypoints (``waypoints``, shelf frame).
 
-    reach: moveL to ``push_approach_m`` before the contact, then
-    moveUntilContact along the push direction. push (sent when the touch
-    stopped): moveL ``distance_m`` further at ``push_speed_mps`` watching the
-    TCP force, then back to the approach pose. direction_base: (3,) unit push
-    direction in base.
+    reach: moveL to the transit pose in front of the shelf, to the opening,
+    to ``approach.push_standoff_m`` before the contact (one straight line
+    through the contact, the tool's z axis along the push), then
+    moveUntilContact along it. push (sent when the touch stopped): the
+    stroke, moveL ``distance_m`` further at ``push_speed_mps`` watching the
+    TCP force, then back before the contact, out of the shelf, to the transit
+    pose (moveL) and home (moveJ). direction_base: (3,) unit push direction
+    in base, the touch's and the stroke's.
     """
 
     reach: list[Step]
     push: list[Step]
+    waypoints: PushWaypoints
     direction_base: np.ndarray
 
 
@@ -164,42 +170,84 @@ def plan_push(
 ) -> PushPlan:
     """Commands that push distance_m metres at contact_shelf (3,) m along direction_shelf (3,), shelf frame.
 
-    touch_base: (6,) UR pose in base where the touch stopped, the push's
-    start; None: the TCP at contact_shelf (contact where it is expected).
-    A direction of zero length is refused with ``ArmFault`` (``envelope``).
+    The waypoints are ``approach_plan.plan_push_waypoints``'s, the simulated
+    arm's straight approach: the contact lowered to ``push_height_m``, the
+    tool facing along the push, in and out through the opening. Unlike the
+    simulated arm, the real one neither turns nor tilts the approach (it has
+    no collision model to pick one), does not shift off the body's centre
+    after the touch (that needs the body's extent; the loop already picks an
+    off-centre contact) and cannot stop at a turn of ``push_stop_turn_deg``
+    (nothing senses the object's pose): the stroke runs the full distance_m
+    unless the force limit stops it. touch_base: (6,) UR pose in base where
+    the touch stopped, the stroke's start; None: at the contact point. A
+    zero direction, or one not pointing into the shelf, is refused with
+    ``ArmFault`` (``envelope``).
     """
-    c = np.asarray(contact_shelf, dtype=float)
-    d = np.asarray(direction_shelf, dtype=float)
-    norm = float(np.linalg.norm(d))
-    if not np.isfinite(norm) or norm < 1e-9:
-        raise ArmFault(f"push direction {d.tolist()} is not a direction", code="envelope")
-    d = d / norm
-    d_base = np.asarray(config.shelf2base)[:3, :3] @ d
+    try:
+        way = plan_push_waypoints(contact_shelf, direction_shelf, distance_m, config.approach)
+    except ValueError as exc:
+        raise ArmFault(f"push: {exc}", code="envelope") from None
+    shelf2base = np.asarray(config.shelf2base)
+    d_base = shelf2base[:3, :3] @ way.stroke_direction
     v, a = config.move_speed_mps, config.move_accel_mps2
-    approach = Step("moveL", _pose_base(c - d * config.push_approach_m, config), v, a, "approach the contact")
-    end = np.array(_pose_base(c, config) if touch_base is None else touch_base, dtype=float)
-    end[:3] += d_base * distance_m
+
+    def base(tcp2shelf: np.ndarray) -> np.ndarray:
+        return pose_from_matrix(shelf2base @ tcp2shelf)
+
+    approach = way.approach
+    reach = [
+        Step("moveL", base(approach.transit), v, a, "in front of the shelf"),
+        Step("moveL", base(approach.outside), v, a, "at the opening"),
+        Step("moveL", base(approach.near), v, a, "before the contact"),
+        _touch(d_base, config, "touch"),
+    ]
+    if touch_base is None:
+        end = base(way.stroke_end)
+    else:
+        end = np.array(touch_base, dtype=float)
+        end[:3] += d_base * distance_m
+    near, outside, transit = (base(pose) for pose in way.retreat)
     push = [
         Step("moveL", end, config.push_speed_mps, a, "push", check_force=True),
-        Step("moveL", approach.target, v, a, "retract"),
+        # off the pushed object as gently as the touch came in
+        Step("moveL", near, config.touch_speed_mps, a, "back before the contact"),
+        Step("moveL", outside, v, a, "out of the shelf"),
+        Step("moveL", transit, v, a, "in front of the shelf"),
+        Step("moveJ", np.asarray(config.home_q), config.joint_speed_rps, config.joint_accel_rps2, "home"),
     ]
-    return PushPlan([approach, _touch(d_base, config, "touch")], push, d_base)
+    return PushPlan(reach, push, way, d_base)
 
 
 def check_push(contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float,
                config: URArmConfig) -> PushPlan:
-    """The push plan (contact where expected), after checking the distance and every pose the push can reach.
+    """The push plan (contact where expected), after checking the distance, the route and every pose it can reach.
 
-    From the approach pose the touch may travel max_touch_travel_m and the
-    push distance_m beyond; the workspace box is convex, so the approach
-    pose and that farthest point cover every push end in between.
+    The touch stops between the pre-touch pose and max_touch_travel_m past
+    it, and the stroke goes distance_m beyond; the workspace box is convex,
+    so the plans for the touch stopping at once and at its farthest point
+    (and that point) cover every stop in between. The tool's route from the
+    transit pose in and back out must cross the shelf front (y = 0) inside
+    the opening, ``opening_margin_m`` clear of its edges. The moves joining
+    home (its first moveL, the last moveJ) depend on ``home_q`` and are
+    checked as moves only.
     """
     env = config.envelope
     env.check_push(distance_m)
     plan = plan_push(contact_shelf, direction_shelf, distance_m, config)
-    check_steps(plan.reach, env)
-    far = plan.reach[0].target.copy()
-    far[:3] += plan.direction_base * (env.max_touch_travel_m + distance_m)
-    env.check_pose(far, "push (farthest point)")
-    check_steps(plan.push, env)
+    way = plan.waypoints
+    a = way.approach
+    deepest = a.near[:3, 3] + way.stroke_direction * (env.max_touch_travel_m + distance_m)
+    route = np.array([a.transit[:3, 3], a.outside[:3, 3], a.near[:3, 3], deepest, *(w[:3, 3] for w in way.retreat)])
+    crossing = crossing_outside_opening(route, config.shelf, config.opening_margin_m)
+    if crossing is not None:
+        raise ArmFault(f"push: the straight approach crosses the shelf front at x = {crossing[0]:.3f}, "
+                       f"z = {crossing[2]:.3f} m (shelf), not inside the opening {config.opening_margin_m} m clear "
+                       "of its edges; the real arm does not turn the approach", code="envelope")
+    check_steps(plan.reach + plan.push, env)
+    near = plan.reach[2].target
+    far = near.copy()
+    far[:3] += plan.direction_base * env.max_touch_travel_m
+    env.check_pose(far, "touch (farthest point)")
+    for touch_base in (near, far):
+        check_steps(plan_push(contact_shelf, direction_shelf, distance_m, config, touch_base).push, env)
     return plan

@@ -29,7 +29,7 @@ def test_dry_run_logs_what_urarm_would_send_and_refuses_the_same():
     assert [s.note for s in arm.sent] == [s.note for s in planned]
     assert [s.kind for s in plan.reach] == ["moveL", "moveL", "moveUntilContact"]
     arm.push(np.array([0.3, 0.1, 0.05]), np.array([0.0, 1.0, 0.0]), 0.05)
-    assert [s.kind for s in arm.sent[len(planned):]] == ["moveL", "moveUntilContact", "moveL", "moveL"]
+    assert [s.kind for s in arm.sent[len(planned):]] == ["moveL"] * 3 + ["moveUntilContact"] + ["moveL"] * 4 + ["moveJ"]
     n = len(arm.sent)
     with pytest.raises(ArmFault, match="push distance"):
         arm.push(np.array([0.3, 0.1, 0.05]), np.array([0.0, 1.0, 0.0]), 0.5)
@@ -45,20 +45,24 @@ def test_dry_run_push_sends_the_push_plan_and_refuses_what_urarm_refuses():
     contact, direction = np.array([0.3, 0.1, 0.05]), np.array([0.0, 2.0, 0.0])
     arm.push(contact, direction, 0.05)
     plan = plan_push(contact, direction, 0.05, arm.config)
-    assert [s.note for s in arm.sent] == ["approach the contact", "touch", "push", "retract"]
-    for sent, planned in zip(arm.sent, plan.reach + plan.push):
+    assert [s.note for s in arm.sent] == [
+        "in front of the shelf", "at the opening", "before the contact", "touch",
+        "push", "back before the contact", "out of the shelf", "in front of the shelf", "home",
+    ]
+    for sent, planned in zip(arm.sent, plan.reach + plan.push, strict=True):
         np.testing.assert_array_equal(sent.target, planned.target)
         assert (sent.speed, sent.accel, sent.check_force) == (planned.speed, planned.accel, planned.check_force)
-    assert [s.check_force for s in arm.sent] == [False, False, True, False]
-    # The touch contacts at the contact point: the push ends distance_m past it, the retract at the approach pose.
+    assert [s.check_force for s in arm.sent] == [False] * 4 + [True] + [False] * 4
+    # The touch contacts at the contact point: the push ends distance_m past it; the way out retraces the way in.
     d_base = np.asarray(arm.config.shelf2base)[:3, :3] @ [0.0, 1.0, 0.0]
-    approach = arm.sent[0].target[:3]
-    np.testing.assert_allclose(arm.sent[2].target[:3], approach + d_base * (arm.config.push_approach_m + 0.05))
-    np.testing.assert_array_equal(arm.sent[3].target, arm.sent[0].target)
+    near = arm.sent[2].target[:3]
+    np.testing.assert_allclose(arm.sent[4].target[:3], near + d_base * (arm.config.approach.push_standoff_m + 0.05))
+    for back, way_in in ((5, 2), (6, 1), (7, 0)):
+        np.testing.assert_array_equal(arm.sent[back].target, arm.sent[way_in].target)
     # The push end is inside the box, but a touch that finds no contact could carry it out: refused by both arms.
-    with pytest.raises(ArmFault, match=r"push \(farthest point\)"):
+    with pytest.raises(ArmFault, match=r"touch \(farthest point\)"):
         arm.push(np.array([0.3, 0.42, 0.05]), np.array([0.0, 1.0, 0.0]), 0.02)
-    assert len(arm.sent) == 4
+    assert len(arm.sent) == 9
 
 
 def test_push_plan_starts_where_the_touch_stopped():

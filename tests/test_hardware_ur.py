@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from clutter_search.interfaces import ArmFault
-from clutter_search.kinematics import UR5E_HOME_Q, fk_pose
+from clutter_search.kinematics import UR5E_HOME_Q, fk_pose, matrix_from_pose
 from hardware.ur_emulator.process import EmulatorProcess
 from hardware.ur_arm import URArm
 from hardware.ur_config import SafetyEnvelope, URArmConfig
@@ -128,27 +128,29 @@ def test_remove_without_contact_aborts_before_grasping(controller):
     assert not state["moving"] and state["runtime_state"] != 2  # halted through the dashboard
 
 
-def test_push_touches_with_move_until_contact_then_pushes(controller):
+def test_push_runs_the_shared_plan_and_ends_home(controller):
     host, admin = controller
     config = URArmConfig(stream_timeout_s=PATIENT_STREAM_S)
-    contact, direction = np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0])
+    contact, direction = np.array([0.30, 0.10, 0.05]), np.array([0.3, 1.0, 0.0])
     with URArm(host, config) as arm:
         assert arm.push(contact, direction, 0.04).ok
+        np.testing.assert_allclose(arm.tcp_pose(), fk_pose(np.asarray(config.home_q)), atol=1e-4)
     sent = admin.commands()
-    names = [c["name"] for c in sent]
-    assert names == ["moveL", "moveUntilContact", "moveL", "moveL"]
-    d_base = np.asarray(config.shelf2base)[:3, :3] @ direction
-    touch = sent[1]
+    assert [c["name"] for c in sent] == ["moveL"] * 3 + ["moveUntilContact"] + ["moveL"] * 4 + ["moveJ"]
+    plan = plan_push(contact, direction, 0.04, config)
+    planned = plan.reach + plan.push
+    for i in (0, 1, 2, 5, 6, 7):  # transit, outside, near; back near, outside, transit: the shared waypoints
+        np.testing.assert_allclose(sent[i]["target"], planned[i].target, atol=1e-9)
+    np.testing.assert_allclose(sent[8]["target"], config.home_q, atol=1e-12)
+    d_base = plan.direction_base
+    np.testing.assert_allclose(d_base, np.asarray(config.shelf2base)[:3, :3] @ (direction / np.linalg.norm(direction)))
+    touch = sent[3]
     np.testing.assert_allclose(touch["xd"][:3], d_base * config.touch_speed_mps, atol=1e-12)
     np.testing.assert_allclose(touch["direction"][:3], d_base, atol=1e-12)
-    # Contact came 0.03 m after the approach pose; the push goes 0.04 m further.
-    approach = np.asarray(sent[0]["target"][:3])
-    np.testing.assert_allclose(sent[2]["target"][:3], approach + d_base * (0.03 + 0.04), atol=2e-3)
-    np.testing.assert_allclose(sent[3]["target"], sent[0]["target"], atol=1e-12)
-    plan = plan_push(contact, direction, 0.04, config)
-    np.testing.assert_allclose(sent[0]["target"], plan.reach[0].target, atol=1e-9)
-    assert sent[2]["speed"] == pytest.approx(config.push_speed_mps)
-    assert sent[3]["speed"] == pytest.approx(config.move_speed_mps)
+    # Contact came 0.03 m after the pre-touch pose; the stroke goes 0.04 m further, the tool facing along it.
+    np.testing.assert_allclose(sent[4]["target"][:3], np.asarray(sent[2]["target"][:3]) + d_base * 0.07, atol=2e-3)
+    np.testing.assert_allclose(matrix_from_pose(np.asarray(sent[4]["target"]))[:3, 2], d_base, atol=1e-6)
+    assert sent[4]["speed"] == pytest.approx(config.push_speed_mps)
 
 
 @pytest.mark.parametrize(

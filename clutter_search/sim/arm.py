@@ -18,10 +18,11 @@ from collections.abc import Callable
 import numpy as np
 import pybullet as p
 
+from clutter_search.approach_plan import offset
 from clutter_search.interfaces import ActionResult, ArmFault, ShelfGeometry
 from clutter_search.sim.arm_config import SimArmConfig
 from clutter_search.sim.arm_contacts import ContactLog
-from clutter_search.sim.arm_motion import ArmMotion, offset
+from clutter_search.sim.arm_motion import ArmMotion
 from clutter_search.sim.arm_push import push_at
 from clutter_search.sim.arm_remove import make_drop_tray, remove_at
 
@@ -201,8 +202,8 @@ class SimArm:
         motion, cfg = self.motion, self.config
         try:
             tcp = motion.tcp2shelf()
-            if tcp[1, 3] > cfg.transit_y_m:
-                back_m = (tcp[1, 3] - cfg.transit_y_m) / motion.way_in_shelf[1]
+            if tcp[1, 3] > cfg.approach.transit_y_m:
+                back_m = (tcp[1, 3] - cfg.approach.transit_y_m) / motion.way_in_shelf[1]
                 motion.move_line(offset(tcp, -motion.way_in_shelf * back_m), cfg.cartesian_speed_mps)
             motion.move_joints(self.home_q)
         except ArmFault as exc:

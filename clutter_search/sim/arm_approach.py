@@ -1,6 +1,8 @@
 """The cup's straight approach into the shelf: planned and checked against the static bodies, then run.
 
-The approach comes in through the opening along the commanded direction,
+The poses come from :mod:`clutter_search.approach_plan` (shared with the real
+arm); this module picks the candidate and checks it against the pybullet
+bodies. The approach comes in through the opening along the commanded direction,
 turned about the vertical or tilted (``SimArmConfig.approach_yaws_deg``,
 ``approach_pitches_deg``) where the straight one would hit the shelf: the
 first candidate whose arm poses clear every static body is used.
@@ -16,30 +18,20 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
+from clutter_search.approach_plan import MIN_INTO_SHELF, ApproachPoses, approach_poses, tcp_pose, turned
 from clutter_search.interfaces import ArmFault
-from clutter_search.sim.arm_motion import JOINTS, ArmMotion, is_dynamic, tcp_pose
+from clutter_search.sim.arm_motion import JOINTS, ArmMotion, is_dynamic
 
 logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class Approach:
-    """A planned straight approach to a point; nothing has moved yet.
+class Approach(ApproachPoses):
+    """A planned straight approach (:class:`~clutter_search.approach_plan.ApproachPoses`) the arm can reach.
 
-    direction: (3,) unit, shelf frame, the way the cup comes in. pitch_deg:
-    its tilt above the horizontal as tried (0 for a level one). transit (in
-    front of the shelf), outside (at the opening), near (gap_m before the
-    point), at (the point), far (contact_search_m past it): 4x4 tcp2shelf
-    poses along it. q_transit: (6,) rad joints at transit.
+    q_transit: (6,) rad joints at transit. Nothing has moved yet.
     """
 
-    direction: np.ndarray
-    pitch_deg: float
-    transit: np.ndarray
-    outside: np.ndarray
-    near: np.ndarray
-    at: np.ndarray
-    far: np.ndarray
     q_transit: np.ndarray
 
 
@@ -63,7 +55,7 @@ def plan_approach(
     for yaw_deg in yaws:
         for pitch_deg in pitches:
             d = turned(direction, yaw_deg, pitch_deg)
-            if d[1] <= 0.1:
+            if d[1] <= MIN_INTO_SHELF:
                 if yaw_deg == 0.0 and pitch_deg == 0.0:
                     raise ArmFault(
                         f"approach direction {np.round(d, 3).tolist()} does not point into the shelf",
@@ -91,43 +83,23 @@ def plan_approach(
     return first
 
 
-def turned(direction: np.ndarray, yaw_deg: float, pitch_deg: float) -> np.ndarray:
-    """direction (3,) turned yaw_deg about shelf z, then (if pitch_deg) tilted to pitch_deg above the horizontal."""
-    d = np.asarray(direction, dtype=float).copy()
-    if yaw_deg:
-        c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
-        d[:2] = [c * d[0] - s * d[1], s * d[0] + c * d[1]]
-    if pitch_deg:
-        horiz = np.array([d[0], d[1], 0.0]) / max(np.linalg.norm(d[:2]), 1e-9)
-        d = math.cos(math.radians(pitch_deg)) * horiz + [0.0, 0.0, math.sin(math.radians(pitch_deg))]
-    return d / np.linalg.norm(d)
-
-
 def _solve_approach(
     motion: ArmMotion, point: np.ndarray, d: np.ndarray, gap_m: float, pitch_deg: float
 ) -> tuple[Approach, list[np.ndarray]]:
     """The approach poses along d (unit, (3,)) and the joint vectors to check for collisions along it."""
     cfg = motion.config
-
-    def along(y: float) -> np.ndarray:
-        return point + d * (y - point[1]) / d[1]
-
-    transit = tcp_pose(along(min(cfg.transit_y_m, point[1] - gap_m)), d)
-    outside = tcp_pose(along(min(cfg.outside_y_m, point[1] - gap_m)), d)
-    near = tcp_pose(point - d * gap_m, d)
-    at = tcp_pose(point, d)
-    far = tcp_pose(point + d * cfg.contact_search_m, d)
-    q_transit = motion.solve(transit, motion.ready_q)
-    q_out = motion.solve(outside, q_transit)
+    poses = approach_poses(point, d, gap_m, cfg.approach, pitch_deg)
+    q_transit = motion.solve(poses.transit, motion.ready_q)
+    q_out = motion.solve(poses.outside, q_transit)
     # intermediate poses too: a link can cross the front edge of a board between the ends
     checked = [q_out]
-    start, goal = outside[:3, 3], at[:3, 3]
+    start, goal = poses.outside[:3, 3], poses.at[:3, 3]
     n = max(1, math.ceil(float(np.linalg.norm(goal - start)) / cfg.approach_check_step_m))
     for k in range(1, n + 1):
         checked.append(motion.solve(tcp_pose(start + k / n * (goal - start), d), checked[-1]))
-    motion.solve(near, checked[-1])
-    motion.solve(far, checked[-1])
-    return Approach(d, pitch_deg, transit, outside, near, at, far, q_transit), checked
+    motion.solve(poses.near, checked[-1])
+    motion.solve(poses.far, checked[-1])
+    return Approach(**vars(poses), q_transit=q_transit), checked
 
 
 def run_approach(motion: ArmMotion, approach: Approach, creep_speed_mps: float) -> int | None:

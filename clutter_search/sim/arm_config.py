@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from clutter_search.approach_plan import ApproachSettings
 from clutter_search.sim import ur5e
 
 
@@ -22,8 +23,8 @@ class SimArmConfig:
     base_yaw_rad: float = -math.pi / 2
     #: tcp position of the home pose (clear of the camera's view), the cup facing away from the base, m
     home_tcp_shelf: tuple[float, float, float] = (0.75, -0.50, 0.0)
-    #: shelf y of the transit poses in front of the opening, where the arm moves sideways, m
-    transit_y_m: float = -0.12
+    #: transit and opening poses, push height and standoff: shared with the real arm (``URArmConfig.approach``)
+    approach: ApproachSettings = field(default_factory=ApproachSettings)
     #: the suction rod: 20 cm long so the wrist stays near the opening when reaching a face 30 cm deep
     tool: ur5e.ToolGeometry = field(default_factory=lambda: ur5e.ToolGeometry(radius_m=0.015, length_m=0.20))
     #: joint moves run at this fraction of the UR5e's joint speed limits
@@ -36,12 +37,8 @@ class SimArmConfig:
     guarded_speed_mps: float = 0.05
     #: spacing of the IK waypoints along a straight tcp line, m
     waypoint_step_m: float = 0.01
-    #: shelf y of the approach pose at the opening, m
-    outside_y_m: float = -0.08
     #: the remove's approach creeps at guarded speed from this far before the face, m
     approach_gap_m: float = 0.02
-    #: the creep goes this far past the point; touching nothing by then is a ``no_contact`` fault, m
-    contact_search_m: float = 0.05
     #: a held object is lifted this much before it is pulled out, m
     lift_m: float = 0.01
     #: a held object is pulled out until its back is this far in front of the opening (y = 0), m
@@ -68,10 +65,6 @@ class SimArmConfig:
     push_stop_turn_deg: float | None = 3.0
     #: a push also stops once the body tilts this far, before it falls over, deg
     push_max_tilt_deg: float = 4.0
-    #: pushes go no higher above the floor, so tall objects slide and turn instead of tipping; None: any height, m
-    push_height_m: float | None = 0.04
-    #: the push's approach creeps at push speed from this far before the contact point, m
-    push_standoff_m: float = 0.04
     #: speed of the push's creep and stroke, m/s
     push_speed_mps: float = 0.03
     #: a push stopped by a body ending more than this before the contact point met another object: ``blocked``, m

@@ -15,6 +15,7 @@ from collections.abc import Callable
 import numpy as np
 import pybullet as p
 
+from clutter_search.approach_plan import tcp_pose
 from clutter_search.interfaces import ArmFault, ShelfGeometry
 from clutter_search.kinematics import interpolate_rotation, matrix_from_pos_quat, quat_from_matrix
 from clutter_search.sim import ur5e
@@ -36,35 +37,6 @@ _READY_SEEDS = [
         (0.0, -1.6, 1.6, -0.6, 1.57, 0.0),
     )
 ]
-
-
-def tool_rotation(direction: np.ndarray) -> np.ndarray:
-    """3x3 tcp orientation whose z axis (the cup's normal) points along direction.
-
-    The tool x axis points as close to straight down (-z) as the direction
-    allows, or along +y for a vertical direction.
-    """
-    z = np.asarray(direction, dtype=float)
-    z = z / np.linalg.norm(z)
-    ref = np.array([0.0, 0.0, -1.0]) if abs(z[2]) < 0.95 else np.array([0.0, 1.0, 0.0])
-    x = ref - z * float(ref @ z)
-    x /= np.linalg.norm(x)
-    return np.column_stack([x, np.cross(z, x), z])
-
-
-def tcp_pose(point, direction) -> np.ndarray:
-    """4x4 tcp2shelf with the cup at point (3,) m facing along direction (3,), both shelf frame."""
-    t = np.eye(4)
-    t[:3, :3] = tool_rotation(np.asarray(direction, dtype=float))
-    t[:3, 3] = point
-    return t
-
-
-def offset(tcp2shelf: np.ndarray, delta) -> np.ndarray:
-    """A copy of the 4x4 pose tcp2shelf moved by delta (3,) m, shelf frame."""
-    t = tcp2shelf.copy()
-    t[:3, 3] += np.asarray(delta, dtype=float)
-    return t
 
 
 def is_dynamic(client: int, body: int) -> bool:
@@ -103,7 +75,7 @@ class ArmMotion:
         into = np.array([0.0, 1.0, 0.0])
         # the ready pose in front of the shelf's middle, joints (6,) rad: the IK seed of every approach
         self.ready_q = self.solve_first(
-            tcp_pose([0.5 * shelf.width_m, config.transit_y_m, 0.5 * shelf.height_m], into),
+            tcp_pose([0.5 * shelf.width_m, config.approach.transit_y_m, 0.5 * shelf.height_m], into),
             [np.array(config.ready_seed_q), *_READY_SEEDS],
         )
         self.home_q = self.solve(tcp_pose(config.home_tcp_shelf, self.radial(config.home_tcp_shelf)), self.ready_q)

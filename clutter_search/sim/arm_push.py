@@ -1,5 +1,10 @@
 """The simulated arm's push: touch a body at a contact point, shift off its centre, push until it has turned.
 
+The waypoints (transit -> outside -> near -> touch -> stroke -> near ->
+outside -> transit -> home) are :mod:`clutter_search.approach_plan`'s, the
+real arm's too; the off-centre shift and the turn stop need the simulation
+(the body's bounds and pose) and happen only here.
+
 A push near the middle of a face mostly slides the object, so after the first
 touch the cup backs off, moves across the stroke to part of the body's
 half-width off its centre and pushes there: the off-centre load turns it. The
@@ -16,11 +21,12 @@ from collections.abc import Callable, Collection
 import numpy as np
 import pybullet as p
 
+from clutter_search.approach_plan import offset, push_point, push_waypoints
 from clutter_search.interfaces import ArmFault
 from clutter_search.kinematics import matrix_from_pos_quat
-from clutter_search.sim.arm_approach import plan_approach, run_approach, turned
+from clutter_search.sim.arm_approach import plan_approach, run_approach
 from clutter_search.sim.arm_contacts import ContactLog
-from clutter_search.sim.arm_motion import TOOL_LINK, ArmMotion, offset
+from clutter_search.sim.arm_motion import TOOL_LINK, ArmMotion
 
 logger = logging.getLogger(__name__)
 
@@ -45,16 +51,16 @@ def push_at(
     if not (math.isfinite(distance_m) and 0.0 <= distance_m <= 0.2):
         raise ArmFault(f"push distance_m must be in [0, 0.2], got {distance_m}", code="bad_command")
     u = direction / norm
-    if cfg.push_height_m is not None:
-        # push low: a tall object pushed at mid-height tips over instead of turning
-        contact = np.array([contact[0], contact[1], min(contact[2], cfg.push_height_m)])
-    approach = plan_approach(motion, contact, u, cfg.push_standoff_m, pitch=True, ignore=ignore)
+    point = push_point(contact, cfg.approach)
+    approach = plan_approach(motion, point, u, cfg.approach.push_standoff_m, pitch=True, ignore=ignore)
+    plan = push_waypoints(approach, u, distance_m)
     hit = run_approach(motion, approach, cfg.push_speed_mps)
     if hit is None:
-        raise ArmFault(f"nothing touched within {cfg.contact_search_m:.3f} m past the contact point", code="no_contact")
+        raise ArmFault(f"nothing touched within {cfg.approach.contact_search_m:.3f} m past the contact point",
+                       code="no_contact")
     lo, hi = motion.aabb_shelf(hit)
     along = approach.direction
-    short_m = float(contact @ along - np.maximum(lo * along, hi * along).sum())
+    short_m = float(point @ along - np.maximum(lo * along, hi * along).sum())
     if short_m > cfg.push_obstruction_m:
         # the touched body ends before the contact point: it stands in front of the target
         # (a target whose face is off in depth still reaches past it), pushing would shove it
@@ -63,15 +69,13 @@ def push_at(
             code="blocked",
         )
     contacts.handled = hit
-    # the stroke keeps the commanded heading even when the cup came in turned
-    stroke = turned(u, 0.0, approach.pitch_deg)
     if cfg.push_offcentre_fraction > 0.0:
-        _shift_off_centre(motion, hit, lo, hi, u, stroke)
+        _shift_off_centre(motion, hit, lo, hi, u, plan.stroke_direction)
     guard = _turn_guard(motion, hit, cfg.push_stop_turn_deg or math.inf)
-    motion.move_line(offset(motion.tcp2shelf(), stroke * distance_m), cfg.push_speed_mps, guard=guard)
-    motion.move_line(approach.near, cfg.guarded_speed_mps)
-    motion.move_line(approach.outside, cfg.cartesian_speed_mps)
-    motion.move_line(approach.transit, cfg.free_speed_mps)
+    # the stroke starts where the touch (and the shift) left the cup, not at the planned contact
+    motion.move_line(offset(motion.tcp2shelf(), plan.stroke_direction * distance_m), cfg.push_speed_mps, guard=guard)
+    for pose, speed_mps in zip(plan.retreat, (cfg.guarded_speed_mps, cfg.cartesian_speed_mps, cfg.free_speed_mps)):
+        motion.move_line(pose, speed_mps)
     motion.move_joints(motion.home_q)
     return 0
 

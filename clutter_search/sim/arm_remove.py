@@ -12,12 +12,13 @@ from collections.abc import Callable, Collection
 import numpy as np
 import pybullet as p
 
+from clutter_search.approach_plan import offset, tcp_pose
 from clutter_search.interfaces import ArmFault
 from clutter_search.kinematics import quat_from_matrix
 from clutter_search.sim.arm_approach import plan_approach, run_approach
 from clutter_search.sim.arm_config import SimArmConfig
 from clutter_search.sim.arm_contacts import ContactLog
-from clutter_search.sim.arm_motion import ArmMotion, is_dynamic, offset, tcp_pose
+from clutter_search.sim.arm_motion import ArmMotion, is_dynamic
 
 logger = logging.getLogger(__name__)
 
@@ -39,7 +40,7 @@ def remove_at(
     hit = run_approach(motion, approach, cfg.guarded_speed_mps)
     if hit is None:
         raise ArmFault(
-            f"no object touched within {cfg.contact_search_m:.3f} m behind y={point[1]:.3f}", code="no_contact"
+            f"no object touched within {cfg.approach.contact_search_m:.3f} m behind y={point[1]:.3f}", code="no_contact"
         )
     if not is_dynamic(motion.client, hit):
         raise ArmFault(f"the cup touched the static body {contacts.body_name(hit)!r}, not an object", code="no_object")
@@ -58,13 +59,13 @@ def remove_at(
     hang_m = tcp[2, 3] - lo[2]
     motion.move_line(offset(tcp, [0.0, 0.0, cfg.lift_m]), cfg.guarded_speed_mps)
     contacts.held = hit
-    pull_m = max(hi[1] + cfg.pull_clearance_m, tcp[1, 3] - cfg.outside_y_m)
+    pull_m = max(hi[1] + cfg.pull_clearance_m, tcp[1, 3] - cfg.approach.outside_y_m)
     # back out along the (horizontal) approach line, the way the arm came in clear of the shelf
     way_in = motion.way_in_shelf
     motion.move_line(offset(motion.tcp2shelf(), -way_in * pull_m / way_in[1]), cfg.cartesian_speed_mps)
     held = motion.tcp2shelf()
-    if held[1, 3] > cfg.transit_y_m:
-        held[1, 3] = cfg.transit_y_m
+    if held[1, 3] > cfg.approach.transit_y_m:
+        held[1, 3] = cfg.approach.transit_y_m
         motion.move_line(held, cfg.free_speed_mps)
     drop = np.array(cfg.drop_zone_shelf, dtype=float) + [0.0, 0.0, hang_m + cfg.drop_clearance_m]
     q_drop = motion.solve(tcp_pose(drop, motion.radial(drop)), motion.home_q)

@@ -1,0 +1,210 @@
+"""The tool's straight way into the shelf and a push's waypoints: pure geometry that both arms use.
+
+Frames: everything is in the ``shelf`` frame (x right, y into the shelf,
+z up from the compartment floor; y = 0 is the open front), metres. Poses
+are 4x4 ``tcp2shelf``; the tool's z axis (the cup's normal, along the rod)
+points along the way the tool moves in, its x axis as close to straight
+down as that allows.
+
+A push (both :class:`~clutter_search.sim.arm.SimArm` and the real UR arm):
+from the transit pose in front of the shelf (``transit_y_m``) to the
+opening (``outside_y_m``), on to ``push_standoff_m`` before the contact
+(``near``), touch along the approach, stroke along the push direction, then
+back ``near`` -> ``outside`` -> ``transit`` and home. All of the approach
+lies on one straight line through the contact, so the tool enters the shelf
+only along it. The simulated arm may turn or tilt that line
+(``yaw_deg``/``pitch_deg``) after checking its own collision model; the real
+arm takes the straight one.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from clutter_search.interfaces import ShelfGeometry
+
+#: an approach must point into the shelf (+y) by more than this fraction of its length
+MIN_INTO_SHELF = 0.1
+
+
+@dataclass(frozen=True)
+class ApproachSettings:
+    """Where the tool waits in front of the shelf and how a push meets its contact (shelf frame, m).
+
+    Held by both ``SimArmConfig`` and ``URArmConfig`` (``.approach``), so the
+    simulated and the real arm plan the same waypoints.
+    """
+
+    #: shelf y of the transit poses in front of the opening, where the arm moves sideways, m
+    transit_y_m: float = -0.12
+    #: shelf y of the approach pose at the opening, m
+    outside_y_m: float = -0.08
+    #: the simulated creep goes this far past the point; touching nothing by then is a ``no_contact`` fault, m
+    contact_search_m: float = 0.05
+    #: pushes go no higher above the floor, so tall objects slide and turn instead of tipping; None: any height, m
+    push_height_m: float | None = 0.04
+    #: the push's approach creeps at push speed from this far before the contact point, m
+    push_standoff_m: float = 0.04
+
+    def __post_init__(self) -> None:
+        if not self.transit_y_m <= self.outside_y_m < 0.0:
+            raise ValueError(f"ApproachSettings: expected transit_y_m <= outside_y_m < 0 (in front of the opening), "
+                             f"got {self.transit_y_m} and {self.outside_y_m}")
+        for name in ("contact_search_m", "push_standoff_m"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"ApproachSettings.{name}: expected > 0 m, got {getattr(self, name)}")
+        if self.push_height_m is not None and not self.push_height_m > 0.0:
+            raise ValueError(f"ApproachSettings.push_height_m: expected > 0 m or None, got {self.push_height_m}")
+
+
+@dataclass(frozen=True)
+class ApproachPoses:
+    """A straight approach to a point; 4x4 tcp2shelf poses on one line, the tool facing along it.
+
+    direction: (3,) unit, the way the tool comes in. pitch_deg: its tilt above
+    the horizontal as tried (0 for a level one). transit (in front of the
+    shelf), outside (at the opening), near (gap_m before the point), at (the
+    point), far (contact_search_m past it).
+    """
+
+    direction: np.ndarray
+    pitch_deg: float
+    transit: np.ndarray
+    outside: np.ndarray
+    near: np.ndarray
+    at: np.ndarray
+    far: np.ndarray
+
+
+@dataclass(frozen=True)
+class PushWaypoints:
+    """A push's waypoints for the contact where it is expected (4x4 tcp2shelf poses).
+
+    approach: the way in (its ``at`` is the contact, capped at push_height_m).
+    stroke_direction: (3,) unit, the push direction with the approach's tilt
+    (the stroke keeps the commanded heading even when the approach is
+    turned). stroke_end: the tcp after distance_m from ``at``. retreat:
+    near, outside, transit, the straight way out after the stroke (home follows).
+    """
+
+    approach: ApproachPoses
+    stroke_direction: np.ndarray
+    stroke_end: np.ndarray
+    retreat: tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def tool_rotation(direction: np.ndarray) -> np.ndarray:
+    """3x3 tcp orientation whose z axis (the cup's normal) points along direction.
+
+    The tool x axis points as close to straight down (-z) as the direction
+    allows, or along +y for a vertical direction.
+    """
+    z = np.asarray(direction, dtype=float)
+    z = z / np.linalg.norm(z)
+    ref = np.array([0.0, 0.0, -1.0]) if abs(z[2]) < 0.95 else np.array([0.0, 1.0, 0.0])
+    x = ref - z * float(ref @ z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def tcp_pose(point, direction) -> np.ndarray:
+    """4x4 tcp2shelf with the cup at point (3,) m facing along direction (3,), both shelf frame."""
+    t = np.eye(4)
+    t[:3, :3] = tool_rotation(np.asarray(direction, dtype=float))
+    t[:3, 3] = point
+    return t
+
+
+def offset(tcp2shelf: np.ndarray, delta) -> np.ndarray:
+    """A copy of the 4x4 pose tcp2shelf moved by delta (3,) m, shelf frame."""
+    t = tcp2shelf.copy()
+    t[:3, 3] += np.asarray(delta, dtype=float)
+    return t
+
+
+def turned(direction: np.ndarray, yaw_deg: float, pitch_deg: float) -> np.ndarray:
+    """direction (3,) turned yaw_deg about shelf z, then (if pitch_deg) tilted to pitch_deg above the horizontal."""
+    d = np.asarray(direction, dtype=float).copy()
+    if yaw_deg:
+        c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
+        d[:2] = [c * d[0] - s * d[1], s * d[0] + c * d[1]]
+    if pitch_deg:
+        horiz = np.array([d[0], d[1], 0.0]) / max(np.linalg.norm(d[:2]), 1e-9)
+        d = math.cos(math.radians(pitch_deg)) * horiz + [0.0, 0.0, math.sin(math.radians(pitch_deg))]
+    return d / np.linalg.norm(d)
+
+
+def approach_poses(
+    point: np.ndarray, d: np.ndarray, gap_m: float, settings: ApproachSettings, pitch_deg: float = 0.0
+) -> ApproachPoses:
+    """The poses of the straight approach to point (3,) m along d (3,) unit, both shelf frame.
+
+    gap_m: how far before the point ``near`` stands. The transit and outside
+    poses are where the line crosses transit_y_m and outside_y_m (or gap_m
+    before the point, for a point nearer the front). Raises ValueError if d
+    does not point into the shelf (d[1] <= MIN_INTO_SHELF).
+    """
+    if not d[1] > MIN_INTO_SHELF:
+        raise ValueError(f"approach direction {np.round(d, 3).tolist()} does not point into the shelf")
+
+    def along(y: float) -> np.ndarray:
+        return point + d * (y - point[1]) / d[1]
+
+    transit = tcp_pose(along(min(settings.transit_y_m, point[1] - gap_m)), d)
+    outside = tcp_pose(along(min(settings.outside_y_m, point[1] - gap_m)), d)
+    near = tcp_pose(point - d * gap_m, d)
+    at = tcp_pose(point, d)
+    far = tcp_pose(point + d * settings.contact_search_m, d)
+    return ApproachPoses(d, pitch_deg, transit, outside, near, at, far)
+
+
+def push_point(contact: np.ndarray, settings: ApproachSettings) -> np.ndarray:
+    """The contact (3,) m where the tool pushes: lowered to push_height_m (a tall object pushed high tips over)."""
+    if settings.push_height_m is None:
+        return contact
+    return np.array([contact[0], contact[1], min(contact[2], settings.push_height_m)])
+
+
+def push_waypoints(approach: ApproachPoses, u: np.ndarray, distance_m: float) -> PushWaypoints:
+    """The push along u (3,) unit, shelf frame, distance_m past the planned approach's contact point."""
+    stroke = turned(u, 0.0, approach.pitch_deg)
+    return PushWaypoints(
+        approach, stroke, offset(approach.at, stroke * distance_m), (approach.near, approach.outside, approach.transit)
+    )
+
+
+def plan_push_waypoints(
+    contact: np.ndarray, direction: np.ndarray, distance_m: float, settings: ApproachSettings
+) -> PushWaypoints:
+    """The straight (not turned, level) push at contact (3,) m along direction (3,), both shelf frame.
+
+    The simulated arm plans the same waypoints when the straight approach
+    clears its shelf model (its first candidate). Raises ValueError for a
+    zero direction or one that does not point into the shelf.
+    """
+    norm = float(np.linalg.norm(direction))
+    if not (math.isfinite(norm) and norm > 1e-9):
+        raise ValueError(f"push direction {np.asarray(direction).tolist()} is not a direction")
+    u = np.asarray(direction, dtype=float) / norm
+    point = push_point(np.asarray(contact, dtype=float), settings)
+    return push_waypoints(approach_poses(point, turned(u, 0.0, 0.0), settings.push_standoff_m, settings), u,
+                          distance_m)
+
+
+def crossing_outside_opening(points: np.ndarray, shelf: ShelfGeometry, margin_m: float = 0.0) -> np.ndarray | None:
+    """The first point where the polyline points (N, 3) m, shelf frame, crosses y = 0 outside the opening.
+
+    The opening is x in [0, width_m], z in [0, height_m], shrunk by margin_m
+    on every side. None if every crossing of the front plane lies in it.
+    """
+    pts = np.asarray(points, dtype=float)
+    for a, b in zip(pts[:-1], pts[1:]):
+        if (a[1] <= 0.0) == (b[1] <= 0.0):
+            continue
+        x, _, z = a + (b - a) * (0.0 - a[1]) / (b[1] - a[1])
+        if not (margin_m <= x <= shelf.width_m - margin_m and margin_m <= z <= shelf.height_m - margin_m):
+            return np.array([x, 0.0, z])
+    return None

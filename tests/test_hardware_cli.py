@@ -100,6 +100,15 @@ def test_arm_config_from_json(tmp_path):
     path.write_text(json.dumps({"envelope": {"max_force": 1}}))
     with pytest.raises(ValueError, match="envelope.max_force"):
         arm_config_from_json(str(path))
+    path.write_text(json.dumps({"approach": {"push_height_m": 0.06}, "shelf": {"width_m": 0.8}}))
+    config = arm_config_from_json(str(path))
+    assert config.approach.push_height_m == 0.06 and config.shelf.width_m == 0.8
+    path.write_text(json.dumps({"approach": {"push_standoff_m": 0.09}}))  # beyond max_touch_travel_m
+    with pytest.raises(ValueError, match="push_standoff_m"):
+        arm_config_from_json(str(path))
+    path.write_text(json.dumps({"approach": {"standoff": 0.04}}))
+    with pytest.raises(ValueError, match="approach.standoff"):
+        arm_config_from_json(str(path))
 
 
 def test_arm_check_dry_run(capsys):

@@ -243,3 +243,72 @@ def ik_dls(
         jac = jacobian(q, tcp2flange, dh)
         q += jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), err)
     return q
+
+
+def ik_solutions(target2base: np.ndarray, *, tcp2flange: np.ndarray | None = None,
+                 dh: DHParameters = UR5E_DH) -> list[np.ndarray]:
+    """Every joint solution (up to 8, each (6,) rad in (-pi, pi]) placing the TCP at target2base (4x4, base).
+
+    Closed form for arms with the UR's geometry (three parallel middle axes,
+    a spherical-offset wrist; Hawkins 2013, "Analytic inverse kinematics for
+    the Universal Robots UR-5/UR-10 arms"). Empty when the pose is out of
+    reach. At the wrist singularity (joint 5 at 0 or pi) joints 4 and 6 turn
+    about one axis: joint 6 is then set to 0.
+    """
+    flange = np.asarray(target2base, dtype=float)
+    if tcp2flange is not None:
+        flange = flange @ np.linalg.inv(tcp2flange)
+    d1, _, _, d4, d5, d6 = dh.d_m
+    _, a2, a3, _, _, _ = dh.a_m
+    wrist = flange @ np.array([0.0, 0.0, -d6, 1.0])  # origin of DH frame 5
+    reach = math.hypot(wrist[0], wrist[1])
+    if reach < abs(d4):
+        return []
+    base2flange = np.linalg.inv(flange)
+    solutions = []
+    for shoulder in (1.0, -1.0):
+        q1 = math.atan2(wrist[1], wrist[0]) + shoulder * math.acos(d4 / reach) + math.pi / 2
+        c1, s1 = math.cos(q1), math.sin(q1)
+        c5 = (flange[0, 3] * s1 - flange[1, 3] * c1 - d4) / d6
+        if abs(c5) > 1.0:
+            continue
+        for wrist_sign in (1.0, -1.0):
+            q5 = wrist_sign * math.acos(c5)
+            s5 = math.sin(q5)
+            q6 = 0.0 if abs(s5) < 1e-12 else math.atan2(
+                (-base2flange[1, 0] * s1 + base2flange[1, 1] * c1) / s5,
+                (base2flange[0, 0] * s1 - base2flange[0, 1] * c1) / s5)
+            t14 = (np.linalg.inv(dh_transform(q1, d1, 0.0, dh.alpha_rad[0])) @ flange
+                   @ np.linalg.inv(dh_transform(q5, d5, 0.0, dh.alpha_rad[4]) @ dh_transform(q6, d6, 0.0, 0.0)))
+            x, y = t14[0, 3], t14[1, 3]
+            c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)
+            if abs(c3) > 1.0:
+                continue
+            for elbow in (1.0, -1.0):
+                q3 = elbow * math.acos(c3)
+                q2 = math.atan2(y, x) - math.atan2(a3 * math.sin(q3), a2 + a3 * math.cos(q3))
+                t34 = np.linalg.inv(dh_transform(q2, 0.0, a2, 0.0) @ dh_transform(q3, 0.0, a3, 0.0)) @ t14
+                q4 = math.atan2(t34[1, 0], t34[0, 0])
+                q = np.array([q1, q2, q3, q4, q5, q6])
+                solutions.append((q + math.pi) % (2 * math.pi) - math.pi)
+    return solutions
+
+
+def ik_nearest(q_ref: np.ndarray, target2base: np.ndarray, *, tcp2flange: np.ndarray | None = None,
+               joint_limit_rad: float = 2 * math.pi, dh: DHParameters = UR5E_DH) -> np.ndarray | None:
+    """The joint solution (6,) rad for target2base (4x4, base) nearest to q_ref (6,) rad, or None if out of reach.
+
+    Each joint of each closed-form solution is shifted by whole turns to lie
+    nearest q_ref's within +-joint_limit_rad (a UR joint turns +-2 pi); the
+    solution with the smallest largest joint change wins, as a moveJ to it
+    is then the shortest.
+    """
+    ref = np.asarray(q_ref, dtype=float)
+    best, best_cost = None, math.inf
+    for q in ik_solutions(target2base, tcp2flange=tcp2flange, dh=dh):
+        q = q + 2 * math.pi * np.round((ref - q) / (2 * math.pi))
+        q = np.where(q > joint_limit_rad, q - 2 * math.pi, np.where(q < -joint_limit_rad, q + 2 * math.pi, q))
+        cost = float(np.max(np.abs(q - ref)))
+        if cost < best_cost:
+            best, best_cost = q, cost
+    return best

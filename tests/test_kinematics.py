@@ -152,3 +152,28 @@ def test_ik_dls_reaches_a_nearby_pose() -> None:
 def test_dh_parameters_are_frozen() -> None:
     with pytest.raises(AttributeError):
         kin.UR5E_DH.d_m = (0.0,) * 6  # type: ignore[misc]
+
+
+def test_closed_form_ik_finds_the_configuration_among_its_solutions() -> None:
+    rng = np.random.default_rng(7)
+    tool = np.eye(4)
+    tool[2, 3] = 0.20
+    for _ in range(500):
+        q = rng.uniform(-np.pi, np.pi, 6)
+        target = kin.fk_dh(q) @ tool
+        solutions = kin.ik_solutions(target, tcp2flange=tool)
+        assert 1 <= len(solutions) <= 8
+        for s in solutions:  # every solution reaches the pose
+            np.testing.assert_allclose(kin.fk_dh(s) @ tool, target, atol=1e-9)
+        wrapped = [np.max(np.abs((s - q + np.pi) % (2 * np.pi) - np.pi)) for s in solutions]
+        assert min(wrapped) < 1e-6
+
+
+def test_nearest_ik_keeps_the_branch_and_whole_turns_of_the_reference() -> None:
+    q_ref = np.array([0.3, -1.4, 1.6, -1.8, -1.5, 2 * np.pi - 0.5])  # wrist 3 wound up almost a turn
+    target = kin.fk_dh(q_ref + 0.05)
+    q = kin.ik_nearest(q_ref, target)
+    np.testing.assert_allclose(q, q_ref + 0.05, atol=1e-9)
+    out_of_reach = kin.fk_dh(q_ref)
+    out_of_reach[:3, 3] *= 5.0
+    assert kin.ik_nearest(q_ref, out_of_reach) is None

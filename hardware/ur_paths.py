@@ -34,7 +34,7 @@ import numpy as np
 from clutter_search.interfaces import ArmFault, ShelfGeometry
 from clutter_search.kinematics import (
     fk_frames,
-    ik_dls,
+    ik_nearest,
     interpolate_rotation,
     jacobian,
     matrix_from_pose,
@@ -79,8 +79,8 @@ class PathLimits:
     max_joint_travel_rad: float = math.pi
     #: a moveL sample whose Jacobian has a smaller singular value is too near a singularity
     min_singular_value: float = 0.02
-    #: IK residual (norm of position m and rotation rad error) accepted on a moveL sample
-    ik_tol: float = 1e-4
+    #: a joint turning more than this between two samples of a moveL passes a singularity, rad
+    max_sample_jump_rad: float = 0.35
 
 
 def shelf_keepout(shelf: ShelfGeometry, *, board_m: float = 0.02, surround_m: float = 0.25) -> tuple[KeepOutBox, ...]:
@@ -175,11 +175,14 @@ def line_move_samples(q0: np.ndarray, target_pose: np.ndarray, tcp2flange: np.nd
         pose = np.eye(4)
         pose[:3, :3] = interpolate_rotation(start[:3, :3], goal[:3, :3], float(s))
         pose[:3, 3] = start[:3, 3] + s * (goal[:3, 3] - start[:3, 3])
-        q = ik_dls(qs[-1], pose, tcp2flange=tcp2flange, iterations=50, damping=1e-6, tol=1e-10)
-        residual = float(np.linalg.norm(transform_error(fk_frames(q)[-1] @ tcp2flange, pose)))
-        if residual > limits.ik_tol:
-            raise ArmFault(f"{what}: no joint solution on the line at {np.round(pose[:3, 3], 3).tolist()} m "
-                           f"(IK residual {residual:.1e})", code="envelope")
+        q = ik_nearest(qs[-1], pose, tcp2flange=tcp2flange)
+        if q is None:
+            raise ArmFault(f"{what}: the line leaves the arm's reach at {np.round(pose[:3, 3], 3).tolist()} m",
+                           code="envelope")
+        jump = float(np.max(np.abs(q - qs[-1])))
+        if jump > limits.max_sample_jump_rad:
+            raise ArmFault(f"{what}: the joints jump {math.degrees(jump):.0f} deg between two samples of the line "
+                           f"at {np.round(pose[:3, 3], 3).tolist()} m (it passes a singularity)", code="envelope")
         sigma = float(np.linalg.svd(jacobian(q, tcp2flange), compute_uv=False)[-1])
         if sigma < limits.min_singular_value:
             raise ArmFault(f"{what}: the line passes near a singularity at {np.round(pose[:3, 3], 3).tolist()} m "

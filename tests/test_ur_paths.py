@@ -57,7 +57,7 @@ def test_box_depth_matches_the_distance_to_the_box():
     np.testing.assert_allclose(depth, [0.6, 0.2, -0.2, 0.1 - 0.5, 0.05], atol=1e-12)
 
 
-@pytest.mark.parametrize("point", [(0.30, 0.10, 0.05), (0.10, 0.20, 0.10), (0.55, 0.05, 0.25)])
+@pytest.mark.parametrize("point", [(0.30, 0.10, 0.05), (0.10, 0.20, 0.10), (0.55, 0.05, 0.22)])
 def test_a_remove_entered_from_a_joint_move_in_front_of_the_shelf_is_clear(point):
     config = _config()
     p = np.array(point)

@@ -2,7 +2,7 @@
 
 ``URArmConfig()`` and ``BB2CaptureConfig()`` construct without a rig: their
 defaults are placeholders (the nominal shelf-to-base transform, no gripper,
-no drop pose, no calibration) that are right for tests and the dry run and
+no drop pose, the nominal home pose, no calibration) that are right for tests and the dry run and
 wrong for any real cell. An episode with ``ur:HOST`` or ``bumblebee2``
 refuses them (``wiring.run_spec``); each message says how to obtain the
 value, with the section of docs/hardware.md that explains it.
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from clutter_search.kinematics import UR5E_HOME_Q
 from hardware.bumblebee2 import BB2CaptureConfig
 from hardware.ur_config import DEFAULT_SHELF2BASE, URArmConfig
 
@@ -25,6 +26,10 @@ PLACEHOLDER_SHELF2BASE = (f"arm config: shelf2base is the placeholder DEFAULT_SH
 NO_GRIPPER = (f"arm config: no gripper configured (gripper_digital_out is null), so a remove would grasp "
               f"nothing and report success; set it to the digital output that switches the suction "
               f"({DOC}#gripper-and-drop-pose)")
+PLACEHOLDER_HOME_Q = (f"arm config: home_q is the placeholder UR5e home (with a real shelf it may stand over the "
+                      f"compartment or in the camera's view); jog the arm to a pose clear of both, read its joints "
+                      f"with `clutter-search arm check ur:HOST --no-move` and put them in home_q "
+                      f"({DOC}#gripper-and-drop-pose)")
 NO_DROP_Q = (f"arm config: a gripper is configured but drop_q is null, so objects would be released in front "
              f"of the shelf; jog the arm to the release pose, read its joints with `clutter-search arm check "
              f"ur:HOST --no-move` and put them in drop_q ({DOC}#gripper-and-drop-pose)")
@@ -41,6 +46,8 @@ def ur_arm_gaps(config: URArmConfig | None) -> list[str]:
     gaps = []
     if np.allclose(config.shelf2base, DEFAULT_SHELF2BASE, rtol=0.0, atol=1e-9):
         gaps.append(PLACEHOLDER_SHELF2BASE)
+    if np.allclose(config.home_q, UR5E_HOME_Q, rtol=0.0, atol=1e-9):
+        gaps.append(PLACEHOLDER_HOME_Q)
     if config.gripper_digital_out is None:
         gaps.append(NO_GRIPPER)
     elif config.drop_q is None:

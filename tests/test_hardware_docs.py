@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from clutter_search.approach_plan import ApproachSettings
 from hardware import readiness
 from hardware.bumblebee2 import BB2CaptureConfig
 from hardware.ur_config import SafetyEnvelope, URArmConfig
@@ -21,7 +22,7 @@ def _table_rows() -> dict[str, list[str]]:
     rows = {}
     for line in DOC.read_text().splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if line.startswith("|") and re.fullmatch(r"`\w+`", cells[0]):
+        if line.startswith("|") and re.fullmatch(r"`[\w.]+`", cells[0]):
             rows[cells[0].strip("`")] = cells
     return rows
 
@@ -32,14 +33,15 @@ def _slug(heading: str) -> str:
     return text.replace(" ", "-")
 
 
-@pytest.mark.parametrize("config", [URArmConfig, SafetyEnvelope, BB2CaptureConfig], ids=lambda c: c.__name__)
-def test_every_config_field_has_a_row_with_its_default(config):
+@pytest.mark.parametrize("config, prefix", [(URArmConfig, ""), (SafetyEnvelope, ""), (ApproachSettings, "approach."),
+                                            (BB2CaptureConfig, "")], ids=lambda c: getattr(c, "__name__", c))
+def test_every_config_field_has_a_row_with_its_default(config, prefix):
     rows = _table_rows()
     defaults = config()
-    missing = [f.name for f in dataclasses.fields(config) if f.name not in rows]
+    missing = [prefix + f.name for f in dataclasses.fields(config) if prefix + f.name not in rows]
     assert not missing, f"docs/hardware.md: add table rows (field, default, unit, meaning) for {missing}"
     for f in dataclasses.fields(config):
-        value, cells = getattr(defaults, f.name), rows[f.name]
+        value, cells = getattr(defaults, f.name), rows[prefix + f.name]
         assert len(cells) == 4 and all(cells), f"{f.name}: expected | field | default | unit | meaning |"
         if isinstance(value, (int, float)) and not isinstance(value, bool):
             assert float(cells[1]) == pytest.approx(value), f"{f.name}: the table says {cells[1]}, the code {value}"

@@ -25,6 +25,8 @@ MEASURED_SHELF2BASE = DEFAULT_SHELF2BASE + np.array([[0, 0, 0, 0.004], [0, 0, 0,
                                                      [0, 0, 0, 0]])
 #: Where the complete config releases objects: home with the base turned 0.4 rad (inside the workspace box).
 DROP_Q = [0.4, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
+#: A measured home pose (the UR5e home with the base turned -0.1 rad).
+HOME_Q = [-0.1, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
 MOTION = {"moveJ", "moveL", "moveUntilContact", "moveJ_IK", "moveL_FK", "speedL", "speedJ", "servoL", "servoJ"}
 
 
@@ -50,7 +52,8 @@ def test_run_with_a_ur_arm_refuses_placeholders_before_anything_moves(emulator, 
     emulator.admin.request("reset")
     assert _run(emulator.host, tmp_path / "runs") == 2
     err = capsys.readouterr().err
-    for gap in (readiness.NO_ARM_CONFIG, readiness.PLACEHOLDER_SHELF2BASE, readiness.NO_GRIPPER):
+    for gap in (readiness.NO_ARM_CONFIG, readiness.PLACEHOLDER_SHELF2BASE, readiness.PLACEHOLDER_HOME_Q,
+                readiness.NO_GRIPPER):
         assert gap in err
     partial = _write_config(tmp_path / "partial.json", gripper_digital_out=2)
     assert _run(emulator.host, tmp_path / "runs", "--arm-config", str(partial)) == 2
@@ -65,7 +68,7 @@ def test_run_with_a_ur_arm_refuses_placeholders_before_anything_moves(emulator, 
 def test_run_with_a_complete_ur_config_uses_it(emulator, tmp_path, capsys):
     emulator.admin.request("reset")
     config = _write_config(tmp_path / "arm.json", shelf2base=MEASURED_SHELF2BASE, gripper_digital_out=2,
-                           gripper_settle_s=0.05, drop_q=DROP_Q, stream_timeout_s=3.0)
+                           gripper_settle_s=0.05, drop_q=DROP_Q, home_q=HOME_Q, stream_timeout_s=3.0)
     code = _run(emulator.host, tmp_path / "runs", "--arm-config", str(config), "--max-steps", "1")
     assert code in (0, 1), capsys.readouterr().err  # 1: the step limit, not a refusal (2)
     (run_dir,) = (tmp_path / "runs").iterdir()
@@ -78,8 +81,8 @@ def test_run_with_a_complete_ur_config_uses_it(emulator, tmp_path, capsys):
     key = ep.steps[0]["action"]["key"]
     point = np.asarray(next(d["point_shelf"] for d in ep.steps[0]["detections"] if d["key"] == key))
     approach = next(c for c in moves if c["name"] == "moveL")
-    measured = plan_remove(point, URArmConfig(shelf2base=MEASURED_SHELF2BASE)).reach[0].target
-    placeholder = plan_remove(point, URArmConfig()).reach[0].target
+    measured = plan_remove(point, URArmConfig(shelf2base=MEASURED_SHELF2BASE, home_q=tuple(HOME_Q))).reach[0].target
+    placeholder = plan_remove(point, URArmConfig(home_q=tuple(HOME_Q))).reach[0].target
     np.testing.assert_allclose(approach["target"], measured, atol=1e-6)
     assert np.linalg.norm(measured[:3] - placeholder[:3]) > 0.004
 
@@ -102,7 +105,7 @@ def test_run_refuses_misplaced_device_options(argv, message, tmp_path, capsys):
 
 def test_a_complete_config_has_no_gaps():
     assert readiness.ur_arm_gaps(URArmConfig(shelf2base=MEASURED_SHELF2BASE, gripper_digital_out=0,
-                                             drop_q=tuple(DROP_Q))) == []
+                                             drop_q=tuple(DROP_Q), home_q=tuple(HOME_Q))) == []
     assert readiness.bumblebee2_gaps(BB2CaptureConfig(calibration_path="calib.yml")) == []
     assert readiness.bumblebee2_gaps(None) == [readiness.NO_CALIBRATION]
 
@@ -135,7 +138,7 @@ def test_the_episode_closes_a_real_camera(tmp_path, monkeypatch):
 def test_arm_check_prints_what_it_uses_and_asks_before_it_moves(emulator, tmp_path, capsys, monkeypatch):
     emulator.admin.request("reset")
     config = _write_config(tmp_path / "arm.json", shelf2base=MEASURED_SHELF2BASE, gripper_digital_out=2,
-                           drop_q=DROP_Q, envelope={"max_push_force_n": 12.0})
+                           drop_q=DROP_Q, home_q=HOME_Q, envelope={"max_push_force_n": 12.0})
     argv = ["arm", "check", f"ur:{emulator.host}", "--arm-config", str(config)]
 
     def move_js():

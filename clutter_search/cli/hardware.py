@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from clutter_search.cli import arm_recovery
 from clutter_search.cli.arguments import (
     add_arm_config_option,
     add_bumblebee2_options,
@@ -37,6 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     check.add_argument("--no-move", action="store_true", help="report only, do not move home")
     check.add_argument("--yes", action="store_true", help="move home without asking (scripts)")
     check.set_defaults(func=_arm_check)
+    arm_recovery.register(actions)
 
     rec = subparsers.add_parser(
         "record", help="record stereo frames (and calib.yml) for replay or calibration",

@@ -28,7 +28,7 @@ class DryRunArm:
         self.sent: list[Step] = []
 
     def _send(self, steps: list[Step]) -> None:
-        check_steps(steps, self.config.envelope)
+        check_steps(steps, self.config)
         for step in steps:
             logger.info("dry run: %s (%s) target=%s speed=%.3f accel=%.3f", step.kind, step.note,
                         np.round(step.target, 4).tolist(), step.speed, step.accel)

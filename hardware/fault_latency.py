@@ -17,6 +17,7 @@ from hardware.ur_arm import URArm
 from hardware.ur_emulator.admin import AdminClient
 from hardware.ur_emulator.process import EmulatorProcess
 from hardware.ur_emulator.robot import FAULTS
+from hardware.ur_plan import Step
 
 
 def measure(host: str, admin: AdminClient, fault: str) -> tuple[float, str]:
@@ -29,7 +30,7 @@ def measure(host: str, admin: AdminClient, fault: str) -> tuple[float, str]:
 
         def move() -> None:
             try:
-                arm._call("moveL", target, 0.02, 0.5)
+                arm._run(Step("moveL", target, 0.02, 0.5, "slow move"))
             except ArmFault as exc:
                 out["t"], out["code"] = time.monotonic(), exc.code
 

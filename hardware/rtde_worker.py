@@ -1,12 +1,19 @@
-"""Child process that owns the ur_rtde connections of one URArm.
+"""Child process that owns the ur_rtde connections of one URArm, and executes its moves.
 
 ur_rtde's constructors hold the GIL and its calls can block for minutes on a
 dead link, so the arm driver runs them here, in a process it can kill. The
-main thread serves requests ``(method, args)`` on the command pipe, calling
-``RTDEControlInterface`` (or, for ``dashboard:`` methods, nothing: those go to
-the state thread). A state thread sends a snapshot of the receive interface
-every ``period_s`` on the state pipe and executes ``halt`` requests (the
-dashboard's ``stop``, which works while the control interface is blocked).
+main thread serves requests ``(method, args)`` on the command pipe:
+``move`` (one asynchronous moveL/moveJ, watched to its end, see ``_Mover``),
+``stop``, ``close``, ``io.NAME`` (RTDEIOInterface) and any other
+``RTDEControlInterface`` method. A state thread sends a snapshot of the
+receive interface every ``period_s`` on the state pipe.
+
+While idle and during moves the main thread kicks the controller's RTDE
+watchdog (``setWatchdog`` at connect), so the arm stops if this process
+dies or hangs. SIGINT is ignored: Ctrl-C reaches the driver, which halts
+the arm through its own dashboard connection and then ends this process.
+If the driver dies (the command pipe closes), this process stops the arm
+and the control script before it exits.
 
 This module imports only the standard library and ur_rtde: a spawned child
 starts fast.
@@ -14,12 +21,17 @@ starts fast.
 
 from __future__ import annotations
 
+import signal
 import threading
 import time
 import traceback
 from multiprocessing.connection import Connection
 
 PROTECTIVE_BIT, ESTOP_BIT = 2, 7
+#: a move's asynchronous operation must show up in the progress register within this time, seconds
+ASYNC_START_TIMEOUT_S = 2.0
+#: below this TCP speed (m/s) the arm counts as standing still (the contact's step-back has ended)
+STILL_MPS = 1e-3
 
 
 def _snapshot(rcv, remote: bool | None) -> dict:
@@ -32,8 +44,11 @@ def _snapshot(rcv, remote: bool | None) -> dict:
         "timestamp": rcv.getTimestamp(),
         "connected": rcv.isConnected(),
         "pose": list(rcv.getActualTCPPose()),
+        "tcp_speed": list(rcv.getActualTCPSpeed()),
         "q": list(rcv.getActualQ()),
         "force": list(rcv.getActualTCPForce()),
+        "payload_kg": rcv.getPayload(),
+        "payload_cog": list(rcv.getPayloadCog()),
         "robot_mode": rcv.getRobotMode(),
         "safety_mode": rcv.getSafetyMode(),
         "protective_stop": bool(bits >> PROTECTIVE_BIT & 1),
@@ -62,9 +77,6 @@ def _state_loop(rcv, host: str, state_conn: Connection, period_s: float, stop: t
         tick += 1
         try:
             state_conn.send(_snapshot(rcv, remote))
-            while state_conn.poll():
-                if state_conn.recv() == "halt" and dash is not None:
-                    dash.stop()
         except (OSError, EOFError, BrokenPipeError):
             return
         except RuntimeError:
@@ -72,13 +84,121 @@ def _state_loop(rcv, host: str, state_conn: Connection, period_s: float, stop: t
         time.sleep(period_s)
 
 
-def worker_main(
-    host: str, frequency_hz: float, cmd_conn: Connection, state_conn: Connection, period_s: float, use_io: bool
-) -> None:
+class ParentGone(Exception):
+    """The driver's end of the command pipe closed: it died or dropped this process."""
+
+
+class _Mover:
+    """The child's side of motion: asynchronous moves watched at the RTDE rate, and the watchdog's kicks."""
+
+    def __init__(self, ctrl, rcv, cmd_conn: Connection, settings: dict) -> None:
+        self.ctrl, self.rcv, self.cmd_conn = ctrl, rcv, cmd_conn
+        self.period_s = 1.0 / settings["frequency_hz"]
+        self.stop_decel = settings["stop_decel"]
+        hz = settings["watchdog_hz"]
+        # Four kicks per watchdog period: one late kick is no expiry.
+        self.kick_period_s = 0.25 / hz if hz > 0 else None
+        self._last_kick = 0.0
+        self._last_kind = "moveL"
+
+    def kick(self) -> None:
+        """Kick the controller's watchdog if a kick is due."""
+        if self.kick_period_s is not None and time.monotonic() - self._last_kick >= self.kick_period_s:
+            self.ctrl.kickWatchdog()
+            self._last_kick = time.monotonic()
+
+    def idle_wait(self) -> bool:
+        """Wait for the next request, kicking the watchdog meanwhile; True when one is there."""
+        timeout = self.kick_period_s if self.kick_period_s is not None else 0.1
+        if self.cmd_conn.poll(timeout):
+            return True
+        self.kick()
+        return False
+
+    def stop(self) -> None:
+        """Decelerate the current (or last) move to a stop: stopJ after a moveJ, else stopL."""
+        if self._last_kind == "moveJ":
+            self.ctrl.stopJ(self.stop_decel)
+        else:
+            self.ctrl.stopL(self.stop_decel)
+
+    def move(self, kind: str, target: list, speed: float, accel: float, contact_direction: list | None = None,
+             force_direction: list | None = None, force_limit_n: float | None = None) -> dict:
+        """One asynchronous moveL/moveJ, watched until it ends; its outcome as a dict.
+
+        contact_direction: (3,) unit vector in base: contact detection along it
+        (the move stops at a contact). force_direction, force_limit_n: the move
+        is stopped (stopL) once the TCP force along that (3,) unit vector in base
+        exceeds force_limit_n. Outcomes: ``done`` (target reached), ``contact``,
+        ``force``, ``stopped`` (a ``stop`` request), ``refused`` (the controller
+        refused it), ``not_started``. Also ``force_n``, the largest force seen
+        along force_direction (N), and ``pose``, the TCP pose at the end.
+        """
+        ctrl = self.ctrl
+        self._last_kind = kind
+        previous_op = ctrl.getAsyncOperationProgressEx().operationId()
+        if not getattr(ctrl, kind)(target, speed, accel, True):
+            return {"outcome": "refused", "force_n": 0.0, "pose": list(self.rcv.getActualTCPPose())}
+        if contact_direction is not None:
+            # After the move has started: an asynchronous move may re-upload the control script,
+            # which would end a contact detection started before it (ur_rtde's note on this call).
+            ctrl.startContactDetection(list(contact_direction) + [0.0, 0.0, 0.0])
+        outcome, peak = self._watch(previous_op, force_direction, force_limit_n)
+        if contact_direction is not None:
+            self._wait_still()
+            contact = ctrl.stopContactDetection()
+            if outcome == "done" and contact:
+                outcome = "contact"
+        return {"outcome": outcome, "force_n": peak, "pose": list(self.rcv.getActualTCPPose())}
+
+    def _watch(self, previous_op: int, force_direction: list | None, force_limit_n: float | None) -> tuple[str, float]:
+        """Poll the move at the RTDE rate until it ends; (outcome, peak force along force_direction)."""
+        started, t0, peak = False, time.monotonic(), 0.0
+        while True:
+            if self.cmd_conn.poll():
+                try:
+                    method, _ = self.cmd_conn.recv()
+                except (EOFError, OSError):
+                    raise ParentGone from None
+                if method == "stop":
+                    self.stop()
+                    return "stopped", peak
+            status = self.ctrl.getAsyncOperationProgressEx()
+            started = started or status.operationId() != previous_op
+            if started and not status.isAsyncOperationRunning():
+                return "done", peak
+            if not started and time.monotonic() - t0 > ASYNC_START_TIMEOUT_S:
+                return "not_started", peak
+            if force_direction is not None:
+                wrench = self.rcv.getActualTCPForce()
+                # The magnitude along the push: the sign of UR's TCP force depends on its convention.
+                along = abs(sum(f * d for f, d in zip(wrench[:3], force_direction)))
+                peak = max(peak, along)
+                if along > force_limit_n:
+                    self.stop()
+                    return "force", peak
+            self.kick()
+            time.sleep(self.period_s)
+
+    def _wait_still(self, timeout_s: float = 1.0) -> None:
+        # After a contact the script steps back to where contact began; stopContactDetection sent
+        # during that step-back would be answered before it is processed.
+        still, deadline = 0, time.monotonic() + timeout_s
+        while still < 3 and time.monotonic() < deadline:
+            speed = self.rcv.getActualTCPSpeed()
+            still = still + 1 if sum(v * v for v in speed[:3]) ** 0.5 < STILL_MPS else 0
+            self.kick()
+            time.sleep(self.period_s)
+
+
+def worker_main(host: str, settings: dict, cmd_conn: Connection, state_conn: Connection) -> None:
     """Connect to the controller at host, then serve the pipes until told to close.
 
-    Methods named ``io.NAME`` go to an RTDEIOInterface (created when use_io).
+    settings: ``frequency_hz`` (RTDE), ``period_s`` (state snapshots),
+    ``use_io`` (create an RTDEIOInterface for ``io.NAME`` methods),
+    ``watchdog_hz`` (0: no watchdog), ``stop_decel`` (stopL/stopJ, m/s^2 or rad/s^2).
     """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     import dashboard_client
     import rtde_control
     import rtde_io
@@ -100,27 +220,27 @@ def worker_main(
             code = {"PROTECTIVE_STOP": "protective_stop"}.get(safety, other)
             cmd_conn.send(("error", (code, f"safety status {safety}")))
             return
-        rcv = rtde_receive.RTDEReceiveInterface(host, frequency_hz)
-        ctrl = rtde_control.RTDEControlInterface(host, frequency_hz)
-        io = rtde_io.RTDEIOInterface(host) if use_io else None
+        rcv = rtde_receive.RTDEReceiveInterface(host, settings["frequency_hz"])
+        ctrl = rtde_control.RTDEControlInterface(host, settings["frequency_hz"])
+        io = rtde_io.RTDEIOInterface(host) if settings["use_io"] else None
+        if settings["watchdog_hz"] > 0 and not ctrl.setWatchdog(settings["watchdog_hz"]):
+            cmd_conn.send(("error", ("controller", "the controller refused setWatchdog")))
+            return
     except Exception as exc:  # ur_rtde raises bare RuntimeError/logic_error translations
         cmd_conn.send(("error", ("lost_connection", f"{type(exc).__name__}: {exc}")))
         return
     stop = threading.Event()
-    threading.Thread(target=_state_loop, args=(rcv, host, state_conn, period_s, stop), daemon=True).start()
+    threading.Thread(target=_state_loop, args=(rcv, host, state_conn, settings["period_s"], stop),
+                     daemon=True).start()
+    mover = _Mover(ctrl, rcv, cmd_conn, settings)
     cmd_conn.send(("ready", info))
-    while True:
-        try:
-            method, args = cmd_conn.recv()
-        except (EOFError, OSError):
-            break
-        if method == "close":
-            break
-        try:
-            target = io if method.startswith("io.") else ctrl
-            cmd_conn.send(("ok", getattr(target, method.removeprefix("io."))(*args)))
-        except Exception as exc:
-            cmd_conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=1)}"))
+    try:
+        _serve(mover, io, cmd_conn)
+        ctrl.stopScript()
+    except ParentGone:
+        # Nobody watches the arm any more: stop it and the control script, then go.
+        mover.stop()
+        ctrl.stopScript()
     stop.set()
     try:
         ctrl.disconnect()
@@ -129,3 +249,29 @@ def worker_main(
             io.disconnect()
     except RuntimeError:
         pass
+
+
+def _serve(mover: _Mover, io, cmd_conn: Connection) -> None:
+    """Answer requests until ``close``; ParentGone when the pipe closes."""
+    while True:
+        if not mover.idle_wait():
+            continue
+        try:
+            method, args = cmd_conn.recv()
+        except (EOFError, OSError):
+            raise ParentGone from None
+        if method == "close":
+            return
+        try:
+            if method == "move":
+                result = mover.move(**args[0])
+            elif method == "stop":
+                result = mover.stop()
+            else:
+                target = io if method.startswith("io.") else mover.ctrl
+                result = getattr(target, method.removeprefix("io."))(*args)
+            cmd_conn.send(("ok", result))
+        except ParentGone:
+            raise
+        except Exception as exc:
+            cmd_conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=1)}"))

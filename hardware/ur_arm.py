@@ -1,43 +1,64 @@
 """A Universal Robots arm over RTDE (ur_rtde), behind a safety envelope and a fault watchdog.
 
-Frames: ``shelf`` and ``base`` (see ``hardware.ur_config``); poses sent to
-the robot are UR poses ``[x, y, z, rx, ry, rz]`` of the TCP in ``base``
-(metres, axis-angle). The commands come from ``hardware.ur_plan``.
+Frames: ``shelf``, ``base`` and ``flange`` (see ``hardware.ur_config``);
+poses sent to the robot are UR poses ``[x, y, z, rx, ry, rz]`` of the TCP in
+``base`` (metres, axis-angle). The commands come from ``hardware.ur_plan``.
+
+At connect the driver sets the tool (``setTcp``: ``tcp_pose_flange``) and the
+payload (``setPayload``), reads both back and refuses the controller
+(``tool_mismatch``) if they differ; the payload grows by the grasped
+object's mass from the grasp to the release.
 
 Every command is checked against ``config.envelope`` before it leaves the
 process; a refusal is an ``ArmFault`` with code ``envelope``. ur_rtde runs
-in a child process (``hardware.rtde_worker``); while a command runs, the
-driver watches the controller's state stream and raises ``ArmFault`` on a
-protective stop, an emergency stop, a lost connection, a stopped stream, a
-controller out of remote control, a push force above the limit or a TCP
-leaving the workspace. After any fault the child is killed and every
-further call raises the same fault: nothing more is sent.
+in a child process (``hardware.rtde_worker``) that sends every move
+asynchronously and watches it to its end, kicking the controller's RTDE
+watchdog meanwhile (the arm stops if the process dies). While a move runs
+the driver watches the controller's state stream and raises ``ArmFault`` on
+a protective stop, an emergency stop, a lost connection, a stopped stream,
+a controller out of remote control or a TCP leaving the workspace; Ctrl-C
+and ``stop()`` from another thread interrupt it too. On every fault the
+driver halts the arm: the child's stopL/stopJ and the dashboard's ``stop``
+over the driver's own connection (``hardware.ur_dashboard``), confirmed
+(program stopped, or the stream shows the arm still) or logged as
+unconfirmed; then the child is ended and every further call raises the same
+fault: nothing more is sent.
 
-Removes and pushes reach the object with ``moveUntilContact`` at
-``touch_speed_mps``. A remove whose touch stops well before the expected
-face has met another object: that is no fault (nothing is grasped, the arm
-backs out and goes home, the result is ``ok=False`` with a ``blocked`` fault
-string), so the loop can go on.
+Removes and pushes reach the object with a touch: a moveL at
+``touch_speed_mps`` to ``max_touch_travel_m`` with the controller's contact
+detection, so no touch goes further, contact or not (``no_contact``). The
+F/T sensor is zeroed before each touch, at the stationary pre-touch pose. A
+remove whose touch stops well before the expected face has met another
+object, and a push stroke stopped by its force limit (checked along the
+push in the child at the RTDE rate) has met a jam: neither is a fault (the
+arm backs out, the result is ``ok=False`` with a ``blocked`` fault string),
+so the loop can go on.
 """
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing as mp
+import signal
+import threading
 import time
 
 import numpy as np
 
 from clutter_search.interfaces import ActionResult, ArmFault
 from hardware.ur_config import SafetyEnvelope, URArmConfig
+from hardware.ur_dashboard import DashboardHalt
 from hardware.ur_plan import Step, check_push, check_remove, check_steps, plan_push, plan_remove
 
 logger = logging.getLogger(__name__)
 
 RUNTIME_PLAYING = 2
+#: below this TCP speed (m/s) the state stream shows the arm standing still
+STILL_MPS = 1e-3
 
 
-def fault_from_state(state: dict, envelope: SafetyEnvelope, *, check_force: bool) -> ArmFault | None:
+def fault_from_state(state: dict, envelope: SafetyEnvelope) -> ArmFault | None:
     """The fault a controller state snapshot shows, if any (pure; see hardware.rtde_worker)."""
     if not state["connected"]:
         return ArmFault("lost connection to the controller (RTDE disconnected)", code="lost_connection")
@@ -50,15 +71,29 @@ def fault_from_state(state: dict, envelope: SafetyEnvelope, *, check_force: bool
     if state["runtime_state"] != RUNTIME_PLAYING:
         return ArmFault(f"control program is not running (runtime state {state['runtime_state']})",
                         code="program_stopped")
-    force = float(np.linalg.norm(state["force"][:3]))
-    if check_force and force > envelope.max_push_force_n:
-        return ArmFault(f"push force {force:.1f} N exceeds {envelope.max_push_force_n} N", code="force_limit")
     p = np.asarray(state["pose"][:3])
     # A little slack: the TCP overshoots a limit-touching target by servo noise.
     lo, hi = np.asarray(envelope.workspace_min_base) - 0.01, np.asarray(envelope.workspace_max_base) + 0.01
     if np.any(p < lo) or np.any(p > hi):
         return ArmFault(f"TCP left the workspace at {np.round(p, 3).tolist()} m", code="envelope")
     return None
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """Hold Ctrl-C off in the main thread: a child spawned meanwhile inherits the ignored SIGINT."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _plain(value):
+    return value.tolist() if isinstance(value, np.ndarray) else value
 
 
 class URArm:
@@ -68,38 +103,50 @@ class URArm:
         from hardware.rtde_worker import worker_main
 
         self.host = host
-        self.config = config or URArmConfig()
+        self.config = cfg = config or URArmConfig()
         self._fault: ArmFault | None = None
         self._state: dict | None = None
         self._last_stamp_change = time.monotonic()
         self._last_snapshot = time.monotonic()
+        self._busy = threading.Event()
+        self._stop_requested = threading.Event()
+        #: how the last halt went: {"confirmed": bool, "detail": str, "child_alive": bool}
+        self.halt_report: dict | None = None
+        try:
+            self._dash = DashboardHalt(host, timeout_s=cfg.halt_confirm_timeout_s)
+        except OSError as exc:
+            raise ArmFault(f"no dashboard connection to {host} for the halt path: {exc}",
+                           code="lost_connection") from None
         ctx = mp.get_context("spawn")
         self._cmd, child_cmd = ctx.Pipe()
-        self._states, child_states = ctx.Pipe()
-        self._proc = ctx.Process(
-            target=worker_main,
-            args=(host, self.config.rtde_frequency_hz, child_cmd, child_states, self.config.state_period_s,
-                  self.config.gripper_digital_out is not None),
-            daemon=True,
-            name=f"ur_rtde-{host}",
-        )
-        self._proc.start()
+        self._states, child_states = ctx.Pipe(duplex=False)
+        settings = {"frequency_hz": cfg.rtde_frequency_hz, "period_s": cfg.state_period_s,
+                    "use_io": cfg.gripper_digital_out is not None, "watchdog_hz": cfg.watchdog_min_frequency_hz,
+                    "stop_decel": cfg.stop_decel}
+        self._proc = ctx.Process(target=worker_main, args=(host, settings, child_cmd, child_states),
+                                 daemon=True, name=f"ur_rtde-{host}")
+        with _sigint_ignored():
+            self._proc.start()
         child_cmd.close()
         child_states.close()
-        deadline = time.monotonic() + self.config.connect_timeout_s
+        deadline = time.monotonic() + cfg.connect_timeout_s
         while not self._cmd.poll(0.05):
             if not self._proc.is_alive() or time.monotonic() > deadline:
                 self._kill()
                 raise ArmFault(f"could not connect to the UR controller at {host} within "
-                               f"{self.config.connect_timeout_s} s", code="lost_connection")
-        status, payload = self._cmd.recv()
+                               f"{cfg.connect_timeout_s} s", code="lost_connection")
+        try:
+            status, payload = self._cmd.recv()
+        except (EOFError, OSError):
+            status, payload = "error", ("lost_connection", "the ur_rtde client process died while connecting")
         if status != "ready":
             self._kill()
             code, reason = payload
             raise ArmFault(f"UR controller at {host}: {reason}", code=code)
         self.info: dict = payload
         self._wait_state()
-        self._check_state(check_force=False)
+        self._check_state()
+        self._set_tool()
         logger.info("connected to UR at %s: %s", host, self.info)
 
     # ----------------------------------------------------------- state & faults
@@ -128,21 +175,44 @@ class URArm:
                 self._raise(ArmFault("no state from the controller", code="lost_connection"))
             time.sleep(0.01)
 
-    def _raise(self, fault: ArmFault) -> None:
-        """Record the fault, halt the robot if the link still works, kill the client, raise."""
+    def _latch(self, fault: ArmFault) -> None:
+        """Record the first fault and halt the arm; later faults change nothing."""
         if self._fault is None:
             self._fault = fault
             logger.error("arm fault (%s): %s", fault.code, fault.reason)
-            if fault.code in ("force_limit", "envelope", "no_contact", "timeout"):
-                try:
-                    self._states.send("halt")
-                    time.sleep(0.1)
-                except (OSError, BrokenPipeError):
-                    pass
-            self._kill()
+            self._halt()
+
+    def _raise(self, fault: ArmFault) -> None:
+        self._latch(fault)
         raise self._fault
 
-    def _check_state(self, *, check_force: bool) -> None:
+    def _halt(self) -> None:
+        """Stop the arm (the child's stopL/stopJ, the dashboard's stop), confirm it, then end the child."""
+        with _sigint_ignored():
+            try:
+                self._cmd.send(("stop", []))
+            except (OSError, BrokenPipeError):
+                pass
+            confirmed, detail = self._dash.halt(self.config.halt_confirm_timeout_s)
+            if not confirmed and self._stream_shows_still():
+                confirmed, detail = True, f"{detail}; the state stream shows the arm standing still"
+            self.halt_report = {"confirmed": confirmed, "detail": detail, "child_alive": self._proc.is_alive()}
+            if confirmed:
+                logger.info("halt confirmed (%s); ending the ur_rtde client (alive: %s)", detail,
+                            self.halt_report["child_alive"])
+            else:
+                logger.error("halt NOT confirmed: %s. Check the robot: it may still be moving.", detail)
+            self._kill()
+
+    def _stream_shows_still(self) -> bool:
+        deadline = time.monotonic() + 4 * self.config.state_period_s + 0.1
+        while time.monotonic() < deadline:
+            time.sleep(self.config.state_period_s)
+            self._drain_states()
+        fresh = time.monotonic() - self._last_stamp_change < self.config.stream_timeout_s
+        return fresh and float(np.linalg.norm(self._state["tcp_speed"][:3])) < STILL_MPS
+
+    def _check_state(self) -> None:
         now = time.monotonic()
         self._drain_states()
         if not self._proc.is_alive():
@@ -152,61 +222,134 @@ class URArm:
         if now - self._last_stamp_change > self.config.stream_timeout_s:
             self._raise(ArmFault(f"RTDE stream stopped: no new controller data for "
                                  f"{now - self._last_stamp_change:.2f} s", code="stream_stopped"))
-        fault = fault_from_state(self._state, self.config.envelope, check_force=check_force)
+        fault = fault_from_state(self._state, self.config.envelope)
         if fault is not None:
             self._raise(fault)
 
-    def _call(self, method: str, *args, check_force: bool = False, touch_from: np.ndarray | None = None):
-        """Run one ur_rtde control call in the child, watching the state until it answers."""
+    def _settle_then_raise(self, fault: ArmFault) -> None:
+        # ur_rtde gives up with False or an exception; the state stream says why, a moment later.
+        settle = time.monotonic() + self.config.stream_timeout_s + 0.1
+        while time.monotonic() < settle:
+            self._check_state()
+            time.sleep(self.config.state_period_s)
+        self._raise(fault)
+
+    def _call(self, method: str, *args):
+        """Run one request in the child, watching the state until it answers; a stop() request is passed on."""
         if self._fault is not None:
             raise self._fault
-        self._check_state(check_force=False)
-        self._cmd.send((method, [a.tolist() if isinstance(a, np.ndarray) else a for a in args]))
-        deadline = time.monotonic() + self.config.command_timeout_s
-        while not self._cmd.poll(0.01):
-            self._check_state(check_force=check_force)
-            if touch_from is not None:
-                travel = float(np.linalg.norm(np.asarray(self._state["pose"][:3]) - touch_from))
-                if travel > self.config.envelope.max_touch_travel_m:
-                    self._raise(ArmFault(f"no contact within {self.config.envelope.max_touch_travel_m} m",
-                                         code="no_contact"))
-            if time.monotonic() > deadline:
-                self._raise(ArmFault(f"{method} did not finish within {self.config.command_timeout_s} s",
-                                     code="timeout"))
+        self._check_state()
+        self._busy.set()
         try:
-            status, result = self._cmd.recv()
-        except (EOFError, OSError):
-            status, result = "error", "the ur_rtde client process died"
-        if status != "ok" or result is False:
-            # ur_rtde gives up with False or an exception; the state stream says why.
-            settle = time.monotonic() + self.config.stream_timeout_s + 0.1
-            while time.monotonic() < settle:
-                self._check_state(check_force=False)
-                time.sleep(self.config.state_period_s)
-        else:
-            time.sleep(2 * self.config.state_period_s)
-            self._check_state(check_force=False)
+            self._cmd.send((method, [_plain(a) for a in args]))
+            deadline = time.monotonic() + self.config.command_timeout_s
+            stop_sent = False
+            while not self._cmd.poll(0.01):
+                if self._stop_requested.is_set() and not stop_sent:
+                    self._cmd.send(("stop", []))
+                    stop_sent = True
+                self._check_state()
+                if time.monotonic() > deadline:
+                    self._raise(ArmFault(f"{method} did not finish within {self.config.command_timeout_s} s",
+                                         code="timeout"))
+            try:
+                status, result = self._cmd.recv()
+            except (EOFError, OSError):
+                status, result = "error", "the ur_rtde client process died"
+        finally:
+            self._busy.clear()
         if status != "ok":
-            self._raise(ArmFault(f"{method} failed: {result}", code="controller"))
+            self._settle_then_raise(ArmFault(f"{method} failed: {result}", code="controller"))
         if result is False:
-            self._raise(ArmFault(f"controller refused or aborted {method}", code="controller"))
+            self._settle_then_raise(ArmFault(f"controller refused or aborted {method}", code="controller"))
+        time.sleep(2 * self.config.state_period_s)
+        self._check_state()
         return result
 
-    def _run(self, step: Step) -> None:
+    def _move(self, kind: str, target: np.ndarray, speed: float, accel: float, *,
+              contact_direction: np.ndarray | None = None, force_direction: np.ndarray | None = None) -> dict:
+        """One asynchronous moveL/moveJ in the child (see ``rtde_worker._Mover.move``); its outcome dict."""
+        self._stop_requested.clear()
+        request = {"kind": kind, "target": _plain(np.asarray(target, dtype=float)), "speed": speed, "accel": accel,
+                   "contact_direction": None if contact_direction is None else _plain(contact_direction),
+                   "force_direction": None if force_direction is None else _plain(force_direction),
+                   "force_limit_n": self.config.envelope.max_push_force_n}
+        result = self._call("move", request)
+        if result["outcome"] == "stopped":
+            self._raise(ArmFault(f"{kind} stopped on request", code="stopped"))
+        if result["outcome"] in ("refused", "not_started"):
+            self._settle_then_raise(ArmFault(f"controller {result['outcome'].replace('_', ' ')} {kind}",
+                                             code="controller"))
+        return result
+
+    @contextlib.contextmanager
+    def _halt_on_interrupt(self):
+        """Ctrl-C (KeyboardInterrupt) while commanding halts the arm, then goes on up."""
+        try:
+            yield
+        except KeyboardInterrupt:
+            self._latch(ArmFault("interrupted by the operator (Ctrl-C)", code="interrupted"))
+            raise
+
+    # ------------------------------------------------------------ tool & steps
+
+    def _set_tool(self) -> None:
+        """setTcp and setPayload from the config, read back; a controller that differs is refused."""
+        tcp = np.asarray(self.config.tcp_pose_flange, dtype=float)
+        self._call("setTcp", tcp)
+        reported = np.asarray(self._call("getTCPOffset"), dtype=float)
+        if reported.shape != (6,) or not np.allclose(reported, tcp, atol=1e-6):
+            self._raise(ArmFault(f"the controller reports TCP offset {np.round(reported, 4).tolist()} after "
+                                 f"setTcp({tcp.tolist()}): something else sets the tool", code="tool_mismatch"))
+        self._set_payload(holding=False)
+
+    def _set_payload(self, holding: bool) -> None:
+        mass, cog = self.config.payload(holding)
+        self._call("setPayload", mass, cog)
+        deadline = time.monotonic() + self.config.stream_timeout_s + 0.5
+        while True:
+            self._check_state()
+            got_mass, got_cog = self._state["payload_kg"], self._state["payload_cog"]
+            if abs(got_mass - mass) < 1e-4 and np.allclose(got_cog, cog, atol=1e-5):
+                return
+            if time.monotonic() > deadline:
+                self._raise(ArmFault(f"the controller reports payload {got_mass:.3f} kg at "
+                                     f"{np.round(got_cog, 4).tolist()} m after setPayload({mass:.3f}, "
+                                     f"{np.round(cog, 4).tolist()})", code="tool_mismatch"))
+            time.sleep(self.config.state_period_s)
+
+    def _run(self, step: Step) -> dict | None:
+        """Execute one planned step; a move's outcome dict (``rtde_worker._Mover.move``), None for the gripper."""
         logger.debug("%s %s: %s", step.kind, step.note, np.round(step.target, 4).tolist())
-        if step.kind == "moveL":
-            self._call("moveL", step.target, step.speed, step.accel, check_force=step.check_force)
-        elif step.kind == "moveJ":
-            self._call("moveJ", step.target, step.speed, step.accel)
-        elif step.kind == "moveUntilContact":
-            direction = np.concatenate([step.direction, np.zeros(3)])
-            start = np.asarray(self._state["pose"][:3])
-            self._call("moveUntilContact", step.target, direction, step.accel, touch_from=start)
-        elif step.kind == "gripper":
-            self._call("io.setStandardDigitalOut", self.config.gripper_digital_out, bool(step.target[0]))
-            time.sleep(self.config.gripper_settle_s)
-        else:
-            raise ValueError(f"unknown step kind {step.kind!r}")
+        with self._halt_on_interrupt():
+            if step.kind == "moveL":
+                force_direction = None
+                if step.check_force:
+                    travel = step.target[:3] - self.tcp_pose()[:3]
+                    force_direction = travel / max(float(np.linalg.norm(travel)), 1e-9)
+                return self._move("moveL", step.target, step.speed, step.accel, force_direction=force_direction)
+            if step.kind == "moveJ":
+                return self._move("moveJ", step.target, step.speed, step.accel)
+            if step.kind == "touch":
+                return self._touch(step)
+            if step.kind == "gripper":
+                closing = bool(step.target[0])
+                self._call("io.setStandardDigitalOut", self.config.gripper_digital_out, closing)
+                time.sleep(self.config.gripper_settle_s)
+                self._set_payload(holding=closing)
+                return None
+        raise ValueError(f"unknown step kind {step.kind!r}")
+
+    def _touch(self, step: Step) -> dict:
+        # Zeroed here, stationary in free space before the contact: the push stroke's force is measured from it.
+        self._call("zeroFtSensor")
+        target = self.tcp_pose().copy()
+        target[:3] += step.target
+        result = self._move("moveL", target, step.speed, step.accel, contact_direction=step.direction)
+        if result["outcome"] != "contact":
+            self._raise(ArmFault(f"no contact within {self.config.envelope.max_touch_travel_m} m ({step.note})",
+                                 code="no_contact"))
+        return result
 
     # -------------------------------------------------------------------- Arm
 
@@ -214,7 +357,7 @@ class URArm:
         """Current TCP pose (6,) in base from the state stream."""
         if self._fault is not None:
             raise self._fault
-        self._check_state(check_force=False)
+        self._check_state()
         return np.asarray(self._state["pose"])
 
     def status(self) -> dict:
@@ -255,31 +398,50 @@ class URArm:
     def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float) -> ActionResult:
         """Push distance_m metres at contact_shelf (3,) m along direction_shelf (3,), shelf frame.
 
-        The push starts where the touch found contact, and the TCP force is
-        watched while it runs.
+        The push starts where the touch found contact. A stroke stopped by the
+        force limit (along the push) is a jam: the arm goes on with the steps
+        after the stroke (backing out) and the result is ``blocked``.
         """
         t0 = time.monotonic()
         plan = check_push(contact_shelf, direction_shelf, distance_m, self.config)
         for step in plan.reach:
             self._run(step)
         push = plan_push(contact_shelf, direction_shelf, distance_m, self.config, touch_base=self.tcp_pose()).push
-        check_steps(push, self.config.envelope)
-        for step in push:
-            self._run(step)
+        check_steps(push, self.config)
+        for i, step in enumerate(push):
+            result = self._run(step)
+            if step.check_force and result["outcome"] == "force":
+                reason = (f"the push met {result['force_n']:.1f} N along its direction (more than "
+                          f"max_push_force_n = {self.config.envelope.max_push_force_n} N)")
+                logger.warning("push blocked: %s; backing out", reason)
+                for later in push[i + 1:]:
+                    self._run(later)
+                return ActionResult(ok=False, fault=f"blocked: {reason}", duration_s=time.monotonic() - t0)
         return ActionResult(ok=True, duration_s=time.monotonic() - t0)
 
     def home(self) -> None:
-        q = np.asarray(self.config.home_q)
-        self.config.envelope.check_joint(q, self.config.joint_speed_rps, self.config.joint_accel_rps2, "home")
-        self._call("moveJ", q, self.config.joint_speed_rps, self.config.joint_accel_rps2)
+        cfg = self.config
+        q = np.asarray(cfg.home_q)
+        cfg.envelope.check_joint(q, cfg.joint_speed_rps, cfg.joint_accel_rps2, "home", cfg.tcp2flange())
+        self._run(Step("moveJ", q, cfg.joint_speed_rps, cfg.joint_accel_rps2, "home"))
 
     def stop(self) -> None:
-        """Stop any motion now (stopL); a faulted or closed arm does nothing."""
-        if self._fault is None and self._proc.is_alive():
-            self._call("stopL", self.config.envelope.max_tcp_accel_mps2)
+        """Stop any motion now; a move under way (in another thread) ends with ArmFault ``stopped``.
+
+        A faulted or closed arm does nothing.
+        """
+        if self._fault is not None or not self._proc.is_alive():
+            return
+        if self._busy.is_set():
+            self._stop_requested.set()
+            deadline = time.monotonic() + self.config.halt_confirm_timeout_s + 1.0
+            while self._busy.is_set() and time.monotonic() < deadline:
+                time.sleep(0.01)
+            return
+        self._call("stop")
 
     def close(self) -> None:
-        """Disconnect and end the ur_rtde client process."""
+        """Disconnect and end the ur_rtde client process (it stops the control script first)."""
         if self._fault is None and self._proc.is_alive():
             try:
                 self._cmd.send(("close", []))
@@ -287,10 +449,10 @@ class URArm:
             except (OSError, BrokenPipeError):
                 pass
         self._kill()
+        self._dash.close()
 
     def __enter__(self) -> URArm:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
-

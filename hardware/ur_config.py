@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from clutter_search.interfaces import ArmFault
-from clutter_search.kinematics import UR5E_HOME_Q, fk_pose
+from clutter_search.kinematics import UR5E_HOME_Q, fk_pose, matrix_from_pose
 
 # Shelf in front of the robot: shelf y (into the shelf) is base -x, shelf z is base z.
 DEFAULT_SHELF2BASE = np.array(
@@ -24,6 +24,8 @@ DEFAULT_SHELF2BASE = np.array(
 )
 # Tool z points into the shelf (shelf +y), tool y points down (shelf -z).
 DEFAULT_TOOL2SHELF = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+#: rated payload of a UR5e, kg
+UR5E_MAX_PAYLOAD_KG = 5.0
 
 
 @dataclass(frozen=True)
@@ -73,14 +75,20 @@ class SafetyEnvelope:
             raise ArmFault(f"{what}: TCP acceleration {accel_mps2} m/s^2 exceeds {self.max_tcp_accel_mps2}",
                            code="envelope")
 
-    def check_joint(self, q: np.ndarray, speed_rps: float, accel_rps2: float, what: str) -> None:
+    def check_joint(self, q: np.ndarray, speed_rps: float, accel_rps2: float, what: str,
+                    tcp2flange: np.ndarray) -> None:
+        """Refuse a moveJ to q (6,) rad whose speed or acceleration is too high or whose TCP ends outside the box.
+
+        tcp2flange: 4x4, the tool the controller moves (``URArmConfig.tcp2flange()``): the box bounds
+        the TCP, not the flange.
+        """
         if not 0 < speed_rps <= self.max_joint_speed_rps:
             raise ArmFault(f"{what}: joint speed {speed_rps} rad/s exceeds {self.max_joint_speed_rps}",
                            code="envelope")
         if not 0 < accel_rps2 <= self.max_joint_accel_rps2:
             raise ArmFault(f"{what}: joint acceleration {accel_rps2} exceeds {self.max_joint_accel_rps2}",
                            code="envelope")
-        self.check_pose(fk_pose(np.asarray(q, dtype=float)), what)
+        self.check_pose(fk_pose(np.asarray(q, dtype=float), tcp2flange), what)
 
     def check_push(self, distance_m: float, force_n: float | None = None) -> None:
         if not 0 < distance_m <= self.max_push_distance_m:
@@ -97,6 +105,15 @@ class URArmConfig:
     shelf2base: np.ndarray = field(default_factory=lambda: DEFAULT_SHELF2BASE.copy())
     #: 3x3 rotation of the tool frame in the shelf frame for every approach (tool z into the shelf)
     tool2shelf: np.ndarray = field(default_factory=lambda: DEFAULT_TOOL2SHELF.copy())
+    #: the TCP in the flange frame, UR pose [x, y, z, rx, ry, rz] (m, axis-angle), set with setTcp at connect
+    #: (default: the simulated arm's 20 cm suction rod along flange z)
+    tcp_pose_flange: tuple[float, ...] = (0.0, 0.0, 0.20, 0.0, 0.0, 0.0)
+    #: mass of everything on the flange (rod, cup, hose fittings), kg, set with setPayload at connect
+    payload_mass_kg: float = 0.3
+    #: centre of gravity (x, y, z) of that payload in the flange frame, metres
+    payload_cog_flange_m: tuple[float, float, float] = (0.0, 0.0, 0.08)
+    #: mass of a grasped object, kg: added to the payload (at the TCP) from the grasp until the release
+    grasped_object_mass_kg: float = 0.5
     #: the limits every command is checked against before it is sent
     envelope: SafetyEnvelope = field(default_factory=SafetyEnvelope)
     #: joint angles (6,) in radians of the home pose: where every remove ends, and ``arm check`` moves
@@ -141,6 +158,13 @@ class URArmConfig:
     stream_timeout_s: float = 0.5
     #: seconds between the state snapshots the ur_rtde client sends
     state_period_s: float = 0.02
+    #: the controller's RTDE watchdog (setWatchdog): without a kick for 1/this seconds it stops the program,
+    #: so the arm stops if the ur_rtde client process dies or hangs; Hz, 0 switches it off
+    watchdog_min_frequency_hz: float = 5.0
+    #: deceleration of the stopL (m/s^2) or stopJ (rad/s^2) that ends an interrupted move (fault, jam, stop())
+    stop_decel: float = 10.0
+    #: seconds to wait for the dashboard's ``stop`` to show a stopped program before logging an unconfirmed halt
+    halt_confirm_timeout_s: float = 2.0
 
     def __post_init__(self) -> None:
         t = np.asarray(self.shelf2base, dtype=float)
@@ -150,6 +174,28 @@ class URArmConfig:
         r = np.asarray(self.tool2shelf, dtype=float)
         if r.shape != (3, 3) or not np.allclose(r @ r.T, np.eye(3), atol=1e-6):
             raise ValueError("URArmConfig.tool2shelf: expected a 3x3 rotation")
+        tcp = np.asarray(self.tcp_pose_flange, dtype=float)
+        if tcp.shape != (6,) or not np.all(np.isfinite(tcp)) or np.linalg.norm(tcp[:3]) > 0.5:
+            raise ValueError(f"URArmConfig.tcp_pose_flange: expected a UR pose [x, y, z, rx, ry, rz] of the TCP "
+                             f"in the flange frame (m, axis-angle) within 0.5 m of the flange, got {tcp.tolist()}")
+        cog = np.asarray(self.payload_cog_flange_m, dtype=float)
+        # ur_rtde's control script reads a CoG of exactly (0, 0, 0) as "keep the current one".
+        if (cog.shape != (3,) or not np.all(np.isfinite(cog)) or np.linalg.norm(cog) > 0.5
+                or not np.any(cog != 0.0)):
+            raise ValueError(f"URArmConfig.payload_cog_flange_m: expected (x, y, z) metres in the flange frame "
+                             f"within 0.5 m of the flange, not all zero, got {cog.tolist()}")
+        # A UR5e carries 5 kg; more is refused by the controller, and a wrong payload trips protective stops.
+        for name in ("payload_mass_kg", "grasped_object_mass_kg"):
+            if not 0.0 <= getattr(self, name) <= UR5E_MAX_PAYLOAD_KG:
+                raise ValueError(f"URArmConfig.{name}: expected kg in [0, {UR5E_MAX_PAYLOAD_KG}], "
+                                 f"got {getattr(self, name)}")
+        if not self.watchdog_min_frequency_hz >= 0 or not self.stop_decel > 0 or not self.halt_confirm_timeout_s > 0:
+            raise ValueError("URArmConfig: expected watchdog_min_frequency_hz >= 0 (0: off), stop_decel > 0 and "
+                             f"halt_confirm_timeout_s > 0, got {self.watchdog_min_frequency_hz}, "
+                             f"{self.stop_decel}, {self.halt_confirm_timeout_s}")
+        if self.payload_mass_kg + self.grasped_object_mass_kg > UR5E_MAX_PAYLOAD_KG:
+            raise ValueError(f"URArmConfig: payload_mass_kg + grasped_object_mass_kg exceeds the UR5e's "
+                             f"{UR5E_MAX_PAYLOAD_KG} kg")
         for q_name in ("home_q", "drop_q"):
             q = getattr(self, q_name)
             if q is not None and len(q) != 6:
@@ -158,13 +204,31 @@ class URArmConfig:
         env.check_linear(self.move_speed_mps, self.move_accel_mps2, "config move speed")
         env.check_linear(self.touch_speed_mps, self.move_accel_mps2, "config touch speed")
         env.check_linear(self.push_speed_mps, self.move_accel_mps2, "config push speed")
-        env.check_joint(np.asarray(self.home_q), self.joint_speed_rps, self.joint_accel_rps2, "config home pose")
+        env.check_joint(np.asarray(self.home_q), self.joint_speed_rps, self.joint_accel_rps2, "config home pose",
+                        self.tcp2flange())
         if not 0 < self.remove_touch_start_m < env.max_touch_travel_m:
             raise ValueError(f"URArmConfig.remove_touch_start_m: expected in (0, envelope.max_touch_travel_m = "
                              f"{env.max_touch_travel_m}) m, got {self.remove_touch_start_m}")
         if not 0 < self.remove_obstruction_m < self.remove_touch_start_m:
             raise ValueError(f"URArmConfig.remove_obstruction_m: expected in (0, remove_touch_start_m = "
                              f"{self.remove_touch_start_m}) m, got {self.remove_obstruction_m}")
+
+    def tcp2flange(self) -> np.ndarray:
+        """4x4 tcp2flange of ``tcp_pose_flange``: what the controller's fk adds to the flange."""
+        return matrix_from_pose(np.asarray(self.tcp_pose_flange, dtype=float))
+
+    def payload(self, holding: bool) -> tuple[float, list[float]]:
+        """(mass kg, centre of gravity (3,) m in the flange frame) of the tool, with a grasped object if holding.
+
+        The object's mass is taken at the TCP (the cup face): a simple estimate, good enough for the
+        controller's dynamics at these speeds.
+        """
+        mass, cog = self.payload_mass_kg, np.asarray(self.payload_cog_flange_m, dtype=float)
+        if holding and self.grasped_object_mass_kg > 0:
+            extra = self.grasped_object_mass_kg
+            cog = (mass * cog + extra * np.asarray(self.tcp_pose_flange[:3])) / (mass + extra)
+            mass += extra
+        return float(mass), cog.tolist()
 
 
 def shelf2base_from_points(origin_base: np.ndarray, x_point_base: np.ndarray, y_point_base: np.ndarray) -> np.ndarray:
@@ -211,7 +275,7 @@ def arm_config_from_json(path: str) -> URArmConfig:
     for key in ("shelf2base", "tool2shelf"):
         if key in data:
             data[key] = np.asarray(data[key], dtype=float)
-    for key in ("home_q", "drop_q"):
+    for key in ("home_q", "drop_q", "tcp_pose_flange", "payload_cog_flange_m"):
         if data.get(key) is not None:
             data[key] = tuple(float(v) for v in data[key])
     for key in ("workspace_min_base", "workspace_max_base"):

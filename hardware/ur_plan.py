@@ -16,17 +16,20 @@ import numpy as np
 
 from clutter_search.interfaces import ArmFault
 from clutter_search.kinematics import pose_from_matrix
-from hardware.ur_config import SafetyEnvelope, URArmConfig
+from hardware.ur_config import URArmConfig
 
 
 @dataclass(frozen=True)
 class Step:
-    """One planned robot command: ``moveL`` / ``moveJ`` / ``moveUntilContact`` / ``gripper``.
+    """One planned robot command: ``moveL`` / ``moveJ`` / ``touch`` / ``gripper``.
 
-    target: (6,) UR pose for moveL, joints for moveJ, tool speed for
-    moveUntilContact, (1,) 1.0 close / 0.0 open for gripper. direction: (3,)
-    unit vector in base (touch and push). check_force: the TCP force is
-    watched against the envelope's limit while the move runs (the push).
+    target: (6,) UR pose for moveL, joints for moveJ, (1,) 1.0 close / 0.0
+    open for gripper; for a touch, (3,) metres in base from where the touch
+    starts to its farthest point (``direction`` times the envelope's
+    ``max_touch_travel_m``): a moveL there with contact detection, so no
+    touch can go further. direction: (3,) unit vector in base (touch).
+    check_force: the TCP force along the move is watched against the
+    envelope's limit while the move runs (the push stroke).
     """
 
     kind: str
@@ -47,21 +50,23 @@ def _pose_base(point_shelf: np.ndarray, config: URArmConfig) -> np.ndarray:
 
 
 def _touch(direction_base: np.ndarray, config: URArmConfig, note: str) -> Step:
-    """moveUntilContact along direction_base (3,) unit vector in base at touch speed."""
-    xd = np.concatenate([direction_base * config.touch_speed_mps, np.zeros(3)])
-    return Step("moveUntilContact", xd, config.touch_speed_mps, config.move_accel_mps2, note, direction=direction_base)
+    """A touch along direction_base (3,) unit vector in base at touch speed, at most max_touch_travel_m long."""
+    d = np.asarray(direction_base, dtype=float)
+    travel = d * config.envelope.max_touch_travel_m
+    return Step("touch", travel, config.touch_speed_mps, config.move_accel_mps2, note, direction=d)
 
 
-def check_steps(steps: list[Step], envelope: SafetyEnvelope) -> None:
-    """Refuse the whole sequence if any step lies outside the envelope."""
+def check_steps(steps: list[Step], config: URArmConfig) -> None:
+    """Refuse the whole sequence if any step lies outside config's envelope (moveJ checked at config's TCP)."""
+    envelope = config.envelope
     for step in steps:
         what = f"{step.kind} ({step.note})"
         if step.kind == "moveL":
             envelope.check_linear(step.speed, step.accel, what)
             envelope.check_pose(step.target, what)
         elif step.kind == "moveJ":
-            envelope.check_joint(step.target, step.speed, step.accel, what)
-        elif step.kind == "moveUntilContact":
+            envelope.check_joint(step.target, step.speed, step.accel, what, config.tcp2flange())
+        elif step.kind == "touch":
             envelope.check_linear(step.speed, step.accel, what)
 
 
@@ -69,8 +74,8 @@ def check_steps(steps: list[Step], envelope: SafetyEnvelope) -> None:
 class RemovePlan:
     """The commands of a guarded remove, in three parts.
 
-    reach: in front of the shelf, to the pre-touch pose, then moveUntilContact
-    along the approach. take (sent when the touch stopped at the face): grasp,
+    reach: in front of the shelf, to the pre-touch pose, then the touch along
+    the approach. take (sent when the touch stopped at the face): grasp,
     lift, pull out, drop, release, home. retreat (sent when it stopped short,
     ``blocked``): back to the pre-touch pose, out in front of the shelf, home.
     touch_base: (6,) UR pose in base where the touch should stop, the grasp
@@ -132,10 +137,10 @@ def check_remove(point_shelf: np.ndarray, config: URArmConfig) -> RemovePlan:
     nearest, farthest = -config.remove_touch_start_m, env.max_touch_travel_m - config.remove_touch_start_m
     for depth_m in (nearest, farthest):
         plan = plan_remove(point_shelf, config, touch_depth_m=depth_m)
-        check_steps(plan.reach + plan.take + plan.retreat, env)
+        check_steps(plan.reach + plan.take + plan.retreat, config)
     far = plan.touch_base.copy()
     far[:3] += plan.direction_base * farthest
-    env.check_pose(far, "moveUntilContact (remove touch, farthest point)")
+    env.check_pose(far, "touch (remove, farthest point)")
     return plan_remove(point_shelf, config)
 
 
@@ -143,8 +148,8 @@ def check_remove(point_shelf: np.ndarray, config: URArmConfig) -> RemovePlan:
 class PushPlan:
     """The commands of a push, in two parts.
 
-    reach: moveL to ``push_approach_m`` before the contact, then
-    moveUntilContact along the push direction. push (sent when the touch
+    reach: moveL to ``push_approach_m`` before the contact, then the touch
+    along the push direction. push (sent when the touch
     stopped): moveL ``distance_m`` further at ``push_speed_mps`` watching the
     TCP force, then back to the approach pose. direction_base: (3,) unit push
     direction in base.
@@ -197,9 +202,9 @@ def check_push(contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_
     env = config.envelope
     env.check_push(distance_m)
     plan = plan_push(contact_shelf, direction_shelf, distance_m, config)
-    check_steps(plan.reach, env)
+    check_steps(plan.reach, config)
     far = plan.reach[0].target.copy()
     far[:3] += plan.direction_base * (env.max_touch_travel_m + distance_m)
     env.check_pose(far, "push (farthest point)")
-    check_steps(plan.push, env)
+    check_steps(plan.push, config)
     return plan

@@ -27,9 +27,9 @@ def test_dry_run_logs_what_urarm_would_send_and_refuses_the_same():
     plan = plan_remove(np.array([0.3, 0.2, 0.08]), arm.config)
     planned = plan.reach + plan.take
     assert [s.note for s in arm.sent] == [s.note for s in planned]
-    assert [s.kind for s in plan.reach] == ["moveL", "moveL", "moveUntilContact"]
+    assert [s.kind for s in plan.reach] == ["moveL", "moveL", "touch"]
     arm.push(np.array([0.3, 0.1, 0.05]), np.array([0.0, 1.0, 0.0]), 0.05)
-    assert [s.kind for s in arm.sent[len(planned):]] == ["moveL", "moveUntilContact", "moveL", "moveL"]
+    assert [s.kind for s in arm.sent[len(planned):]] == ["moveL", "touch", "moveL", "moveL"]
     n = len(arm.sent)
     with pytest.raises(ArmFault, match="push distance"):
         arm.push(np.array([0.3, 0.1, 0.05]), np.array([0.0, 1.0, 0.0]), 0.5)

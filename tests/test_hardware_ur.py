@@ -15,11 +15,12 @@ import numpy as np
 import pytest
 
 from clutter_search.interfaces import ArmFault
+from conftest import patient_config
+
 from clutter_search.kinematics import UR5E_HOME_Q, fk_pose
-from hardware.ur_emulator.process import EmulatorProcess
 from hardware.ur_arm import URArm
 from hardware.ur_config import SafetyEnvelope, URArmConfig
-from hardware.ur_plan import plan_push, plan_remove
+from hardware.ur_plan import Step, plan_push, plan_remove
 
 pytestmark = pytest.mark.hardware
 
@@ -30,56 +31,91 @@ FAULT_CODES = {
     "stop_stream": "stream_stopped",
     "no_remote": "not_remote",
 }
-
-#: Stream watchdog for the tests that are not about it: an emulator process starved of CPU on a loaded
-#: test machine must not turn the fault under test into ``stream_stopped`` (the default is 0.5 s).
-PATIENT_STREAM_S = 3.0
+MOVES = {"moveL", "moveJ", "moveUntilContact"}
 
 
-@pytest.fixture(scope="module")
-def emulator():
-    with EmulatorProcess(time_scale=4.0) as emu:
-        yield emu.host, emu.admin
+def moves(admin) -> list[dict]:
+    """The recorded motion commands (the driver also sets the tool, zeroes the sensor, detects contact...)."""
+    return [c for c in admin.commands() if c["name"] in MOVES]
 
 
-@pytest.fixture
-def controller(emulator):
-    host, admin = emulator
-    admin.request("reset")
-    admin.request("set", contact_distance_m=0.03, push_force_n=10.0, q=list(UR5E_HOME_Q))
-    return host, admin
-
-
-def test_connects_and_reports_controller_state(controller):
-    host, _ = controller
-    with URArm(host) as arm:
+def test_connects_sets_the_tool_and_payload_and_reads_them_back(controller):
+    host, admin = controller
+    config = URArmConfig()
+    with URArm(host, config) as arm:
         status = arm.status()
         assert status["polyscope"].startswith("5.11")
         assert status["robot_mode"] == 7 and status["safety_mode"] == 1
-        np.testing.assert_allclose(arm.tcp_pose(), fk_pose(np.asarray(arm.config.home_q)), atol=1e-6)
+        # The controller reports the TCP at the rod's tip: the flange pose times the 20 cm offset.
+        np.testing.assert_allclose(arm.tcp_pose(), fk_pose(np.asarray(config.home_q), config.tcp2flange()), atol=1e-6)
+        assert status["payload_kg"] == pytest.approx(config.payload_mass_kg)
+    names = [c["name"] for c in admin.commands()]
+    assert names[:4] == ["setWatchdog", "setTcp", "getTCPOffset", "setPayload"] and not set(names) & MOVES
+    sent = {c["name"]: c for c in admin.commands()}
+    np.testing.assert_allclose(sent["setTcp"]["pose"], (0, 0, 0.20, 0, 0, 0))
+    np.testing.assert_allclose(sent["setPayload"]["cog"], config.payload_cog_flange_m)
+    assert sent["setWatchdog"]["min_frequency"] == config.watchdog_min_frequency_hz
+
+
+def test_pre_touch_pose_puts_the_flange_a_rod_length_behind_the_tcp(controller):
+    host, admin = controller
+    config = patient_config()
+    plan = plan_remove(np.array([0.30, 0.20, 0.08]), config)
+    front, pre, _ = plan.reach
+    with URArm(host, config) as arm:
+        arm._run(front)
+        arm._run(pre)
+        state = admin.request("state")
+    # The commanded TCP pose is the rod's tip; the flange stands 20 cm back along the approach.
+    np.testing.assert_allclose(state["pose"][:3], pre.target[:3], atol=1e-4)
+    np.testing.assert_allclose(state["flange_pose"][:3], pre.target[:3] - 0.20 * plan.direction_base, atol=1e-3)
+
+
+def test_tool_or_payload_not_taken_by_the_controller_is_refused(controller):
+    host, admin = controller
+    admin.request("set", freeze_tool=True)
+    with pytest.raises(ArmFault) as info:
+        URArm(host, patient_config())
+    assert info.value.code == "tool_mismatch" and "TCP offset" in info.value.reason
+    assert not set(c["name"] for c in admin.commands()) & MOVES
+
+
+def test_envelope_checks_move_j_at_the_tcp_not_the_flange():
+    env = SafetyEnvelope()
+    home = np.asarray(UR5E_HOME_Q)  # tool down, flange 0.49 m above the base
+    env.check_joint(home, 1.0, 1.0, "home", np.eye(4))
+    long_tool = np.eye(4)
+    long_tool[2, 3] = 0.48  # the tip 8 mm above the base plane, below the box's floor
+    with pytest.raises(ArmFault, match="outside workspace"):
+        env.check_joint(home, 1.0, 1.0, "home", long_tool)
 
 
 @pytest.mark.parametrize("face_offset_m", [0.0, -0.015, 0.02], ids=["at-face", "face-nearer", "face-farther"])
 def test_remove_touches_the_face_then_takes_the_object(controller, face_offset_m):
     host, admin = controller
-    config = URArmConfig(stream_timeout_s=PATIENT_STREAM_S)
+    config = patient_config()
     # The face stands face_offset_m from where perception put it (within remove_obstruction_m in front).
     admin.request("set", contact_distance_m=config.remove_touch_start_m + face_offset_m)
     point = np.array([0.30, 0.20, 0.08])
     with URArm(host, config) as arm:
         result = arm.remove(point, "milk")
     assert result.ok and result.removed_count == 1 and result.fault is None
-    sent = admin.commands()
-    assert [c["name"] for c in sent] == ["moveL", "moveL", "moveUntilContact", "moveL", "moveL", "moveJ"]
+    sent = moves(admin)
+    assert [c["name"] for c in sent] == ["moveL", "moveL", "moveL", "moveL", "moveL", "moveJ"]
+    assert all(c["asynchronous"] for c in sent)
     plan = plan_remove(point, config)
     front, pre, touch = plan.reach
     for cmd, step in zip(sent[:2], (front, pre)):
         np.testing.assert_allclose(cmd["target"], step.target, atol=1e-9)
         assert cmd["speed"] == pytest.approx(config.move_speed_mps)
-    # The touch goes along the approach (shelf +y) at touch speed, from remove_touch_start_m before the grasp pose.
+    # The touch: a moveL along the approach (shelf +y) at touch speed to max_touch_travel_m past the pre-touch
+    # pose, with contact detection along the approach.
     d_base = np.asarray(config.shelf2base)[:3, :3] @ [0.0, 1.0, 0.0]
-    np.testing.assert_allclose(sent[2]["xd"][:3], d_base * config.touch_speed_mps, atol=1e-12)
-    np.testing.assert_allclose(sent[2]["direction"][:3], d_base, atol=1e-12)
+    np.testing.assert_allclose(sent[2]["target"][:3], pre.target[:3] + d_base * config.envelope.max_touch_travel_m,
+                               atol=2e-3)
+    assert sent[2]["speed"] == pytest.approx(config.touch_speed_mps)
+    detect = next(c for c in admin.commands() if c["name"] == "startContactDetection")
+    np.testing.assert_allclose(detect["direction"][:3], d_base, atol=1e-12)
     grasp = np.asarray(config.shelf2base) @ np.append(point - [0, config.grasp_standoff_m, 0], 1.0)
     np.testing.assert_allclose(pre.target[:3], grasp[:3] - d_base * config.remove_touch_start_m, atol=1e-12)
     # The lift starts where the touch stopped; pull out, home as planned.
@@ -91,7 +127,7 @@ def test_remove_touches_the_face_then_takes_the_object(controller, face_offset_m
 
 def test_remove_blocked_in_front_of_the_face_retreats_without_grasping(controller):
     host, admin = controller
-    config = URArmConfig(stream_timeout_s=PATIENT_STREAM_S, gripper_digital_out=2, gripper_settle_s=0.05)
+    config = patient_config(gripper_digital_out=2, gripper_settle_s=0.05)
     # Another object stands 30 mm in front of the face: the touch stops 20 mm after the pre-touch pose.
     admin.request("set", contact_distance_m=config.remove_touch_start_m - 0.03)
     point = np.array([0.30, 0.20, 0.08])
@@ -100,8 +136,8 @@ def test_remove_blocked_in_front_of_the_face_retreats_without_grasping(controlle
         assert not result.ok and result.removed_count == 0
         gap = re.match(r"blocked: the touch stopped (\d+) mm before the object's face", result.fault)
         assert gap and 28 <= int(gap[1]) <= 30, result.fault  # the touch stops within a servo tick
-        sent = admin.commands()
-        assert [c["name"] for c in sent] == ["moveL", "moveL", "moveUntilContact", "moveL", "moveL", "moveJ"]
+        sent = moves(admin)
+        assert [c["name"] for c in sent] == ["moveL", "moveL", "moveL", "moveL", "moveL", "moveJ"]
         plan = plan_remove(point, config)
         for cmd, step in zip(sent[3:], plan.retreat):
             np.testing.assert_allclose(cmd["target"], step.target, atol=1e-9)
@@ -115,7 +151,7 @@ def test_remove_blocked_in_front_of_the_face_retreats_without_grasping(controlle
 
 def test_remove_without_contact_aborts_before_grasping(controller):
     host, admin = controller
-    config = URArmConfig(stream_timeout_s=PATIENT_STREAM_S, gripper_digital_out=2, gripper_settle_s=0.05)
+    config = patient_config(gripper_digital_out=2, gripper_settle_s=0.05)
     admin.request("set", contact_distance_m=None)
     with URArm(host, config) as arm:
         with pytest.raises(ArmFault) as info:
@@ -123,26 +159,28 @@ def test_remove_without_contact_aborts_before_grasping(controller):
         assert info.value.code == "no_contact"
         with pytest.raises(ArmFault):
             arm.home()
-    assert [c["name"] for c in admin.commands()] == ["moveL", "moveL", "moveUntilContact"]
+        assert arm.halt_report["confirmed"]
+    assert [c["name"] for c in moves(admin)] == ["moveL", "moveL", "moveL"]
+    assert "setStandardDigitalOut" not in [c["name"] for c in admin.commands()]
     state = admin.request("state")
     assert not state["moving"] and state["runtime_state"] != 2  # halted through the dashboard
+    assert [d["command"] for d in admin.request("commands")["dashboard"]] == ["stop"]
 
 
-def test_push_touches_with_move_until_contact_then_pushes(controller):
+def test_push_touches_then_pushes_from_the_contact(controller):
     host, admin = controller
-    config = URArmConfig(stream_timeout_s=PATIENT_STREAM_S)
+    config = patient_config()
     contact, direction = np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0])
     with URArm(host, config) as arm:
         assert arm.push(contact, direction, 0.04).ok
-    sent = admin.commands()
-    names = [c["name"] for c in sent]
-    assert names == ["moveL", "moveUntilContact", "moveL", "moveL"]
+    sent = moves(admin)
+    assert [c["name"] for c in sent] == ["moveL", "moveL", "moveL", "moveL"]
     d_base = np.asarray(config.shelf2base)[:3, :3] @ direction
-    touch = sent[1]
-    np.testing.assert_allclose(touch["xd"][:3], d_base * config.touch_speed_mps, atol=1e-12)
-    np.testing.assert_allclose(touch["direction"][:3], d_base, atol=1e-12)
-    # Contact came 0.03 m after the approach pose; the push goes 0.04 m further.
     approach = np.asarray(sent[0]["target"][:3])
+    np.testing.assert_allclose(sent[1]["target"][:3], approach + d_base * config.envelope.max_touch_travel_m,
+                               atol=2e-3)
+    assert sent[1]["speed"] == pytest.approx(config.touch_speed_mps)
+    # Contact came 0.03 m after the approach pose; the push goes 0.04 m further.
     np.testing.assert_allclose(sent[2]["target"][:3], approach + d_base * (0.03 + 0.04), atol=2e-3)
     np.testing.assert_allclose(sent[3]["target"], sent[0]["target"], atol=1e-12)
     plan = plan_push(contact, direction, 0.04, config)
@@ -169,7 +207,7 @@ def test_commands_outside_the_envelope_never_leave(controller, action):
         with pytest.raises(ArmFault) as info:
             action(arm)
         assert info.value.code == "envelope"
-    assert admin.commands() == []
+    assert moves(admin) == []
 
 
 def test_envelope_rejects_fast_config():
@@ -183,21 +221,19 @@ def test_envelope_rejects_fast_config():
         URArmConfig(remove_obstruction_m=0.05)  # not less than remove_touch_start_m: never blocked
 
 
-def test_excess_push_force_aborts_the_push(controller):
-    host, admin = controller
-    admin.request("set", push_force_n=80.0)
-    with URArm(host) as arm:
-        with pytest.raises(ArmFault) as info:
-            arm.push(np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0]), 0.08)
-        assert info.value.code == "force_limit"
-    state = admin.request("state")
-    assert state["runtime_state"] != 2 and not state["moving"]  # halted through the dashboard
+@pytest.mark.parametrize(("field", "value"), [
+    ("tcp_pose_flange", (0.0, 0.0, 0.2)), ("tcp_pose_flange", (0.0, 0.0, 0.9, 0.0, 0.0, 0.0)),
+    ("payload_cog_flange_m", (0.0, 0.0, 0.0)), ("payload_mass_kg", -0.1), ("grasped_object_mass_kg", 6.0),
+])
+def test_tool_and_payload_config_is_validated(field, value):
+    with pytest.raises(ValueError, match=f"URArmConfig.{field}"):
+        URArmConfig(**{field: value})
 
 
 def test_no_contact_within_touch_travel_aborts(controller):
     host, admin = controller
     admin.request("set", contact_distance_m=None)
-    with URArm(host, URArmConfig(stream_timeout_s=PATIENT_STREAM_S)) as arm:
+    with URArm(host, patient_config()) as arm:
         with pytest.raises(ArmFault) as info:
             arm.push(np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0]), 0.05)
         assert info.value.code == "no_contact"
@@ -209,14 +245,14 @@ def test_injected_fault_becomes_arm_fault_and_stops_commanding(controller, fault
     host, admin = controller
     arm = URArm(host)
     try:
-        # A long, slow move: 0.4 m at 0.02 m/s (5 s at the emulator's 4x time scale).
+        # A long, slow move: 0.25 m at 0.02 m/s (3 s at the emulator's 4x time scale).
         target = arm.tcp_pose().copy()
-        target[2] -= 0.4
+        target[2] -= 0.25
         outcome: dict = {}
 
         def move() -> None:
             try:
-                arm._call("moveL", target, 0.02, 0.5)
+                arm._run(Step("moveL", target, 0.02, 0.5, "slow move"))
                 outcome["result"] = "finished"
             except ArmFault as exc:
                 outcome["fault"] = exc
@@ -225,14 +261,14 @@ def test_injected_fault_becomes_arm_fault_and_stops_commanding(controller, fault
         thread.start()
         time.sleep(0.3)
         admin.request("fault", fault=fault)
-        # Undetected, the move would finish after ~5 s (or ur_rtde would hang): the
+        # Undetected, the move would finish after ~3 s (or ur_rtde would hang): the
         # fault must end it first. The latency itself is measured, not asserted
         # here: python -m hardware.fault_latency.
         thread.join(timeout=10.0)
         assert not thread.is_alive(), f"{fault}: URArm still blocked 10 s after the fault"
         assert "fault" in outcome, outcome
         assert outcome["fault"].code == FAULT_CODES[fault]
-        assert [c["name"] for c in admin.commands()] == ["moveL"]
+        assert [c["name"] for c in moves(admin)] == ["moveL"]
         with pytest.raises(ArmFault):
             arm.home()
         with pytest.raises(ArmFault):
@@ -240,7 +276,8 @@ def test_injected_fault_becomes_arm_fault_and_stops_commanding(controller, fault
         # Even once the controller is healthy again, nothing more arrives.
         admin.request("clear_faults")
         time.sleep(0.5)
-        assert [c["name"] for c in admin.commands()] == ["moveL"]
+        assert [c["name"] for c in moves(admin)] == ["moveL"]
+        assert not admin.request("state")["moving"]
     finally:
         arm.close()
 
@@ -253,18 +290,22 @@ def test_refuses_to_connect_out_of_remote_control(controller):
     assert info.value.code == "not_remote"
 
 
-def test_remove_closes_and_opens_the_gripper_output(controller):
+def test_remove_closes_and_opens_the_gripper_and_carries_the_object_as_payload(controller):
     host, admin = controller
-    config = URArmConfig(stream_timeout_s=PATIENT_STREAM_S, gripper_digital_out=2, gripper_settle_s=0.05)
+    config = patient_config(gripper_digital_out=2, gripper_settle_s=0.05)
     admin.request("set", contact_distance_m=config.remove_touch_start_m)
     with URArm(host, config) as arm:
         assert arm.remove(np.array([0.30, 0.20, 0.08]), "milk").ok
-    names = [c["name"] for c in admin.commands()]
-    # closed once the touch found the face, before the lift; opened after the pull-out
-    assert names == ["moveL", "moveL", "moveUntilContact", "setStandardDigitalOut", "moveL", "moveL",
-                     "setStandardDigitalOut", "moveJ"]
+    names = [c["name"] for c in admin.commands() if c["name"] in MOVES | {"setStandardDigitalOut", "setPayload"}]
+    # closed once the touch found the face, before the lift; opened after the pull-out; the payload follows
+    assert names == ["setPayload", "moveL", "moveL", "moveL", "setStandardDigitalOut", "setPayload", "moveL",
+                     "moveL", "setStandardDigitalOut", "setPayload", "moveJ"]
     outputs = [c for c in admin.commands() if c["name"] == "setStandardDigitalOut"]
     assert [(c["mask"], c["value"]) for c in outputs] == [(4, 4), (4, 0)]
+    masses = [c["mass"] for c in admin.commands() if c["name"] == "setPayload"]
+    tool, held = config.payload_mass_kg, config.payload_mass_kg + config.grasped_object_mass_kg
+    assert masses == [pytest.approx(tool), pytest.approx(held), pytest.approx(tool)]
+    assert admin.request("state")["payload_kg"] == pytest.approx(tool)
 
 
 def test_raw_receive_interface_decodes_every_default_variable(controller):

@@ -6,8 +6,11 @@ of ``robot.FAULTS``), ``{"op": "clear_faults"}``, ``{"op": "release_estop"}`` (t
 the emergency-stop button back: safety normal, the robot still powered
 off), ``{"op": "reset"}``,
 ``{"op": "set", "contact_distance_m": .., "push_force_n": .., "time_scale":
-.., "q": [..]}``. Each reply is a JSON object with ``ok``. ``AdminClient``
-is the client side (tests, demos).
+.., "q": [..]}`` (also ``push_lateral_n``, ``jam_stiffness_n_per_m``,
+``ft_bias`` [6 values] and ``freeze_tool``: the controller takes setTcp and
+setPayload without applying them; ``reset`` puts these four back). Each
+reply is a JSON object with ``ok``. ``AdminClient`` is the client side
+(tests, demos).
 """
 
 from __future__ import annotations
@@ -60,19 +63,27 @@ def admin_reply(controller: FakeURController, request: dict) -> dict:
                 st.contact_distance_m = request["contact_distance_m"]
             if "time_scale" in request:
                 st.time_scale = float(request["time_scale"])
-            if "push_force_n" in request:
-                st.push_force_n = float(request["push_force_n"])
+            for name in ("push_force_n", "push_lateral_n", "jam_stiffness_n_per_m"):
+                if name in request:
+                    setattr(st, name, float(request[name]))
+            if "ft_bias" in request:
+                st.ft_bias = np.array(request["ft_bias"], dtype=float).reshape(6)
+            if "freeze_tool" in request:
+                st.freeze_tool = bool(request["freeze_tool"])
             if "q" in request:
                 st.q = np.array(request["q"], dtype=float)
-                st.pose = fk_pose(st.q)
+                st.pose = fk_pose(st.q, st.tcp2flange)
         return {}
     if op == "commands":
         with st.lock:
-            return {"commands": list(st.commands), "scripts": list(st.scripts)}
+            return {"commands": list(st.commands), "scripts": list(st.scripts), "dashboard": list(st.dashboard)}
     if op == "state":
         with st.lock:
             return {
-                "q": st.q.tolist(), "pose": st.pose.tolist(), "robot_mode": st.robot_mode,
+                "q": st.q.tolist(), "pose": st.pose.tolist(), "flange_pose": fk_pose(st.q).tolist(),
+                "tcp_offset": st.tcp_offset.tolist(), "payload_kg": st.payload_kg,
+                "payload_cog": st.payload_cog.tolist(), "watchdog_hz": st.watchdog_hz,
+                "robot_mode": st.robot_mode,
                 "safety_mode": st.safety_mode, "runtime_state": st.runtime_state,
                 "in_remote": st.in_remote, "stream_stopped": st.stream_stopped,
                 "moving": st.motion is not None, "ports_open": controller.ports_open,

@@ -36,6 +36,10 @@ _ROBOT_MODES = {ROBOT_MODE_POWER_OFF: "POWER_OFF", ROBOT_MODE_IDLE: "IDLE", ROBO
 _SAFETY_NAMES = {SAFETY_NORMAL: "NORMAL", SAFETY_PROTECTIVE_STOP: "PROTECTIVE_STOP",
                  SAFETY_ROBOT_EMERGENCY_STOP: "ROBOT_EMERGENCY_STOP", SAFETY_VIOLATION: "VIOLATION"}
 
+#: the commands that change something, recorded for the admin channel's ``commands`` (queries are not)
+_RECORDED = {"stop", "pause", "play", "unlock protective stop", "close safety popup", "restart safety",
+             "power on", "power off", "brake release"}
+
 
 def serve_dashboard(conn: socket.socket, robot: RobotModel) -> None:
     """Serve one dashboard client on conn: a line in, a line out, until ``quit`` or disconnect."""
@@ -44,6 +48,9 @@ def serve_dashboard(conn: socket.socket, robot: RobotModel) -> None:
     for raw in reader:
         line = raw.decode(errors="replace").strip()
         reply, close = dashboard_reply(robot, line)
+        if line.lower() in _RECORDED:
+            with robot.state.lock:
+                robot.state.dashboard.append({"t": robot.now(), "command": line, "reply": reply})
         conn.sendall((reply + "\n").encode())
         if close:
             return

@@ -1,18 +1,20 @@
-"""The emulated UR5e and its controller: state, moves, faults, and ur_rtde's control-script handshake.
+"""The emulated UR5e's controller: state, faults, the watchdog, and ur_rtde's control-script handshake.
 
 The ur_rtde control script (``def rtde_control():``) is emulated, not
 interpreted: the model plays its register handshake (``input_int_register_0``
 holds the command, ``output_int_register_0`` answers 1 = ready, 2 = done) for
-moveJ, moveJ_IK, moveL, moveL_FK, moveUntilContact, stopL, stopJ, protective
-stop, watchdog and stop-script; other commands are acknowledged and recorded.
+moveJ, moveJ_IK, moveL, moveL_FK (each also asynchronous, with the script's
+async progress register, ``output_int_register_2``), moveUntilContact,
+start/stop/readContactDetection, stopL, stopJ, setTcp, getTCPOffset,
+setPayload, zeroFtSensor, setWatchdog, protective stop and stop-script;
+other commands are acknowledged and recorded. How the arm moves is
+``hardware.ur_emulator.motion``'s.
 
-Kinematics are simple: moves interpolate at the commanded speed; joints and
-the TCP pose are kept consistent with UR5e forward kinematics and a
-damped-least-squares IK step. A moveUntilContact finds contact after
-``contact_distance_m`` of travel; while pushing in contact the TCP force
-reads ``push_force_n`` against the motion. Frames and units as UR's: poses
-``[x, y, z, rx, ry, rz]`` of the TCP in the base frame (metres, axis-angle),
-joints in radians.
+The RTDE watchdog (``setWatchdog``) stops the program, as a real controller
+does, when the command register gets no update for 1/min_frequency seconds
+(of the emulator's own running time, so a starved emulator does not trip it).
+A control script starting resets the TCP offset and payload to the
+installation's (the flange, 0 kg), as starting a program does.
 """
 
 from __future__ import annotations
@@ -25,15 +27,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from clutter_search.kinematics import (
-    UR5E_HOME_Q,
-    fk_pose,
-    ik_dls,
-    interpolate_rotation,
-    matrix_from_pose,
-    rotvec_from_matrix,
-    transform_error,
-)
+from clutter_search.kinematics import UR5E_HOME_Q, fk_pose, matrix_from_pose
+from hardware.ur_emulator.motion import Motion, ik_step, plan_motion, step_motion, tcp_pose
 
 logger = logging.getLogger(__name__)
 
@@ -49,32 +44,15 @@ CMD_NAMES = {
     8: "zeroFtSensor", 13: "setStandardDigitalOut", 9: "speedJ", 10: "speedL", 11: "servoJ", 12: "servoC",
     15: "speedStop", 16: "servoStop", 17: "setPayload", 24: "servoL", 25: "toolContact", 26: "getStepTime",
     29: "setTcp", 31: "triggerProtectiveStop", 33: "stopL", 34: "stopJ", 35: "setWatchdog",
-    51: "moveUntilContact", 255: "stopScript",
+    40: "getTCPOffset", 51: "moveUntilContact", 62: "startContactDetection", 63: "stopContactDetection",
+    64: "readContactDetection", 254: "contactDetected", 255: "stopScript",
 }
+#: records that are not control-script commands: the emulator's own events
+EVENT_WATCHDOG = -1
 _REALTIME_CMDS = {24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71}
 FAULTS = ("protective_stop", "emergency_stop", "violation", "drop_connection", "stop_stream", "no_remote")
 #: A protective stop can be unlocked this long after it happened (PolyScope's rule), seconds of real time
 PROTECTIVE_UNLOCK_DELAY_S = 5.0
-
-
-def _ik(q: np.ndarray, target_pose: np.ndarray, iterations: int) -> np.ndarray:
-    """Joints (6,) rad nearer to the flange UR pose target_pose (6,): damped least squares from q."""
-    return ik_dls(q, matrix_from_pose(target_pose), iterations=iterations, damping=1e-3, tol=1e-7)
-
-
-@dataclass
-class Motion:
-    """A move in progress: TCP-linear, joint, or speed-until-contact."""
-
-    kind: str
-    start_q: np.ndarray
-    start_pose: np.ndarray
-    target: np.ndarray | None = None
-    velocity: np.ndarray | None = None
-    duration_s: float = 0.0
-    elapsed_s: float = 0.0
-    travelled_m: float = 0.0
-    is_async: bool = False
 
 
 @dataclass
@@ -85,6 +63,11 @@ class ControllerState:
     q: np.ndarray = field(default_factory=lambda: UR5E_HOME_Q.copy())
     qd: np.ndarray = field(default_factory=lambda: np.zeros(6))
     pose: np.ndarray = field(default_factory=lambda: fk_pose(UR5E_HOME_Q))
+    tcp_offset: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    tcp2flange: np.ndarray = field(default_factory=lambda: np.eye(4))
+    payload_kg: float = 0.0
+    payload_cog: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    freeze_tool: bool = False
     tcp_speed: np.ndarray = field(default_factory=lambda: np.zeros(6))
     tcp_force: np.ndarray = field(default_factory=lambda: np.zeros(6))
     robot_mode: int = ROBOT_MODE_RUNNING
@@ -106,14 +89,28 @@ class ControllerState:
     executing: bool = False
     motion: Motion | None = None
     in_contact_dir: np.ndarray | None = None
+    contact_detect: np.ndarray | None = None
+    contact_step_back: int = 0
+    watchdog_hz: float = 0.0
+    watchdog_idle_s: float = 0.0
+    last_tick: float = field(default_factory=time.monotonic)
     async_wr: int = 0
     async_op: int = 0
     contact_distance_m: float | None = 0.03
     push_force_n: float = 10.0
+    push_lateral_n: float = 0.0
+    jam_stiffness_n_per_m: float = 0.0
+    ft_bias: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    ft_zero: np.ndarray = field(default_factory=lambda: np.zeros(6))
     time_scale: float = 1.0
     commands: list = field(default_factory=list)
     scripts: list = field(default_factory=list)
+    dashboard: list = field(default_factory=list)
     started: float = field(default_factory=time.monotonic)
+
+
+#: what ``reset`` puts back: the knobs tests turn through the admin channel
+_ADMIN_DEFAULTS = {"push_lateral_n": 0.0, "jam_stiffness_n_per_m": 0.0, "freeze_tool": False}
 
 
 class RobotModel:
@@ -145,11 +142,24 @@ class RobotModel:
         if st.motion is not None and st.motion.is_async:
             self._write_async(-1)
         st.motion = None
+        st.contact_detect = None
         st.qd = np.zeros(6)
         st.tcp_speed = np.zeros(6)
         st.tcp_force = np.zeros(6)
         if st.runtime_state == RUNTIME_PLAYING:
             st.runtime_state = runtime_state
+
+    def ft_reading(self) -> np.ndarray:
+        """The TCP wrench (6,) the F/T sensor reports: contact wrench plus bias, less the last zeroing."""
+        st = self.state
+        return st.tcp_force + st.ft_bias - st.ft_zero
+
+    def set_tcp(self, offset: np.ndarray) -> None:
+        """Make offset (6,) UR pose in the flange frame the TCP: the reported TCP pose moves, the arm does not."""
+        st = self.state
+        st.tcp_offset = np.array(offset, dtype=float)
+        st.tcp2flange = matrix_from_pose(st.tcp_offset)
+        st.pose = tcp_pose(st, st.q)
 
     def set_normal(self) -> None:
         """Safety normal, robot running."""
@@ -163,20 +173,33 @@ class RobotModel:
         next_t = time.monotonic()
         while not stop.is_set():
             with self.state.lock:
-                self.tick(self.TICK_S)
+                try:
+                    self.tick(self.TICK_S)
+                except Exception:  # a bug in the model must not silently freeze the emulated arm
+                    logger.exception("controller tick failed")
+                    raise
             next_t += self.TICK_S
             time.sleep(max(0.0, next_t - time.monotonic()))
 
     def tick(self, dt: float) -> None:
         """Advance the running program by dt seconds: the current move, then the command register."""
         st = self.state
+        now = time.monotonic()
+        real_dt, st.last_tick = min(now - st.last_tick, 0.02), now
         if st.runtime_state != RUNTIME_PLAYING:
+            return
+        if self._watchdog_expired(real_dt):
             return
         off = st.reg_offset
         if st.motion is not None:
-            if self._step_motion(st.motion, dt * st.time_scale):
+            outcome = step_motion(st, st.motion, dt * st.time_scale)
+            if outcome == "runaway":
+                self.inject("protective_stop")
+            elif outcome is not None:
                 was_async = st.motion.is_async
                 st.motion = None
+                if outcome == "contact":
+                    self.record(254, pose=st.pose)
                 if was_async:
                     self._write_async(-1)
                 else:
@@ -196,9 +219,29 @@ class RobotModel:
             st.executing = True
             self._start_command(cmd)
 
+    def _watchdog_expired(self, real_dt: float) -> bool:
+        """Count idle time of the command register; past 1/min_frequency the watchdog stops the program."""
+        st = self.state
+        if st.watchdog_hz <= 0.0:
+            return False
+        # Ticks come late when the emulator is starved: only its own running time counts, at most 20 ms a tick.
+        st.watchdog_idle_s += real_dt
+        if st.watchdog_idle_s <= 1.0 / st.watchdog_hz:
+            return False
+        self.record(EVENT_WATCHDOG, name="watchdogExpired", idle_s=round(st.watchdog_idle_s, 3),
+                    moving=st.motion is not None)
+        logger.warning("RTDE watchdog expired after %.3f s without input: program stopped", st.watchdog_idle_s)
+        st.watchdog_hz = 0.0
+        self.halt(RUNTIME_STOPPED)
+        return True
+
+    def command_register_written(self) -> None:
+        """An RTDE input package updated the command register (any value kicks the watchdog)."""
+        self.state.watchdog_idle_s = 0.0
+
     def record(self, cmd: int, **details) -> dict:
         """Append command cmd with its details to the record the admin channel reads."""
-        entry = {"t": self.now(), "cmd": cmd, "name": CMD_NAMES.get(cmd, f"cmd{cmd}")}
+        entry = {"t": self.now(), "cmd": cmd, "name": details.pop("name", CMD_NAMES.get(cmd, f"cmd{cmd}"))}
         entry.update({k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in details.items()})
         self.state.commands.append(entry)
         logger.info("command %s", entry)
@@ -214,12 +257,14 @@ class RobotModel:
             target, speed, accel = d[:6].copy(), float(d[6]), float(d[7])
             self.record(cmd, target=target, speed=speed, acceleration=accel, asynchronous=is_async)
             if cmd == 2:
-                target, kind = _ik(st.q, target, iterations=50), "joint"
+                target, kind = ik_step(st, st.q, target, iterations=50), "joint"
             elif cmd == 4:
-                target, kind = fk_pose(target), "linear"
+                target, kind = tcp_pose(st, target), "linear"
             else:
                 kind = "joint" if cmd == 1 else "linear"
-            st.motion = self._plan(kind, target, speed, is_async)
+            if st.motion is not None and st.motion.is_async:
+                self._write_async(-1)  # the script kills the running move thread first
+            st.motion = plan_motion(st, kind, target, speed, is_async, self.TICK_S)
             if is_async:
                 self._write_async(0)
             else:
@@ -229,8 +274,13 @@ class RobotModel:
             st.motion = Motion("contact", st.q.copy(), st.pose.copy(), velocity=d[:6].copy(), target=d[6:12].copy())
             done = False
         elif cmd in (33, 34):
-            self.record(cmd, deceleration=float(st.in_double[off]), asynchronous=is_async)
+            self.record(cmd, deceleration=float(st.in_double[off]), asynchronous=is_async,
+                        moving=st.motion is not None, pose=st.pose)
             self.halt(st.runtime_state)
+        elif cmd in (62, 63, 64):
+            self._contact_detection(cmd, d[:6])
+        elif cmd in (8, 17, 29, 35, 40):
+            self._tool_command(cmd, d)
         elif cmd == 31:
             self.record(cmd)
             self.inject("protective_stop")
@@ -244,65 +294,40 @@ class RobotModel:
         if done:
             st.out_int[off] = 2
 
-    def _plan(self, kind: str, target: np.ndarray, speed: float, is_async: bool) -> Motion:
+    def _contact_detection(self, cmd: int, direction: np.ndarray) -> None:
+        """start (62) / stop (63) / read (64) contact detection; stop and read answer in output_int_register_1."""
         st = self.state
-        if kind == "joint":
-            duration = float(np.max(np.abs(target - st.q))) / max(speed, 1e-6)
-        else:
-            err = transform_error(matrix_from_pose(st.pose), matrix_from_pose(target))
-            duration = max(float(np.linalg.norm(err[:3])) / max(speed, 1e-6), float(np.linalg.norm(err[3:])) / 1.0)
-            move_dir = err[:3] / (np.linalg.norm(err[:3]) + 1e-12)
-            if st.in_contact_dir is not None and float(move_dir @ st.in_contact_dir) < 0.0:
-                st.in_contact_dir = None
-        if kind == "joint":
-            st.in_contact_dir = None
-        return Motion(kind, st.q.copy(), st.pose.copy(), target=target, duration_s=max(duration, self.TICK_S),
-                      is_async=is_async)
+        if cmd == 62:
+            self.record(cmd, direction=direction)
+            st.contact_detect, st.contact_step_back = direction.copy(), 0
+            return
+        if cmd == 63:
+            st.contact_detect = None
+        self.record(cmd, contact=st.contact_step_back > 0)
+        st.out_int[st.reg_offset + 1] = st.contact_step_back
 
-    def _step_motion(self, m: Motion, dt: float) -> bool:
-        """Advance a move by dt seconds; True when it has finished."""
+    def _tool_command(self, cmd: int, d: np.ndarray) -> None:
+        """zeroFtSensor (8), setPayload (17), setTcp (29), setWatchdog (35), getTCPOffset (40)."""
         st = self.state
-        m.elapsed_s += dt
-        prev = st.pose.copy()
-        if m.kind == "contact":
-            step = m.velocity[:3] * dt
-            if st.contact_distance_m is not None:
-                # The surface stops the tool where it is, however long this tick was (a loaded
-                # machine gives long ticks): travel ends exactly at the contact distance.
-                speed = float(np.linalg.norm(step))
-                left = st.contact_distance_m - m.travelled_m
-                if speed > left > 0.0:
-                    step = step * (left / speed)
-            st.pose = np.concatenate([st.pose[:3] + step, st.pose[3:]])
-            m.travelled_m += float(np.linalg.norm(step))
-            st.q = _ik(st.q, st.pose, iterations=1)
-            st.tcp_speed = m.velocity.copy()
-            if st.contact_distance_m is not None and m.travelled_m >= st.contact_distance_m:
-                direction = m.velocity[:3] / (np.linalg.norm(m.velocity[:3]) + 1e-12)
-                st.in_contact_dir = direction
-                st.tcp_speed = np.zeros(6)
-                return True
-            if m.travelled_m > 1.0:
-                self.inject("protective_stop")
-            return False
-        s = min(1.0, m.elapsed_s / m.duration_s)
-        if m.kind == "joint":
-            st.q = m.start_q + s * (m.target - m.start_q)
-            st.pose = fk_pose(st.q)
+        if cmd == 8:
+            self.record(cmd, reading=self.ft_reading())
+            st.ft_zero = st.tcp_force + st.ft_bias
+        elif cmd == 17:
+            # The script keeps the current centre of gravity when all three are zero.
+            cog = d[1:4] if np.any(d[1:4] != 0.0) else st.payload_cog
+            self.record(cmd, mass=float(d[0]), cog=d[1:4], applied=not st.freeze_tool)
+            if not st.freeze_tool:
+                st.payload_kg, st.payload_cog = float(d[0]), np.array(cog, dtype=float)
+        elif cmd == 29:
+            self.record(cmd, pose=d[:6], applied=not st.freeze_tool)
+            if not st.freeze_tool:
+                self.set_tcp(d[:6])
+        elif cmd == 35:
+            self.record(cmd, min_frequency=float(d[0]))
+            st.watchdog_hz, st.watchdog_idle_s = float(d[0]), 0.0
         else:
-            r = interpolate_rotation(matrix_from_pose(m.start_pose)[:3, :3], matrix_from_pose(m.target)[:3, :3], s)
-            st.pose = np.concatenate([m.start_pose[:3] + s * (m.target[:3] - m.start_pose[:3]), rotvec_from_matrix(r)])
-            st.q = _ik(st.q, st.pose, iterations=1 if s < 1.0 else 20)
-        st.tcp_speed = np.concatenate([(st.pose[:3] - prev[:3]) / dt, np.zeros(3)])
-        if st.in_contact_dir is not None and m.kind == "linear" and s < 1.0:
-            st.tcp_force = np.concatenate([-st.in_contact_dir * st.push_force_n, np.zeros(3)])
-        else:
-            st.tcp_force = np.zeros(6)
-        if s >= 1.0:
-            st.tcp_speed = np.zeros(6)
-            st.qd = np.zeros(6)
-            return True
-        return False
+            self.record(cmd)
+            st.out_double[st.reg_offset : st.reg_offset + 6] = [float(v) for v in st.tcp_offset]
 
     def start_script(self, text: str, port: int | None) -> None:
         """A script arrived on port: record it; ur_rtde's control script starts the emulated program."""
@@ -318,6 +343,9 @@ class RobotModel:
                     return
                 st.motion = None
                 st.executing = False
+                st.watchdog_hz = 0.0
+                st.payload_kg, st.payload_cog = 0.0, np.zeros(3)
+                self.set_tcp(np.zeros(6))
                 st.runtime_state = RUNTIME_PLAYING
                 self._write_async(-1)
                 st.out_int[st.reg_offset] = 1
@@ -374,5 +402,11 @@ class RobotModel:
         with st.lock:
             self.halt(RUNTIME_STOPPED)
             st.in_contact_dir = None
+            st.watchdog_hz = 0.0
+            st.ft_bias, st.ft_zero = np.zeros(6), np.zeros(6)
+            for name, value in _ADMIN_DEFAULTS.items():
+                setattr(st, name, value)
+            self.set_tcp(np.zeros(6))
             st.commands.clear()
             st.scripts.clear()
+            st.dashboard.clear()

@@ -178,6 +178,8 @@ def _write_inputs(robot: RobotModel, names: list[str], values: tuple) -> None:
             value, flat = flat[:n], flat[n:]
             if m and m.group(2) == "int":
                 st.in_int[int(m.group(3))] = int(value[0])
+                if m.group(1) == "input" and int(m.group(3)) == st.reg_offset:
+                    robot.command_register_written()
             elif m and m.group(2) == "double":
                 st.in_double[int(m.group(3))] = float(value[0])
             elif name == "input_bit_registers0_to_31":
@@ -197,13 +199,15 @@ def _values(robot: RobotModel, names: list[str]) -> list:
     st = robot.state
     with st.lock:
         status_bits = 0b1 | ((st.runtime_state == RUNTIME_PLAYING) << 1)
+        wrench = robot.ft_reading()
         fixed = {
             "timestamp": time.monotonic() - st.started,
             "target_q": st.q, "actual_q": st.q, "target_qd": st.qd, "actual_qd": st.qd,
             "actual_TCP_pose": st.pose, "target_TCP_pose": st.pose,
             "actual_TCP_speed": st.tcp_speed, "target_TCP_speed": st.tcp_speed,
-            "actual_TCP_force": st.tcp_force, "ft_raw_wrench": st.tcp_force,
-            "tcp_force_scalar": float(np.linalg.norm(st.tcp_force[:3])),
+            "actual_TCP_force": wrench, "ft_raw_wrench": st.tcp_force + st.ft_bias,
+            "tcp_force_scalar": float(np.linalg.norm(wrench[:3])),
+            "payload": st.payload_kg, "payload_cog": st.payload_cog,
             "robot_mode": st.robot_mode, "safety_mode": st.safety_mode, "safety_status": st.safety_mode,
             "safety_status_bits": st.safety_bits, "robot_status_bits": status_bits,
             "runtime_state": st.runtime_state, "joint_mode": [253] * 6,

@@ -191,7 +191,11 @@ class URArm:
         with _sigint_ignored():
             try:
                 self._cmd.send(("stop", []))
-            except (OSError, BrokenPipeError):
+                # The child's stopL/stopJ decelerates along the path: let it go first (it answers once sent),
+                # then the dashboard's stop makes sure.
+                if self._proc.is_alive() and self._cmd.poll(min(0.5, self.config.halt_confirm_timeout_s)):
+                    self._cmd.recv()
+            except (OSError, EOFError):
                 pass
             confirmed, detail = self._dash.halt(self.config.halt_confirm_timeout_s)
             if not confirmed and self._stream_shows_still():

@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from clutter_search.interfaces import ArmFault
-from conftest import patient_config
+from conftest import PUSH_SHELF2BASE, patient_config
 
-from clutter_search.kinematics import UR5E_HOME_Q, fk_pose
+from clutter_search.kinematics import UR5E_HOME_Q, fk_pose, matrix_from_pose
 from hardware.ur_arm import URArm
 from hardware.ur_config import SafetyEnvelope, URArmConfig
 from hardware.ur_plan import Step, plan_push, plan_remove
@@ -167,26 +167,33 @@ def test_remove_without_contact_aborts_before_grasping(controller):
     assert [d["command"] for d in admin.request("commands")["dashboard"]] == ["stop"]
 
 
-def test_push_touches_then_pushes_from_the_contact(controller):
+def test_push_runs_the_shared_plan_and_ends_home(controller):
     host, admin = controller
-    config = patient_config()
-    contact, direction = np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0])
+    config = patient_config(shelf2base=PUSH_SHELF2BASE)
+    contact, direction = np.array([0.30, 0.10, 0.05]), np.array([0.3, 1.0, 0.0])
     with URArm(host, config) as arm:
         assert arm.push(contact, direction, 0.04).ok
+        np.testing.assert_allclose(arm.tcp_pose(), fk_pose(np.asarray(config.home_q), config.tcp2flange()), atol=1e-4)
     sent = moves(admin)
-    assert [c["name"] for c in sent] == ["moveL", "moveL", "moveL", "moveL"]
-    d_base = np.asarray(config.shelf2base)[:3, :3] @ direction
-    approach = np.asarray(sent[0]["target"][:3])
-    np.testing.assert_allclose(sent[1]["target"][:3], approach + d_base * config.envelope.max_touch_travel_m,
-                               atol=2e-3)
-    assert sent[1]["speed"] == pytest.approx(config.touch_speed_mps)
-    # Contact came 0.03 m after the approach pose; the push goes 0.04 m further.
-    np.testing.assert_allclose(sent[2]["target"][:3], approach + d_base * (0.03 + 0.04), atol=2e-3)
-    np.testing.assert_allclose(sent[3]["target"], sent[0]["target"], atol=1e-12)
+    assert [c["name"] for c in sent] == ["moveL"] * 8 + ["moveJ"]
     plan = plan_push(contact, direction, 0.04, config)
-    np.testing.assert_allclose(sent[0]["target"], plan.reach[0].target, atol=1e-9)
-    assert sent[2]["speed"] == pytest.approx(config.push_speed_mps)
-    assert sent[3]["speed"] == pytest.approx(config.move_speed_mps)
+    planned = plan.reach + plan.push
+    for i in (0, 1, 2, 5, 6, 7):  # transit, outside, near; back near, outside, transit: the shared waypoints
+        np.testing.assert_allclose(sent[i]["target"], planned[i].target, atol=1e-9)
+    np.testing.assert_allclose(sent[8]["target"], config.home_q, atol=1e-12)
+    d_base = plan.direction_base
+    np.testing.assert_allclose(d_base, np.asarray(config.shelf2base)[:3, :3] @ (direction / np.linalg.norm(direction)))
+    # The touch: a moveL at touch speed to max_touch_travel_m past the pre-touch pose, detecting contact along it.
+    touch = sent[3]
+    np.testing.assert_allclose(touch["target"][:3], np.asarray(sent[2]["target"][:3])
+                               + d_base * config.envelope.max_touch_travel_m, atol=2e-3)
+    assert touch["speed"] == pytest.approx(config.touch_speed_mps)
+    detect = next(c for c in admin.commands() if c["name"] == "startContactDetection")
+    np.testing.assert_allclose(detect["direction"][:3], d_base, atol=1e-12)
+    # Contact came 0.03 m after the pre-touch pose; the stroke goes 0.04 m further, the tool facing along it.
+    np.testing.assert_allclose(sent[4]["target"][:3], np.asarray(sent[2]["target"][:3]) + d_base * 0.07, atol=2e-3)
+    np.testing.assert_allclose(matrix_from_pose(np.asarray(sent[4]["target"]))[:3, 2], d_base, atol=1e-6)
+    assert sent[4]["speed"] == pytest.approx(config.push_speed_mps)
 
 
 @pytest.mark.parametrize(

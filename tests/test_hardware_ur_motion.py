@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import patient_config
+from conftest import PUSH_SHELF2BASE, patient_config
 
 from clutter_search.interfaces import ArmFault
 from hardware.ur_arm import URArm
@@ -175,7 +175,7 @@ def test_touch_without_contact_never_travels_past_its_maximum(controller, action
 
 def test_push_force_is_zeroed_before_the_touch_and_checked_along_the_push(controller):
     host, admin = controller
-    config = patient_config()
+    config = patient_config(shelf2base=PUSH_SHELF2BASE)
     # A sensor offset of 25 N and 40 N across the push: only 10 N resist along it.
     admin.request("set", ft_bias=[0.0, 0.0, 25.0, 0.0, 0.0, 0.0], push_lateral_n=40.0, push_force_n=10.0)
     with URArm(host, config) as arm:
@@ -187,7 +187,7 @@ def test_push_force_is_zeroed_before_the_touch_and_checked_along_the_push(contro
 
 def test_jammed_push_stops_and_returns_blocked(controller):
     host, admin = controller
-    config = patient_config()
+    config = patient_config(shelf2base=PUSH_SHELF2BASE)
     # The object does not give: the force grows 2 N per mm pushed, past the 30 N limit after 10 mm.
     admin.request("set", push_force_n=10.0, jam_stiffness_n_per_m=2000.0)
     with URArm(host, config) as arm:
@@ -198,11 +198,12 @@ def test_jammed_push_stops_and_returns_blocked(controller):
         assert arm.push(np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0]), 0.04).ok
     stops = [c for c in admin.commands() if c["name"] == "stopL"]
     assert len(stops) == 1 and stops[0]["moving"]
-    moves = [c for c in admin.commands() if c["name"] == "moveL"]
-    assert len(moves) == 8  # approach, touch, push (stopped), retract; then the second push
-    np.testing.assert_allclose(moves[3]["target"], moves[0]["target"], atol=1e-12)
+    moves = [c for c in admin.commands() if c["name"] in ("moveL", "moveJ")]
+    # transit, outside, near, touch, stroke (stopped); back near, outside, transit, home: then the second push
+    assert [c["name"] for c in moves] == 2 * (["moveL"] * 8 + ["moveJ"])
+    stroke = moves[4]
+    np.testing.assert_allclose(moves[5]["target"], moves[2]["target"], atol=1e-12)
     # Stopped within a few mm of where the force passed the limit (10 mm into the stroke).
-    pushed = np.linalg.norm(np.subtract(stops[0]["pose"][:3], moves[2]["target"][:3]))
-    stroke = 0.08
-    assert stroke - pushed == pytest.approx(0.010, abs=0.006)
+    pushed = 0.08 - np.linalg.norm(np.subtract(stops[0]["pose"][:3], stroke["target"][:3]))
+    assert pushed == pytest.approx(0.010, abs=0.006)
     assert admin.request("commands")["dashboard"] == []

@@ -57,7 +57,7 @@ def test_box_depth_matches_the_distance_to_the_box():
     np.testing.assert_allclose(depth, [0.6, 0.2, -0.2, 0.1 - 0.5, 0.05], atol=1e-12)
 
 
-@pytest.mark.parametrize("point", [(0.30, 0.10, 0.05), (0.10, 0.20, 0.10), (0.55, 0.05, 0.25)])
+@pytest.mark.parametrize("point", [(0.30, 0.10, 0.05), (0.10, 0.20, 0.10), (0.55, 0.05, 0.22)])
 def test_a_remove_entered_from_a_joint_move_in_front_of_the_shelf_is_clear(point):
     config = _config()
     p = np.array(point)
@@ -87,7 +87,7 @@ def test_a_joint_move_whose_ends_are_clear_is_refused_where_its_path_sweeps_a_bo
     centre = np.linalg.inv(SHELF2BASE)[:3, :3] @ tcp_mid + np.linalg.inv(SHELF2BASE)[:3, 3]
     pillar = KeepOutBox("pillar", tuple(centre - 0.05), tuple(centre + 0.05))
     move = [Step("moveJ", b, 1.0, 1.0, "sweep")]
-    check_steps(move, WIDE)  # the end pose is fine
+    check_steps(move, _config())  # the end pose is fine
     _paths([Step("moveJ", a, 1.0, 1.0, "start")], a, keepout=[pillar])  # so is the start
     for q in (a, b):
         tcp = fk_pose(q, TOOL)[:3]
@@ -103,7 +103,7 @@ def test_a_joint_move_never_enters_the_compartment():
     q_inside = ik_dls(_transit_q(p, config), matrix_from_pose(inside), tcp2flange=TOOL, iterations=300,
                       damping=1e-4, tol=1e-10)
     steps = [Step("moveJ", q_inside, 1.0, 1.0, "straight in")]
-    check_steps(steps, WIDE)
+    check_steps(steps, _config())
     with pytest.raises(ArmFault, match="inside the compartment"):
         _paths(steps, HOME_Q)
     # the same pose reached by a straight move from the transit pose is allowed

@@ -58,6 +58,8 @@ class DashboardHalt:
         """Send ``stop``, then wait up to confirm_timeout_s for the program to stop: (confirmed, what happened)."""
         try:
             reply = self.request("stop")
+            if reply.lower().startswith("failed"):  # e.g. out of remote control: the dashboard may not stop
+                return False, f"dashboard stop refused: {reply!r}"
             deadline = time.monotonic() + confirm_timeout_s
             while True:
                 if not self.program_running():

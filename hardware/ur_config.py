@@ -133,7 +133,7 @@ class URArmConfig:
     joint_speed_rps: float = 1.0
     #: joint acceleration of the moveJ moves, rad/s^2
     joint_accel_rps2: float = 1.4
-    #: speed of the moveUntilContact touch of a remove and of a push, m/s
+    #: speed of the touch (a moveL with contact detection) of a remove and of a push, m/s
     touch_speed_mps: float = 0.05
     #: TCP speed while pushing, m/s
     push_speed_mps: float = 0.05

@@ -41,6 +41,14 @@ def test_wilson_interval_known_values(successes, n, lo, hi):
     assert wilson_interval(successes, n) == pytest.approx((lo, hi), abs=1e-4)
 
 
+def test_wilson_interval_always_holds_the_rate():
+    # 1 of 1 ... 300 of 300: rounding once put the upper end a hair below 100 % (a negative error bar)
+    for n in range(1, 400):
+        for successes in range(n + 1):
+            lo, hi = wilson_interval(successes, n)
+            assert 0.0 <= lo <= successes / n <= hi <= 1.0, (successes, n)
+
+
 def test_wilson_interval_rejects_impossible_counts():
     with pytest.raises(ValueError, match="successes <= n"):
         wilson_interval(3, 2)

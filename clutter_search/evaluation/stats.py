@@ -24,7 +24,8 @@ def wilson_interval(successes: int, n: int, z: float = Z_95) -> tuple[float, flo
     z2 = z * z
     centre = (p + z2 / (2 * n)) / (1 + z2 / n)
     half = z * math.sqrt(p * (1 - p) / n + z2 / (4 * n * n)) / (1 + z2 / n)
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # at 0 % and 100 % one end is p itself; rounding must not put it on the wrong side of p
+    return max(0.0, min(p, centre - half)), min(1.0, max(p, centre + half))
 
 
 def median_quartiles(values: Sequence[float]) -> tuple[float, float, float] | None:

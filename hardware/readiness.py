@@ -12,9 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from clutter_search.kinematics import UR5E_HOME_Q
 from hardware.bumblebee2 import BB2CaptureConfig
-from hardware.ur_config import DEFAULT_SHELF2BASE, URArmConfig
+from hardware.ur_config import DEFAULT_HOME_Q, DEFAULT_SHELF2BASE, URArmConfig
 
 #: The first-run checklist; messages point at its sections.
 DOC = "docs/hardware.md"
@@ -26,9 +25,9 @@ PLACEHOLDER_SHELF2BASE = (f"arm config: shelf2base is the placeholder DEFAULT_SH
 NO_GRIPPER = (f"arm config: no gripper configured (gripper_digital_out is null), so a remove would grasp "
               f"nothing and report success; set it to the digital output that switches the suction "
               f"({DOC}#gripper-and-drop-pose)")
-PLACEHOLDER_HOME_Q = (f"arm config: home_q is the placeholder UR5e home (with a real shelf it may stand over the "
-                      f"compartment or in the camera's view); jog the arm to a pose clear of both, read its joints "
-                      f"with `clutter-search arm check ur:HOST --no-move` and put them in home_q "
+PLACEHOLDER_HOME_Q = (f"arm config: home_q is the simulated rig's home (DEFAULT_HOME_Q; with your shelf it may "
+                      f"stand over the compartment or in the camera's view); jog the arm to a pose clear of both, "
+                      f"read its joints with `clutter-search arm check ur:HOST --no-move` and put them in home_q "
                       f"({DOC}#gripper-and-drop-pose)")
 NO_DROP_Q = (f"arm config: a gripper is configured but drop_q is null, so objects would be released in front "
              f"of the shelf; jog the arm to the release pose, read its joints with `clutter-search arm check "
@@ -46,7 +45,7 @@ def ur_arm_gaps(config: URArmConfig | None) -> list[str]:
     gaps = []
     if np.allclose(config.shelf2base, DEFAULT_SHELF2BASE, rtol=0.0, atol=1e-9):
         gaps.append(PLACEHOLDER_SHELF2BASE)
-    if np.allclose(config.home_q, UR5E_HOME_Q, rtol=0.0, atol=1e-9):
+    if np.allclose(config.home_q, DEFAULT_HOME_Q, rtol=0.0, atol=1e-9):
         gaps.append(PLACEHOLDER_HOME_Q)
     if config.gripper_digital_out is None:
         gaps.append(NO_GRIPPER)

@@ -17,12 +17,17 @@ import numpy as np
 
 from clutter_search.approach_plan import ApproachSettings
 from clutter_search.interfaces import ArmFault, ShelfGeometry
-from clutter_search.kinematics import UR5E_HOME_Q, fk_pose, matrix_from_pose
+from clutter_search.kinematics import fk_pose, matrix_from_pose
 
-# Shelf in front of the robot: shelf y (into the shelf) is base -x, shelf z is base z.
+# The simulated rig (clutter_search.sim.SimArmConfig): the base 0.65 m in front of the opening, 0.20 m below the
+# compartment floor, in line with its middle (shelf x = 0.30); shelf y (into the shelf) is base -x, shelf z base z.
+# Placeholders for a real rig (refused by hardware.readiness), and what the emulator tests and dry runs use.
 DEFAULT_SHELF2BASE = np.array(
-    [[0.0, -1.0, 0.0, -0.40], [1.0, 0.0, 0.0, -0.30], [0.0, 0.0, 1.0, 0.10], [0.0, 0.0, 0.0, 1.0]]
+    [[0.0, -1.0, 0.0, -0.65], [1.0, 0.0, 0.0, -0.30], [0.0, 0.0, 1.0, 0.20], [0.0, 0.0, 0.0, 1.0]]
 )
+#: The simulated rig's home (6,) rad: the TCP beside the shelf at shelf (0.75, -0.50, 0.0) m, clear of the
+#: camera's view, the tool facing away from the base.
+DEFAULT_HOME_Q = (-2.116741, -2.055821, 2.710402, -0.654581, 0.703102, -1.570796)
 # Tool z points into the shelf (shelf +y), tool y points down (shelf -z).
 DEFAULT_TOOL2SHELF = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 #: rated payload of a UR5e, kg
@@ -34,9 +39,9 @@ class SafetyEnvelope:
     """Limits every command is checked against (base frame, SI units)."""
 
     #: lower corner (x, y, z) of the box the TCP must stay in, metres in base
-    workspace_min_base: tuple[float, float, float] = (-0.85, -0.45, 0.02)
+    workspace_min_base: tuple[float, float, float] = (-1.15, -0.40, 0.12)
     #: upper corner (x, y, z) of that box, metres in base
-    workspace_max_base: tuple[float, float, float] = (-0.15, 0.45, 0.75)
+    workspace_max_base: tuple[float, float, float] = (-0.10, 0.60, 0.70)
     #: fastest TCP speed of a moveL or a touch, m/s
     max_tcp_speed_mps: float = 0.25
     #: largest TCP acceleration of a moveL or a touch, m/s^2
@@ -118,7 +123,7 @@ class URArmConfig:
     #: the limits every command is checked against before it is sent
     envelope: SafetyEnvelope = field(default_factory=SafetyEnvelope)
     #: joint angles (6,) in radians of the home pose: where every remove ends, and ``arm check`` moves
-    home_q: tuple[float, ...] = tuple(UR5E_HOME_Q)
+    home_q: tuple[float, ...] = DEFAULT_HOME_Q
     #: joint angles (6,) in radians where a removed object is released; None: released after the pull-out
     drop_q: tuple[float, ...] | None = None
     #: standard digital output that closes the gripper (suction on) while high; None: no gripper

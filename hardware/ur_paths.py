@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -40,7 +41,9 @@ from clutter_search.kinematics import (
     matrix_from_pose,
     transform_error,
 )
-from hardware.ur_plan import Step
+
+if TYPE_CHECKING:  # ur_plan calls these checks
+    from hardware.ur_plan import Step
 
 
 @dataclass(frozen=True)

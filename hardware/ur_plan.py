@@ -17,8 +17,9 @@ import numpy as np
 
 from clutter_search.approach_plan import PushWaypoints, crossing_outside_opening, plan_push_waypoints
 from clutter_search.interfaces import ArmFault
-from clutter_search.kinematics import pose_from_matrix
+from clutter_search.kinematics import ik_nearest, matrix_from_pose, pose_from_matrix
 from hardware.ur_config import URArmConfig
+from hardware.ur_paths import check_plan_paths
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,26 @@ def _touch(direction_base: np.ndarray, config: URArmConfig, note: str) -> Step:
     d = np.asarray(direction_base, dtype=float)
     travel = d * config.envelope.max_touch_travel_m
     return Step("touch", travel, config.touch_speed_mps, config.move_accel_mps2, note, direction=d)
+
+
+def _joint_move(pose_base: np.ndarray, config: URArmConfig, note: str) -> Step:
+    """moveJ from home to the joints reaching the UR pose pose_base (6,): the closed-form IK nearest home_q.
+
+    The arm leaves home for the shelf in joint space (a moveL from home would turn the wrist through the
+    tool's whole reorientation along the line, near singular poses); ``ur_paths`` checks where the links go.
+    """
+    q = ik_nearest(np.asarray(config.home_q), matrix_from_pose(pose_base), tcp2flange=config.tcp2flange())
+    if q is None:
+        raise ArmFault(f"{note}: the pose {np.round(pose_base[:3], 3).tolist()} m (base) is out of the arm's reach",
+                       code="envelope")
+    return Step("moveJ", q, config.joint_speed_rps, config.joint_accel_rps2, note)
+
+
+def _check_paths(plans: list[list[Step]], config: URArmConfig) -> None:
+    """Follow each step list from home through joint space (hardware.ur_paths); ArmFault on the first unsafe one."""
+    for steps in plans:
+        check_plan_paths(steps, np.asarray(config.home_q), tcp2flange=config.tcp2flange(),
+                         shelf2base=np.asarray(config.shelf2base), shelf=config.shelf)
 
 
 def check_steps(steps: list[Step], config: URArmConfig) -> None:
@@ -106,7 +127,8 @@ def plan_remove(point_shelf: np.ndarray, config: URArmConfig, touch_depth_m: flo
     grip = config.gripper_digital_out is not None
     # The tool comes in along shelf +y: the touch direction in base.
     d_base = np.asarray(config.shelf2base)[:3, :3] @ np.array([0.0, 1.0, 0.0])
-    front = Step("moveL", _pose_base(np.array([p[0], front_y, p[2]]), config), v, a, "approach in front of the shelf")
+    front_pose = _pose_base(np.array([p[0], front_y, p[2]]), config)
+    front = _joint_move(front_pose, config, "approach in front of the shelf")
     pre_shelf = p - [0.0, config.grasp_standoff_m + config.remove_touch_start_m, 0.0]
     pre = Step("moveL", _pose_base(pre_shelf, config), v, a, "approach the object's face")
     touch = _touch(d_base, config, "touch the object's face")
@@ -121,7 +143,7 @@ def plan_remove(point_shelf: np.ndarray, config: URArmConfig, touch_depth_m: flo
     ]
     retreat = [
         Step("moveL", pre.target, v, a, "retreat from the obstruction"),
-        Step("moveL", front.target, v, a, "retreat out of the shelf"),
+        Step("moveL", front_pose, v, a, "retreat out of the shelf"),
         home,
     ]
     touch_base = _pose_base(p - [0.0, config.grasp_standoff_m, 0.0], config)
@@ -143,7 +165,9 @@ def check_remove(point_shelf: np.ndarray, config: URArmConfig) -> RemovePlan:
     far = plan.touch_base.copy()
     far[:3] += plan.direction_base * farthest
     env.check_pose(far, "touch (remove, farthest point)")
-    return plan_remove(point_shelf, config)
+    plan = plan_remove(point_shelf, config)
+    _check_paths([plan.reach + plan.take, plan.reach[:2] + plan.retreat], config)
+    return plan
 
 
 @dataclass(frozen=True)
@@ -201,7 +225,7 @@ def plan_push(
 
     approach = way.approach
     reach = [
-        Step("moveL", base(approach.transit), v, a, "in front of the shelf"),
+        _joint_move(base(approach.transit), config, "in front of the shelf"),
         Step("moveL", base(approach.outside), v, a, "at the opening"),
         Step("moveL", base(approach.near), v, a, "before the contact"),
         _touch(d_base, config, "touch"),
@@ -232,9 +256,10 @@ def check_push(contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_
     so the plans for the touch stopping at once and at its farthest point
     (and that point) cover every stop in between. The tool's route from the
     transit pose in and back out must cross the shelf front (y = 0) inside
-    the opening, ``opening_margin_m`` clear of its edges. The moves joining
-    home (its first moveL, the last moveJ) depend on ``home_q`` and are
-    checked as moves only.
+    the opening, ``opening_margin_m`` clear of its edges. The whole plan is
+    followed through joint space from ``home_q`` (``hardware.ur_paths``):
+    links clear of the cabinet, no moveJ into the compartment, no joint
+    turning more than half a turn, no singular line.
     """
     env = config.envelope
     env.check_push(distance_m)
@@ -255,4 +280,5 @@ def check_push(contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_
     env.check_pose(far, "touch (farthest point)")
     for touch_base in (near, far):
         check_steps(plan_push(contact_shelf, direction_shelf, distance_m, config, touch_base).push, config)
+    _check_paths([plan.reach + plan.push], config)
     return plan

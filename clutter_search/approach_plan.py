@@ -12,9 +12,10 @@ opening (``outside_y_m``), on to ``push_standoff_m`` before the contact
 (``near``), touch along the approach, stroke along the push direction, then
 back ``near`` -> ``outside`` -> ``transit`` and home. All of the approach
 lies on one straight line through the contact, so the tool enters the shelf
-only along it. The simulated arm may turn or tilt that line
-(``yaw_deg``/``pitch_deg``) after checking its own collision model; the real
-arm takes the straight one.
+only along it. Both arms may turn or tilt that line (``yaw_deg`` /
+``pitch_deg``, the candidates of :func:`approach_candidates`, tried in one
+order): the simulated arm takes the first that clears its collision model,
+the real arm the first that passes its envelope and whole-path checks.
 """
 
 from __future__ import annotations
@@ -48,6 +49,10 @@ class ApproachSettings:
     push_height_m: float | None = 0.04
     #: the push's approach creeps at push speed from this far before the contact point, m
     push_standoff_m: float = 0.04
+    #: turns of the approach about the vertical, tried in this order (reaches the back corners), deg
+    yaws_deg: tuple[float, ...] = (0.0, 15.0, -15.0, 30.0, -30.0)
+    #: tilts of a push's approach above the horizontal, tried in this order for each yaw, deg
+    pitches_deg: tuple[float, ...] = (0.0, -15.0, -30.0, 15.0)
 
     def __post_init__(self) -> None:
         if not self.transit_y_m <= self.outside_y_m < 0.0:
@@ -58,6 +63,17 @@ class ApproachSettings:
                 raise ValueError(f"ApproachSettings.{name}: expected > 0 m, got {getattr(self, name)}")
         if self.push_height_m is not None and not self.push_height_m > 0.0:
             raise ValueError(f"ApproachSettings.push_height_m: expected > 0 m or None, got {self.push_height_m}")
+        for name in ("yaws_deg", "pitches_deg"):
+            angles = getattr(self, name)
+            if not (isinstance(angles, tuple) and angles and all(abs(a) < 90.0 for a in angles)):
+                raise ValueError(f"ApproachSettings.{name}: expected a non-empty tuple of angles within +-90 deg, "
+                                 f"got {angles!r}")
+
+
+def approach_candidates(settings: ApproachSettings, *, pitch: bool) -> list[tuple[float, float]]:
+    """(yaw_deg, pitch_deg) of the approaches to try, in order: each yaw with each tilt (without pitch: level)."""
+    pitches = settings.pitches_deg if pitch else (0.0,)
+    return [(yaw_deg, pitch_deg) for yaw_deg in settings.yaws_deg for pitch_deg in pitches]
 
 
 @dataclass(frozen=True)
@@ -177,21 +193,23 @@ def push_waypoints(approach: ApproachPoses, u: np.ndarray, distance_m: float) ->
 
 
 def plan_push_waypoints(
-    contact: np.ndarray, direction: np.ndarray, distance_m: float, settings: ApproachSettings
+    contact: np.ndarray, direction: np.ndarray, distance_m: float, settings: ApproachSettings,
+    yaw_deg: float = 0.0, pitch_deg: float = 0.0,
 ) -> PushWaypoints:
-    """The straight (not turned, level) push at contact (3,) m along direction (3,), both shelf frame.
+    """The push at contact (3,) m along direction (3,), both shelf frame, its approach turned and tilted.
 
-    The simulated arm plans the same waypoints when the straight approach
-    clears its shelf model (its first candidate). Raises ValueError for a
-    zero direction or one that does not point into the shelf.
+    yaw_deg, pitch_deg: the candidate (0, 0: the straight, level approach).
+    The simulated arm plans the same waypoints when it picks that candidate.
+    Raises ValueError for a zero direction or an approach that does not
+    point into the shelf.
     """
     norm = float(np.linalg.norm(direction))
     if not (math.isfinite(norm) and norm > 1e-9):
         raise ValueError(f"push direction {np.asarray(direction).tolist()} is not a direction")
     u = np.asarray(direction, dtype=float) / norm
     point = push_point(np.asarray(contact, dtype=float), settings)
-    return push_waypoints(approach_poses(point, turned(u, 0.0, 0.0), settings.push_standoff_m, settings), u,
-                          distance_m)
+    d = turned(u, yaw_deg, pitch_deg)
+    return push_waypoints(approach_poses(point, d, settings.push_standoff_m, settings, pitch_deg), u, distance_m)
 
 
 def crossing_outside_opening(points: np.ndarray, shelf: ShelfGeometry, margin_m: float = 0.0) -> np.ndarray | None:

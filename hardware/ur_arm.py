@@ -395,7 +395,7 @@ class URArm:
             for step in plan.retreat:
                 self._run(step)
             return ActionResult(ok=False, fault=f"blocked: {reason}", duration_s=time.monotonic() - t0)
-        for step in plan_remove(point_shelf, cfg, touch_depth_m=depth_m).take:
+        for step in plan_remove(point_shelf, cfg, touch_depth_m=depth_m, candidate=plan.candidate).take:
             self._run(step)
         return ActionResult(ok=True, removed_count=1, duration_s=time.monotonic() - t0)
 
@@ -413,7 +413,8 @@ class URArm:
         plan = check_push(contact_shelf, direction_shelf, distance_m, self.config)
         for step in plan.reach:
             self._run(step)
-        push = plan_push(contact_shelf, direction_shelf, distance_m, self.config, touch_base=self.tcp_pose()).push
+        push = plan_push(contact_shelf, direction_shelf, distance_m, self.config, touch_base=self.tcp_pose(),
+                         candidate=plan.candidate).push
         check_steps(push, self.config)
         for i, step in enumerate(push):
             result = self._run(step)

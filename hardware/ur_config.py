@@ -158,6 +158,9 @@ class URArmConfig:
     shelf: ShelfGeometry = field(default_factory=ShelfGeometry)
     #: ... at least this far from the opening's edges (the tool's radius and slack), metres
     opening_margin_m: float = 0.02
+    #: turns of the tool about its own z axis (free for a suction rod; only the wrist moves), tried in this
+    #: order for each of the approach's yaws and tilts until a plan passes every check, deg
+    approach_rolls_deg: tuple[float, ...] = (0.0, 180.0, 90.0, -90.0)
     #: frequency of ur_rtde's receive and control interfaces, Hz
     rtde_frequency_hz: float = 125.0
     #: seconds to wait for the ur_rtde client to connect before the fault ``lost_connection``
@@ -226,6 +229,10 @@ class URArmConfig:
         if not 0 <= self.opening_margin_m < 0.5 * min(self.shelf.width_m, self.shelf.height_m):
             raise ValueError(f"URArmConfig.opening_margin_m: expected in [0, half the opening), "
                              f"got {self.opening_margin_m}")
+        if not (isinstance(self.approach_rolls_deg, tuple) and self.approach_rolls_deg
+                and all(abs(r) <= 180.0 for r in self.approach_rolls_deg)):
+            raise ValueError(f"URArmConfig.approach_rolls_deg: expected a non-empty tuple of angles within "
+                             f"+-180 deg, got {self.approach_rolls_deg!r}")
         if not 0 < self.remove_obstruction_m < self.remove_touch_start_m:
             raise ValueError(f"URArmConfig.remove_obstruction_m: expected in (0, remove_touch_start_m = "
                              f"{self.remove_touch_start_m}) m, got {self.remove_obstruction_m}")
@@ -300,13 +307,14 @@ def arm_config_from_json(path: str) -> URArmConfig:
     for key in ("shelf2base", "tool2shelf"):
         if key in data:
             data[key] = np.asarray(data[key], dtype=float)
-    for key in ("home_q", "drop_q", "tcp_pose_flange", "payload_cog_flange_m"):
+    for key in ("home_q", "drop_q", "tcp_pose_flange", "payload_cog_flange_m", "approach_rolls_deg"):
         if data.get(key) is not None:
             data[key] = tuple(float(v) for v in data[key])
-    env = parts["envelope"]
-    for key in ("workspace_min_base", "workspace_max_base"):
-        if key in env:
-            env[key] = tuple(float(v) for v in env[key])
+    for part, keys in ((parts["envelope"], ("workspace_min_base", "workspace_max_base")),
+                       (parts["approach"], ("yaws_deg", "pitches_deg"))):
+        for key in keys:
+            if key in part:
+                part[key] = tuple(float(v) for v in part[key])
     try:
         return URArmConfig(**{key: cls(**parts[key]) for key, cls in _NESTED.items()}, **data)
     except (ValueError, ArmFault, TypeError) as exc:

@@ -5,21 +5,94 @@
 follow the touch, computed again from where the touch stopped
 (``plan_remove(..., touch_depth_m=...)``, ``plan_push(..., touch_base=...)``).
 A push follows the simulated arm's waypoints (``clutter_search.approach_plan``).
+Like the simulated arm, the checks try turned and tilted approaches (the
+shared ``ApproachSettings.yaws_deg`` / ``pitches_deg``, in the same order)
+and, on the real arm only, the tool turned about its own axis
+(``URArmConfig.approach_rolls_deg``): the first :class:`Candidate` that
+passes every check is planned.
 Poses are UR poses ``[x, y, z, rx, ry, rz]`` of the TCP in ``base`` (metres,
 axis-angle); points in ``shelf`` (metres).
 """
 
 from __future__ import annotations
 
+import logging
+import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
-from clutter_search.approach_plan import PushWaypoints, crossing_outside_opening, plan_push_waypoints
+from clutter_search.approach_plan import (
+    PushWaypoints,
+    approach_candidates,
+    crossing_outside_opening,
+    plan_push_waypoints,
+    turned,
+)
 from clutter_search.interfaces import ArmFault
 from clutter_search.kinematics import ik_nearest, matrix_from_pose, pose_from_matrix
 from hardware.ur_config import URArmConfig
 from hardware.ur_paths import check_plan_paths
+
+logger = logging.getLogger(__name__)
+
+_Plan = TypeVar("_Plan")
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One way in: the approach turned yaw_deg about shelf z, tilted pitch_deg, the tool rolled roll_deg (deg).
+
+    yaw and pitch are ``approach_plan.turned``'s (the simulated arm's
+    candidates); roll turns the tool about its own z axis, the suction rod's,
+    which moves only the wrist.
+    """
+
+    yaw_deg: float = 0.0
+    pitch_deg: float = 0.0
+    roll_deg: float = 0.0
+
+
+#: the straight, level approach with the tool as configured
+STRAIGHT = Candidate()
+
+
+def candidates(config: URArmConfig, *, pitch: bool) -> list[Candidate]:
+    """The candidates in the order they are tried: the simulated arm's (yaw, pitch), each with every roll."""
+    return [Candidate(yaw, tilt, roll) for yaw, tilt in approach_candidates(config.approach, pitch=pitch)
+            for roll in config.approach_rolls_deg]
+
+
+def _first_passing(options: list[Candidate], check: Callable[[Candidate], _Plan], what: str) -> _Plan:
+    """check(candidate) for the first of options that passes; ArmFault with the first one's reason if none does."""
+    first = None
+    for candidate in options:
+        try:
+            plan = check(candidate)
+        except ArmFault as exc:
+            first = first or exc
+            continue
+        if candidate != options[0]:
+            logger.info("%s: the first approach is refused (%s); taking %s", what, first.reason, candidate)
+        return plan
+    raise ArmFault(f"{first.reason} (and every other of the {len(options)} approach candidates is refused)",
+                   code=first.code)
+
+
+def _rot_z(deg: float) -> np.ndarray:
+    """3x3 rotation by deg about z."""
+    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _rolled(tcp2shelf: np.ndarray, roll_deg: float) -> np.ndarray:
+    """A copy of the 4x4 pose tcp2shelf turned roll_deg about its own z axis (the tool's)."""
+    t = tcp2shelf.copy()
+    if roll_deg:
+        t[:3, :3] = t[:3, :3] @ _rot_z(roll_deg)
+    return t
 
 
 @dataclass(frozen=True)
@@ -44,10 +117,10 @@ class Step:
     check_force: bool = False
 
 
-def _pose_base(point_shelf: np.ndarray, config: URArmConfig) -> np.ndarray:
-    """UR pose (6,) in base of the TCP at point_shelf (3,) with the approach orientation."""
+def _pose_base(point_shelf: np.ndarray, rotation: np.ndarray, config: URArmConfig) -> np.ndarray:
+    """UR pose (6,) in base of the TCP at point_shelf (3,) with the 3x3 tool2shelf rotation."""
     t = np.eye(4)
-    t[:3, :3] = config.tool2shelf
+    t[:3, :3] = rotation
     t[:3, 3] = point_shelf
     return pose_from_matrix(np.asarray(config.shelf2base) @ t)
 
@@ -103,7 +176,8 @@ class RemovePlan:
     ``blocked``): back to the pre-touch pose, out in front of the shelf, home.
     touch_base: (6,) UR pose in base where the touch should stop, the grasp
     pose (``grasp_standoff_m`` before the object's point). direction_base:
-    (3,) unit approach direction in base.
+    (3,) unit approach direction in base. candidate: the way in (yaw and
+    roll; a remove is never tilted), for the plans after the touch.
     """
 
     reach: list[Step]
@@ -111,32 +185,42 @@ class RemovePlan:
     retreat: list[Step]
     touch_base: np.ndarray
     direction_base: np.ndarray
+    candidate: Candidate = STRAIGHT
 
 
-def plan_remove(point_shelf: np.ndarray, config: URArmConfig, touch_depth_m: float = 0.0) -> RemovePlan:
+def plan_remove(point_shelf: np.ndarray, config: URArmConfig, touch_depth_m: float = 0.0,
+                candidate: Candidate = STRAIGHT) -> RemovePlan:
     """Commands that take the object whose face is at point_shelf (3,) metres out of the shelf, then go home.
 
     touch_depth_m: where the touch stopped, metres along the approach past the
     expected grasp pose (negative: before it); the grasp and lift happen there.
+    candidate: the approach along shelf +y turned by its yaw_deg (the tool
+    with it), the tool rolled by its roll_deg; its pitch_deg is ignored.
     """
     p = np.asarray(point_shelf, dtype=float)
-    front_y = -config.approach_clearance_m
-    grasp = p + [0.0, touch_depth_m - config.grasp_standoff_m, 0.0]
+    d = turned(np.array([0.0, 1.0, 0.0]), candidate.yaw_deg, 0.0)  # the way in, shelf frame
+    rotation = _rot_z(candidate.yaw_deg) @ np.asarray(config.tool2shelf) @ _rot_z(candidate.roll_deg)
+
+    def on_line(y: float) -> np.ndarray:
+        """The point of the approach line through p at shelf y."""
+        return p + d * (y - p[1]) / d[1]
+
+    front_point = on_line(-config.approach_clearance_m)
+    grasp = p + d * (touch_depth_m - config.grasp_standoff_m)
     v, a = config.move_speed_mps, config.move_accel_mps2
     qv, qa = config.joint_speed_rps, config.joint_accel_rps2
     grip = config.gripper_digital_out is not None
-    # The tool comes in along shelf +y: the touch direction in base.
-    d_base = np.asarray(config.shelf2base)[:3, :3] @ np.array([0.0, 1.0, 0.0])
-    front_pose = _pose_base(np.array([p[0], front_y, p[2]]), config)
+    d_base = np.asarray(config.shelf2base)[:3, :3] @ d
+    front_pose = _pose_base(front_point, rotation, config)
     front = _joint_move(front_pose, config, "approach in front of the shelf")
-    pre_shelf = p - [0.0, config.grasp_standoff_m + config.remove_touch_start_m, 0.0]
-    pre = Step("moveL", _pose_base(pre_shelf, config), v, a, "approach the object's face")
+    pre_shelf = p - d * (config.grasp_standoff_m + config.remove_touch_start_m)
+    pre = Step("moveL", _pose_base(pre_shelf, rotation, config), v, a, "approach the object's face")
     touch = _touch(d_base, config, "touch the object's face")
     home = Step("moveJ", np.asarray(config.home_q), qv, qa, "home")
     take = [
         *([Step("gripper", np.array([1.0]), 0.0, 0.0, "grasp")] if grip else []),
-        Step("moveL", _pose_base(grasp + [0.0, 0.0, config.lift_m], config), v, a, "lift"),
-        Step("moveL", _pose_base(np.array([p[0], front_y, p[2] + config.lift_m]), config), v, a, "pull out"),
+        Step("moveL", _pose_base(grasp + [0.0, 0.0, config.lift_m], rotation, config), v, a, "lift"),
+        Step("moveL", _pose_base(front_point + [0.0, 0.0, config.lift_m], rotation, config), v, a, "pull out"),
         *([Step("moveJ", np.asarray(config.drop_q), qv, qa, "drop")] if config.drop_q is not None else []),
         *([Step("gripper", np.array([0.0]), 0.0, 0.0, "release")] if grip else []),
         home,
@@ -146,8 +230,8 @@ def plan_remove(point_shelf: np.ndarray, config: URArmConfig, touch_depth_m: flo
         Step("moveL", front_pose, v, a, "retreat out of the shelf"),
         home,
     ]
-    touch_base = _pose_base(p - [0.0, config.grasp_standoff_m, 0.0], config)
-    return RemovePlan([front, pre, touch], take, retreat, touch_base, d_base)
+    touch_base = _pose_base(p - d * config.grasp_standoff_m, rotation, config)
+    return RemovePlan([front, pre, touch], take, retreat, touch_base, d_base, candidate)
 
 
 def check_remove(point_shelf: np.ndarray, config: URArmConfig) -> RemovePlan:
@@ -155,17 +239,27 @@ def check_remove(point_shelf: np.ndarray, config: URArmConfig) -> RemovePlan:
 
     The touch stops between the pre-touch pose and max_touch_travel_m past it;
     the workspace box is convex, so checking the plans for both ends (and the
-    touch's farthest point) covers every stop in between.
+    touch's farthest point) covers every stop in between. The plan is then
+    followed through joint space (``hardware.ur_paths``). Candidates
+    (``candidates``, level: the simulated remove is never tilted) are tried in
+    order and the first passing everything is returned; if none does, the
+    first one's reason is raised (ArmFault ``envelope``).
     """
+    return _first_passing(candidates(config, pitch=False), lambda c: _check_remove_candidate(point_shelf, config, c),
+                          f"remove at {np.round(point_shelf, 3).tolist()}")
+
+
+def _check_remove_candidate(point_shelf: np.ndarray, config: URArmConfig, candidate: Candidate) -> RemovePlan:
+    """check_remove for one candidate."""
     env = config.envelope
     nearest, farthest = -config.remove_touch_start_m, env.max_touch_travel_m - config.remove_touch_start_m
     for depth_m in (nearest, farthest):
-        plan = plan_remove(point_shelf, config, touch_depth_m=depth_m)
+        plan = plan_remove(point_shelf, config, touch_depth_m=depth_m, candidate=candidate)
         check_steps(plan.reach + plan.take + plan.retreat, config)
     far = plan.touch_base.copy()
     far[:3] += plan.direction_base * farthest
     env.check_pose(far, "touch (remove, farthest point)")
-    plan = plan_remove(point_shelf, config)
+    plan = plan_remove(point_shelf, config, candidate=candidate)
     _check_paths([plan.reach + plan.take, plan.reach[:2] + plan.retreat], config)
     return plan
 
@@ -181,13 +275,15 @@ class PushPlan:
     stroke, moveL ``distance_m`` further at ``push_speed_mps`` watching the
     TCP force, then back before the contact, out of the shelf, to the transit
     pose (moveL) and home (moveJ). direction_base: (3,) unit push direction
-    in base, the touch's and the stroke's.
+    in base, the touch's and the stroke's. candidate: the approach's turn,
+    tilt and the tool's roll, for the plan after the touch.
     """
 
     reach: list[Step]
     push: list[Step]
     waypoints: PushWaypoints
     direction_base: np.ndarray
+    candidate: Candidate = STRAIGHT
 
 
 def plan_push(
@@ -196,24 +292,26 @@ def plan_push(
     distance_m: float,
     config: URArmConfig,
     touch_base: np.ndarray | None = None,
+    candidate: Candidate = STRAIGHT,
 ) -> PushPlan:
     """Commands that push distance_m metres at contact_shelf (3,) m along direction_shelf (3,), shelf frame.
 
     The waypoints are ``approach_plan.plan_push_waypoints``'s, the simulated
-    arm's straight approach: the contact lowered to ``push_height_m``, the
-    tool facing along the push, in and out through the opening. Unlike the
-    simulated arm, the real one neither turns nor tilts the approach (it has
-    no collision model to pick one), does not shift off the body's centre
-    after the touch (that needs the body's extent; the loop already picks an
-    off-centre contact) and cannot stop at a turn of ``push_stop_turn_deg``
-    (nothing senses the object's pose): the stroke runs the full distance_m
-    unless the force limit stops it. touch_base: (6,) UR pose in base where
-    the touch stopped, the stroke's start; None: at the contact point. A
-    zero direction, or one not pointing into the shelf, is refused with
-    ``ArmFault`` (``envelope``).
+    arm's for the same candidate's yaw and pitch: the contact lowered to
+    ``push_height_m``, the tool facing along the approach, in and out through
+    the opening; the real arm may also roll the tool about its axis
+    (``candidate.roll_deg``). Unlike the simulated arm, the real one does not
+    shift off the body's centre after the touch (that needs the body's
+    extent; the loop already picks an off-centre contact) and cannot stop at
+    a turn of ``push_stop_turn_deg`` (nothing senses the object's pose): the
+    stroke runs the full distance_m unless the force limit stops it.
+    touch_base: (6,) UR pose in base where the touch stopped, the stroke's
+    start; None: at the contact point. A zero direction, or an approach not
+    pointing into the shelf, is refused with ``ArmFault`` (``envelope``).
     """
     try:
-        way = plan_push_waypoints(contact_shelf, direction_shelf, distance_m, config.approach)
+        way = plan_push_waypoints(contact_shelf, direction_shelf, distance_m, config.approach,
+                                  candidate.yaw_deg, candidate.pitch_deg)
     except ValueError as exc:
         raise ArmFault(f"push: {exc}", code="envelope") from None
     shelf2base = np.asarray(config.shelf2base)
@@ -221,7 +319,7 @@ def plan_push(
     v, a = config.move_speed_mps, config.move_accel_mps2
 
     def base(tcp2shelf: np.ndarray) -> np.ndarray:
-        return pose_from_matrix(shelf2base @ tcp2shelf)
+        return pose_from_matrix(shelf2base @ _rolled(tcp2shelf, candidate.roll_deg))
 
     approach = way.approach
     reach = [
@@ -244,7 +342,7 @@ def plan_push(
         Step("moveL", transit, v, a, "in front of the shelf"),
         Step("moveJ", np.asarray(config.home_q), config.joint_speed_rps, config.joint_accel_rps2, "home"),
     ]
-    return PushPlan(reach, push, way, d_base)
+    return PushPlan(reach, push, way, d_base, candidate)
 
 
 def check_push(contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float,
@@ -259,26 +357,43 @@ def check_push(contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_
     the opening, ``opening_margin_m`` clear of its edges. The whole plan is
     followed through joint space from ``home_q`` (``hardware.ur_paths``):
     links clear of the cabinet, no moveJ into the compartment, no joint
-    turning more than half a turn, no singular line.
+    turning more than half a turn, no singular line. Candidates
+    (``candidates``: the simulated arm's turns and tilts, each with every
+    roll) are tried in order and the first passing everything is returned;
+    if none does, the first one's reason is raised (ArmFault ``envelope``). A
+    push whose straight approach does not point into the shelf is refused
+    at once, as the simulated arm refuses it.
     """
+    config.envelope.check_push(distance_m)
+    try:
+        plan_push_waypoints(contact_shelf, direction_shelf, distance_m, config.approach)
+    except ValueError as exc:
+        raise ArmFault(f"push: {exc}", code="envelope") from None
+    return _first_passing(candidates(config, pitch=True),
+                          lambda c: _check_push_candidate(contact_shelf, direction_shelf, distance_m, config, c),
+                          f"push at {np.round(contact_shelf, 3).tolist()}")
+
+
+def _check_push_candidate(contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float,
+                          config: URArmConfig, candidate: Candidate) -> PushPlan:
+    """check_push for one candidate, the cheap checks first."""
     env = config.envelope
-    env.check_push(distance_m)
-    plan = plan_push(contact_shelf, direction_shelf, distance_m, config)
+    plan = plan_push(contact_shelf, direction_shelf, distance_m, config, candidate=candidate)
     way = plan.waypoints
     a = way.approach
     deepest = a.near[:3, 3] + way.stroke_direction * (env.max_touch_travel_m + distance_m)
     route = np.array([a.transit[:3, 3], a.outside[:3, 3], a.near[:3, 3], deepest, *(w[:3, 3] for w in way.retreat)])
     crossing = crossing_outside_opening(route, config.shelf, config.opening_margin_m)
     if crossing is not None:
-        raise ArmFault(f"push: the straight approach crosses the shelf front at x = {crossing[0]:.3f}, "
+        raise ArmFault(f"push: the approach ({candidate}) crosses the shelf front at x = {crossing[0]:.3f}, "
                        f"z = {crossing[2]:.3f} m (shelf), not inside the opening {config.opening_margin_m} m clear "
-                       "of its edges; the real arm does not turn the approach", code="envelope")
+                       "of its edges", code="envelope")
     check_steps(plan.reach + plan.push, config)
     near = plan.reach[2].target
     far = near.copy()
     far[:3] += plan.direction_base * env.max_touch_travel_m
     env.check_pose(far, "touch (farthest point)")
     for touch_base in (near, far):
-        check_steps(plan_push(contact_shelf, direction_shelf, distance_m, config, touch_base).push, config)
+        check_steps(plan_push(contact_shelf, direction_shelf, distance_m, config, touch_base, candidate).push, config)
     _check_paths([plan.reach + plan.push], config)
     return plan

@@ -9,6 +9,7 @@ import pybullet as p
 import pytest
 
 from clutter_search import kinematics
+from clutter_search.approach_plan import ApproachSettings
 from clutter_search.interfaces import Arm, ArmFault, ShelfGeometry
 from clutter_search.sim import ur5e
 from clutter_search.sim.arm import SimArm
@@ -213,7 +214,7 @@ def test_remove_approaches_cover_the_compartment_floor():
         [(x, y, z) for x in np.linspace(0.05, 0.55, 6) for y in (0.03, 0.18, 0.28, 0.33) for z in (0.03, 0.15)]
     )
     corner = np.array([(x, y, 0.03) for x in (0.40, 0.45, 0.50) for y in (0.27, 0.30)])
-    straight = SimArmConfig(approach_yaws_deg=(0.0,))
+    straight = SimArmConfig(approach=ApproachSettings(yaws_deg=(0.0,)))
     # measured: 0.875 straight, 0.9375 turned (the misses: x = 0.55 or y = 0.33 at z = 3 cm)
     assert _reachable_fraction(SimArmConfig(), grid) >= 0.93 > _reachable_fraction(straight, grid)
     assert _reachable_fraction(SimArmConfig(), corner) == 1.0

@@ -3,9 +3,9 @@
 The poses come from :mod:`clutter_search.approach_plan` (shared with the real
 arm); this module picks the candidate and checks it against the pybullet
 bodies. The approach comes in through the opening along the commanded direction,
-turned about the vertical or tilted (``SimArmConfig.approach_yaws_deg``,
-``approach_pitches_deg``) where the straight one would hit the shelf: the
-first candidate whose arm poses clear every static body is used.
+turned about the vertical or tilted (``ApproachSettings.yaws_deg``,
+``pitches_deg``, shared with the real arm) where the straight one would hit
+the shelf: the first candidate whose arm poses clear every static body is used.
 """
 
 from __future__ import annotations
@@ -18,7 +18,14 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
-from clutter_search.approach_plan import MIN_INTO_SHELF, ApproachPoses, approach_poses, tcp_pose, turned
+from clutter_search.approach_plan import (
+    MIN_INTO_SHELF,
+    ApproachPoses,
+    approach_candidates,
+    approach_poses,
+    tcp_pose,
+    turned,
+)
 from clutter_search.interfaces import ArmFault
 from clutter_search.sim.arm_motion import JOINTS, ArmMotion, is_dynamic
 
@@ -42,35 +49,34 @@ def plan_approach(
     """The approach to point along direction (turned or tilted if needed).
 
     point: (3,) m, direction: (3,) unit, both shelf frame. The horizontal
-    direction may turn by approach_yaws_deg (in that order) and, with pitch,
-    tilt by approach_pitches_deg. ignore: static bodies that are no obstacle
+    direction may turn by ``cfg.approach.yaws_deg`` (in that order) and, with
+    pitch, tilt by ``pitches_deg`` (``approach_plan.approach_candidates``). ignore: static bodies that are no obstacle
     (the drop tray). Without a collision-free candidate, the first solvable
     one is used (contacts get reported) unless refuse_colliding_approach.
     Raises ArmFault("unreachable") before anything moves.
     """
     cfg = motion.config
-    pitches = cfg.approach_pitches_deg if pitch else (0.0,)
-    yaws = cfg.approach_yaws_deg
+    pitches = cfg.approach.pitches_deg if pitch else (0.0,)
+    yaws = cfg.approach.yaws_deg
     first, fault = None, None
-    for yaw_deg in yaws:
-        for pitch_deg in pitches:
-            d = turned(direction, yaw_deg, pitch_deg)
-            if d[1] <= MIN_INTO_SHELF:
-                if yaw_deg == 0.0 and pitch_deg == 0.0:
-                    raise ArmFault(
-                        f"approach direction {np.round(d, 3).tolist()} does not point into the shelf",
-                        code="bad_command",
-                    )
-                continue
-            try:
-                approach, checked = _solve_approach(motion, point, d, gap_m, pitch_deg)
-            except ArmFault as exc:
-                fault = fault or exc
-                continue
-            if first is None:
-                first = approach
-            if not collides_static(motion, checked, ignore):
-                return approach
+    for yaw_deg, pitch_deg in approach_candidates(cfg.approach, pitch=pitch):
+        d = turned(direction, yaw_deg, pitch_deg)
+        if d[1] <= MIN_INTO_SHELF:
+            if yaw_deg == 0.0 and pitch_deg == 0.0:
+                raise ArmFault(
+                    f"approach direction {np.round(d, 3).tolist()} does not point into the shelf",
+                    code="bad_command",
+                )
+            continue
+        try:
+            approach, checked = _solve_approach(motion, point, d, gap_m, pitch_deg)
+        except ArmFault as exc:
+            fault = fault or exc
+            continue
+        if first is None:
+            first = approach
+        if not collides_static(motion, checked, ignore):
+            return approach
     if first is None:
         raise fault
     if cfg.refuse_colliding_approach:

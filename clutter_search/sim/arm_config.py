@@ -23,7 +23,8 @@ class SimArmConfig:
     base_yaw_rad: float = -math.pi / 2
     #: tcp position of the home pose (clear of the camera's view), the cup facing away from the base, m
     home_tcp_shelf: tuple[float, float, float] = (0.75, -0.50, 0.0)
-    #: transit and opening poses, push height and standoff: shared with the real arm (``URArmConfig.approach``)
+    #: transit and opening poses, push height and standoff, the turned/tilted approaches tried: shared with the
+    #: real arm (``URArmConfig.approach``)
     approach: ApproachSettings = field(default_factory=ApproachSettings)
     #: the suction rod: 20 cm long so the wrist stays near the opening when reaching a face 30 cm deep
     tool: ur5e.ToolGeometry = field(default_factory=lambda: ur5e.ToolGeometry(radius_m=0.015, length_m=0.20))
@@ -53,10 +54,6 @@ class SimArmConfig:
     drop_tray: bool = True
     #: hand each object dropped in the zone to ``world.remove`` (or delete its body) so drops do not pile up
     clear_dropped: bool = True
-    #: tilts of the approach above the horizontal, tried in this order for each yaw, deg
-    approach_pitches_deg: tuple[float, ...] = (0.0, -15.0, -30.0, 15.0)
-    #: turns of the approach about the vertical, tried in this order (reaches the back corners), deg
-    approach_yaws_deg: tuple[float, ...] = (0.0, 15.0, -15.0, 30.0, -30.0)
     #: arm poses this far apart along an approach are checked against the static bodies, m
     approach_check_step_m: float = 0.05
     #: with no collision-free approach, fault (``unreachable``) instead of taking the first reachable one

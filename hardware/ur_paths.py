@@ -196,7 +196,8 @@ def line_move_samples(q0: np.ndarray, target_pose: np.ndarray, tcp2flange: np.nd
 
 def check_plan_paths(steps: Sequence[Step], q_start: np.ndarray, *, tcp2flange: np.ndarray, shelf2base: np.ndarray,
                      shelf: ShelfGeometry, limits: PathLimits | None = None,
-                     keepout: Sequence[KeepOutBox] | None = None) -> np.ndarray:
+                     keepout: Sequence[KeepOutBox] | None = None,
+                     workspace_base: tuple[Sequence[float], Sequence[float]] | None = None) -> np.ndarray:
     """Follow steps through joint space from q_start (6,) rad and refuse the plan if any sample is unsafe.
 
     moveJ samples stay out of the keep-out boxes (default: ``shelf_keepout``)
@@ -204,7 +205,10 @@ def check_plan_paths(steps: Sequence[Step], q_start: np.ndarray, *, tcp2flange: 
     turns a joint more than the travel limit. Other steps (the touch, the
     gripper) are skipped: a touch runs along the line between the moveL
     targets around it, which is sampled. tcp2flange: 4x4 tool offset;
-    shelf2base: 4x4. Returns the joints (6,) at the end of the plan.
+    shelf2base: 4x4. workspace_base: (lower, upper) corners (3,) m in base of
+    the box the TCP must stay in at every sample (the controller-side monitor
+    faults a moveJ that sweeps the TCP out of it); None: not checked.
+    Returns the joints (6,) at the end of the plan.
     """
     limits = limits or PathLimits()
     boxes = tuple(keepout) if keepout is not None else shelf_keepout(shelf)
@@ -224,5 +228,10 @@ def check_plan_paths(steps: Sequence[Step], q_start: np.ndarray, *, tcp2flange: 
             continue
         for qs in samples:
             check_clear(qs, tcp2flange, base2shelf, checked, limits, what)
+            if workspace_base is not None:
+                tcp = (fk_frames(qs)[-1] @ tcp2flange)[:3, 3]
+                if np.any(tcp < workspace_base[0]) or np.any(tcp > workspace_base[1]):
+                    raise ArmFault(f"{what}: the TCP would pass {np.round(tcp, 3).tolist()} m (base), outside the "
+                                   "workspace box", code="envelope")
         q = samples[-1]
     return q

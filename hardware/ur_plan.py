@@ -149,7 +149,8 @@ def _check_paths(plans: list[list[Step]], config: URArmConfig) -> None:
     """Follow each step list from home through joint space (hardware.ur_paths); ArmFault on the first unsafe one."""
     for steps in plans:
         check_plan_paths(steps, np.asarray(config.home_q), tcp2flange=config.tcp2flange(),
-                         shelf2base=np.asarray(config.shelf2base), shelf=config.shelf)
+                         shelf2base=np.asarray(config.shelf2base), shelf=config.shelf,
+                         workspace_base=(config.envelope.workspace_min_base, config.envelope.workspace_max_base))
 
 
 def check_steps(steps: list[Step], config: URArmConfig) -> None:
@@ -268,14 +269,15 @@ def _check_remove_candidate(point_shelf: np.ndarray, config: URArmConfig, candid
 class PushPlan:
     """The commands of a push, in two parts, from the simulated arm's waypoints (``waypoints``, shelf frame).
 
-    reach: moveL to the transit pose in front of the shelf, to the opening,
+    reach: moveJ to the transit pose in front of the shelf, to the opening,
     to ``approach.push_standoff_m`` before the contact (one straight line
-    through the contact, the tool's z axis along the push), then
+    through the contact, the tool's z axis along the approach), then
     the touch along it. push (sent when the touch stopped): the
     stroke, moveL ``distance_m`` further at ``push_speed_mps`` watching the
     TCP force, then back before the contact, out of the shelf, to the transit
     pose (moveL) and home (moveJ). direction_base: (3,) unit push direction
-    in base, the touch's and the stroke's. candidate: the approach's turn,
+    in base, the stroke's (the touch goes along the approach, the same
+    unless the candidate turns it). candidate: the approach's turn,
     tilt and the tool's roll, for the plan after the touch.
     """
 
@@ -326,7 +328,8 @@ def plan_push(
         _joint_move(base(approach.transit), config, "in front of the shelf"),
         Step("moveL", base(approach.outside), v, a, "at the opening"),
         Step("moveL", base(approach.near), v, a, "before the contact"),
-        _touch(d_base, config, "touch"),
+        # along the (maybe turned) approach, as the simulated creep; the stroke keeps the push's heading
+        _touch(shelf2base[:3, :3] @ approach.direction, config, "touch"),
     ]
     if touch_base is None:
         end = base(way.stroke_end)
@@ -381,7 +384,7 @@ def _check_push_candidate(contact_shelf: np.ndarray, direction_shelf: np.ndarray
     plan = plan_push(contact_shelf, direction_shelf, distance_m, config, candidate=candidate)
     way = plan.waypoints
     a = way.approach
-    deepest = a.near[:3, 3] + way.stroke_direction * (env.max_touch_travel_m + distance_m)
+    deepest = a.near[:3, 3] + a.direction * env.max_touch_travel_m + way.stroke_direction * distance_m
     route = np.array([a.transit[:3, 3], a.outside[:3, 3], a.near[:3, 3], deepest, *(w[:3, 3] for w in way.retreat)])
     crossing = crossing_outside_opening(route, config.shelf, config.opening_margin_m)
     if crossing is not None:
@@ -391,7 +394,7 @@ def _check_push_candidate(contact_shelf: np.ndarray, direction_shelf: np.ndarray
     check_steps(plan.reach + plan.push, config)
     near = plan.reach[2].target
     far = near.copy()
-    far[:3] += plan.direction_base * env.max_touch_travel_m
+    far[:3] += plan.reach[3].direction * env.max_touch_travel_m
     env.check_pose(far, "touch (farthest point)")
     for touch_base in (near, far):
         check_steps(plan_push(contact_shelf, direction_shelf, distance_m, config, touch_base, candidate).push, config)

@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 from clutter_search.interfaces import ArmFault
-from conftest import PUSH_SHELF2BASE, patient_config
+from conftest import patient_config
 
 from clutter_search.kinematics import UR5E_HOME_Q, fk_pose, matrix_from_pose
 from hardware.ur_arm import URArm
 from hardware.ur_config import SafetyEnvelope, URArmConfig
-from hardware.ur_plan import Step, plan_push, plan_remove
+from hardware.ur_plan import Step, check_push, plan_remove
 
 pytestmark = pytest.mark.hardware
 
@@ -73,7 +73,8 @@ def test_pre_touch_pose_puts_the_flange_a_rod_length_behind_the_tcp(controller):
 
 def test_tool_or_payload_not_taken_by_the_controller_is_refused(controller):
     host, admin = controller
-    admin.request("set", freeze_tool=True)
+    # The installation's TCP is a 15 cm rod (inside the workspace at home) and setTcp does not change it.
+    admin.request("set", freeze_tool=True, tcp_offset=[0.0, 0.0, 0.15, 0.0, 0.0, 0.0])
     with pytest.raises(ArmFault) as info:
         URArm(host, patient_config())
     assert info.value.code == "tool_mismatch" and "TCP offset" in info.value.reason
@@ -101,13 +102,18 @@ def test_remove_touches_the_face_then_takes_the_object(controller, face_offset_m
         result = arm.remove(point, "milk")
     assert result.ok and result.removed_count == 1 and result.fault is None
     sent = moves(admin)
-    assert [c["name"] for c in sent] == ["moveL", "moveL", "moveL", "moveL", "moveL", "moveJ"]
+    # home -> in front of the shelf by joints; then every move near the shelf is straight
+    assert [c["name"] for c in sent] == ["moveJ", "moveL", "moveL", "moveL", "moveL", "moveJ"]
     assert all(c["asynchronous"] for c in sent)
     plan = plan_remove(point, config)
     front, pre, touch = plan.reach
-    for cmd, step in zip(sent[:2], (front, pre)):
-        np.testing.assert_allclose(cmd["target"], step.target, atol=1e-9)
-        assert cmd["speed"] == pytest.approx(config.move_speed_mps)
+    np.testing.assert_allclose(sent[0]["target"], front.target, atol=1e-9)
+    assert sent[0]["speed"] == pytest.approx(config.joint_speed_rps)
+    # the moveJ's joints put the TCP at the front pose (the path checks' IK agrees with the controller's FK)
+    front_pose = plan_remove(point, config).retreat[1].target
+    np.testing.assert_allclose(fk_pose(front.target, config.tcp2flange())[:3], front_pose[:3], atol=1e-6)
+    np.testing.assert_allclose(sent[1]["target"], pre.target, atol=1e-9)
+    assert sent[1]["speed"] == pytest.approx(config.move_speed_mps)
     # The touch: a moveL along the approach (shelf +y) at touch speed to max_touch_travel_m past the pre-touch
     # pose, with contact detection along the approach.
     d_base = np.asarray(config.shelf2base)[:3, :3] @ [0.0, 1.0, 0.0]
@@ -137,7 +143,7 @@ def test_remove_blocked_in_front_of_the_face_retreats_without_grasping(controlle
         gap = re.match(r"blocked: the touch stopped (\d+) mm before the object's face", result.fault)
         assert gap and 28 <= int(gap[1]) <= 30, result.fault  # the touch stops within a servo tick
         sent = moves(admin)
-        assert [c["name"] for c in sent] == ["moveL", "moveL", "moveL", "moveL", "moveL", "moveJ"]
+        assert [c["name"] for c in sent] == ["moveJ", "moveL", "moveL", "moveL", "moveL", "moveJ"]
         plan = plan_remove(point, config)
         for cmd, step in zip(sent[3:], plan.retreat):
             np.testing.assert_allclose(cmd["target"], step.target, atol=1e-9)
@@ -160,7 +166,7 @@ def test_remove_without_contact_aborts_before_grasping(controller):
         with pytest.raises(ArmFault):
             arm.home()
         assert arm.halt_report["confirmed"]
-    assert [c["name"] for c in moves(admin)] == ["moveL", "moveL", "moveL"]
+    assert [c["name"] for c in moves(admin)] == ["moveJ", "moveL", "moveL"]
     assert "setStandardDigitalOut" not in [c["name"] for c in admin.commands()]
     state = admin.request("state")
     assert not state["moving"] and state["runtime_state"] != 2  # halted through the dashboard
@@ -169,20 +175,25 @@ def test_remove_without_contact_aborts_before_grasping(controller):
 
 def test_push_runs_the_shared_plan_and_ends_home(controller):
     host, admin = controller
-    config = patient_config(shelf2base=PUSH_SHELF2BASE)
+    config = patient_config()
     contact, direction = np.array([0.30, 0.10, 0.05]), np.array([0.3, 1.0, 0.0])
     with URArm(host, config) as arm:
         assert arm.push(contact, direction, 0.04).ok
         np.testing.assert_allclose(arm.tcp_pose(), fk_pose(np.asarray(config.home_q), config.tcp2flange()), atol=1e-4)
     sent = moves(admin)
-    assert [c["name"] for c in sent] == ["moveL"] * 8 + ["moveJ"]
-    plan = plan_push(contact, direction, 0.04, config)
+    assert [c["name"] for c in sent] == ["moveJ"] + ["moveL"] * 7 + ["moveJ"]
+    # The straight approach's moveJ from home would sweep the TCP below the workspace box: the arm came in
+    # tilted 15 degrees down, the simulated arm's next candidate.
+    plan = check_push(contact, direction, 0.04, config)
+    assert (plan.candidate.yaw_deg, plan.candidate.pitch_deg) == (0.0, -15.0)
     planned = plan.reach + plan.push
     for i in (0, 1, 2, 5, 6, 7):  # transit, outside, near; back near, outside, transit: the shared waypoints
         np.testing.assert_allclose(sent[i]["target"], planned[i].target, atol=1e-9)
     np.testing.assert_allclose(sent[8]["target"], config.home_q, atol=1e-12)
     d_base = plan.direction_base
-    np.testing.assert_allclose(d_base, np.asarray(config.shelf2base)[:3, :3] @ (direction / np.linalg.norm(direction)))
+    np.testing.assert_allclose(d_base, np.asarray(config.shelf2base)[:3, :3] @ plan.waypoints.stroke_direction)
+    heading = plan.waypoints.stroke_direction[:2]
+    np.testing.assert_allclose(heading / np.linalg.norm(heading), direction[:2] / np.linalg.norm(direction[:2]))
     # The touch: a moveL at touch speed to max_touch_travel_m past the pre-touch pose, detecting contact along it.
     touch = sent[3]
     np.testing.assert_allclose(touch["target"][:3], np.asarray(sent[2]["target"][:3])
@@ -305,7 +316,7 @@ def test_remove_closes_and_opens_the_gripper_and_carries_the_object_as_payload(c
         assert arm.remove(np.array([0.30, 0.20, 0.08]), "milk").ok
     names = [c["name"] for c in admin.commands() if c["name"] in MOVES | {"setStandardDigitalOut", "setPayload"}]
     # closed once the touch found the face, before the lift; opened after the pull-out; the payload follows
-    assert names == ["setPayload", "moveL", "moveL", "moveL", "setStandardDigitalOut", "setPayload", "moveL",
+    assert names == ["setPayload", "moveJ", "moveL", "moveL", "setStandardDigitalOut", "setPayload", "moveL",
                      "moveL", "setStandardDigitalOut", "setPayload", "moveJ"]
     outputs = [c for c in admin.commands() if c["name"] == "setStandardDigitalOut"]
     assert [(c["mask"], c["value"]) for c in outputs] == [(4, 4), (4, 0)]

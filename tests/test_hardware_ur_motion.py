@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import PUSH_SHELF2BASE, patient_config
+from conftest import patient_config
 
 from clutter_search.interfaces import ArmFault
 from hardware.ur_arm import URArm
@@ -175,7 +175,7 @@ def test_touch_without_contact_never_travels_past_its_maximum(controller, action
 
 def test_push_force_is_zeroed_before_the_touch_and_checked_along_the_push(controller):
     host, admin = controller
-    config = patient_config(shelf2base=PUSH_SHELF2BASE)
+    config = patient_config()
     # A sensor offset of 25 N and 40 N across the push: only 10 N resist along it.
     admin.request("set", ft_bias=[0.0, 0.0, 25.0, 0.0, 0.0, 0.0], push_lateral_n=40.0, push_force_n=10.0)
     with URArm(host, config) as arm:
@@ -187,7 +187,7 @@ def test_push_force_is_zeroed_before_the_touch_and_checked_along_the_push(contro
 
 def test_jammed_push_stops_and_returns_blocked(controller):
     host, admin = controller
-    config = patient_config(shelf2base=PUSH_SHELF2BASE)
+    config = patient_config()
     # The object does not give: the force grows 2 N per mm pushed, past the 30 N limit after 10 mm.
     admin.request("set", push_force_n=10.0, jam_stiffness_n_per_m=2000.0)
     with URArm(host, config) as arm:
@@ -199,8 +199,9 @@ def test_jammed_push_stops_and_returns_blocked(controller):
     stops = [c for c in admin.commands() if c["name"] == "stopL"]
     assert len(stops) == 1 and stops[0]["moving"]
     moves = [c for c in admin.commands() if c["name"] in ("moveL", "moveJ")]
-    # transit, outside, near, touch, stroke (stopped); back near, outside, transit, home: then the second push
-    assert [c["name"] for c in moves] == 2 * (["moveL"] * 8 + ["moveJ"])
+    # transit (by joints from home), outside, near, touch, stroke (stopped); back near, outside, transit, home:
+    # then the second push
+    assert [c["name"] for c in moves] == 2 * (["moveJ"] + ["moveL"] * 7 + ["moveJ"])
     stroke = moves[4]
     np.testing.assert_allclose(moves[5]["target"], moves[2]["target"], atol=1e-12)
     # Stopped within a few mm of where the force passed the limit (10 mm into the stroke).

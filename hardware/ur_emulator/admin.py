@@ -8,7 +8,8 @@ off), ``{"op": "reset"}``,
 ``{"op": "set", "contact_distance_m": .., "push_force_n": .., "time_scale":
 .., "q": [..]}`` (also ``push_lateral_n``, ``jam_stiffness_n_per_m``,
 ``ft_bias`` [6 values] and ``freeze_tool``: the controller takes setTcp and
-setPayload without applying them; ``reset`` puts these four back). Each
+setPayload without applying them; ``reset`` puts these four back; ``tcp_offset``
+[6 values]: the TCP the installation has before any setTcp). Each
 reply is a JSON object with ``ok``. ``AdminClient`` is the client side
 (tests, demos).
 """
@@ -70,6 +71,9 @@ def admin_reply(controller: FakeURController, request: dict) -> dict:
                 st.ft_bias = np.array(request["ft_bias"], dtype=float).reshape(6)
             if "freeze_tool" in request:
                 st.freeze_tool = bool(request["freeze_tool"])
+            if "tcp_offset" in request:  # the installation's TCP: a started program has it before any setTcp
+                st.installation_tcp = np.array(request["tcp_offset"], dtype=float).reshape(6)
+                controller.robot.set_tcp(st.installation_tcp)
             if "q" in request:
                 st.q = np.array(request["q"], dtype=float)
                 st.pose = fk_pose(st.q, st.tcp2flange)

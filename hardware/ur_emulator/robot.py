@@ -68,6 +68,8 @@ class ControllerState:
     payload_kg: float = 0.0
     payload_cog: np.ndarray = field(default_factory=lambda: np.zeros(3))
     freeze_tool: bool = False
+    #: the installation's TCP (6,) UR pose in the flange frame: what a freshly started control program uses
+    installation_tcp: np.ndarray = field(default_factory=lambda: np.zeros(6))
     tcp_speed: np.ndarray = field(default_factory=lambda: np.zeros(6))
     tcp_force: np.ndarray = field(default_factory=lambda: np.zeros(6))
     robot_mode: int = ROBOT_MODE_RUNNING
@@ -110,7 +112,8 @@ class ControllerState:
 
 
 #: what ``reset`` puts back: the knobs tests turn through the admin channel
-_ADMIN_DEFAULTS = {"push_lateral_n": 0.0, "jam_stiffness_n_per_m": 0.0, "freeze_tool": False}
+_ADMIN_DEFAULTS = {"push_lateral_n": 0.0, "jam_stiffness_n_per_m": 0.0, "freeze_tool": False,
+                   "installation_tcp": np.zeros(6)}
 
 
 class RobotModel:
@@ -345,7 +348,7 @@ class RobotModel:
                 st.executing = False
                 st.watchdog_hz = 0.0
                 st.payload_kg, st.payload_cog = 0.0, np.zeros(3)
-                self.set_tcp(np.zeros(6))
+                self.set_tcp(st.installation_tcp)
                 st.runtime_state = RUNTIME_PLAYING
                 self._write_async(-1)
                 st.out_int[st.reg_offset] = 1

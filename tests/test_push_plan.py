@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from test_sim_arm import MiniWorld
 
-from clutter_search.approach_plan import ApproachSettings, crossing_outside_opening, plan_push_waypoints
+from clutter_search.approach_plan import ApproachSettings, crossing_outside_opening, plan_push_waypoints, tool_rotation
 from clutter_search.interfaces import ArmFault, ShelfGeometry
 from clutter_search.kinematics import fk_pose, matrix_from_pose
 from clutter_search.sim.arm import SimArm
@@ -19,18 +19,19 @@ from clutter_search.sim.arm_config import SimArmConfig
 from clutter_search.sim.arm_motion import ArmMotion
 from clutter_search.sim.camera import Bumblebee2Config
 from hardware.ur_config import SafetyEnvelope, URArmConfig
-from hardware.ur_plan import check_push, plan_push
+from hardware.ur_plan import STRAIGHT, check_push, plan_push
 
 SHELF = ShelfGeometry()
 DISTANCE_M = 0.04
 
 #: (contact (3,) m, push direction (3,)) the real arm must accept: straight, oblique, low and high contacts,
 #: the four corners of the compartment floor's reachable part, pushes turned 45 degrees to either side.
+#: Some need a tilted, turned or rolled approach (TILTED_OR_TURNED).
 ACCEPTED = [
     ((0.30, 0.10, 0.05), (0.0, 1.0, 0.0)),
     ((0.30, 0.20, 0.12), (0.0, 1.0, 0.0)),
     ((0.35, 0.15, 0.10), (0.6, 1.0, 0.0)),
-    ((0.40, 0.25, 0.03), (-0.6, 1.0, 0.0)),
+    ((0.20, 0.15, 0.03), (-0.6, 1.0, 0.0)),
     ((0.30, 0.20, 0.10), (1.0, 1.0, 0.0)),
     ((0.30, 0.20, 0.10), (-1.0, 1.0, 0.0)),
     ((0.05, 0.05, 0.04), (0.0, 1.0, 0.0)),
@@ -38,14 +39,26 @@ ACCEPTED = [
     ((0.05, 0.30, 0.04), (0.0, 1.0, 0.0)),
     ((0.55, 0.30, 0.04), (0.0, 1.0, 0.0)),
 ]
-#: sideways pushes whose straight approach would come through a side wall: the real arm refuses them
+#: sideways pushes whose straight approach would come through a side wall and no candidate clears: refused
 REFUSED = [
     ((0.10, 0.20, 0.04), (1.0, 0.2, 0.0)),
     ((0.50, 0.20, 0.04), (-1.0, 0.3, 0.0)),
     ((0.05, 0.30, 0.04), (1.0, 1.0, 0.0)),
-    ((0.25, 0.15, 0.10), (1.0, 0.5, 0.0)),
     ((0.30, 0.10, 0.04), (1.0, 0.0, 0.0)),
 ]
+#: pushes the straight approach cannot make (the wrist scrapes the floor board's front edge, a line near a
+#: wrist singularity, a moveJ sweeping the TCP out of the workspace box, a side wall) but a candidate can
+TILTED_OR_TURNED = [
+    ((0.30, 0.20, 0.12), (0.0, 1.0, 0.0)),
+    ((0.35, 0.15, 0.10), (0.6, 1.0, 0.0)),
+    ((0.30, 0.20, 0.10), (1.0, 1.0, 0.0)),
+    ((0.30, 0.20, 0.10), (-1.0, 1.0, 0.0)),
+    ((0.05, 0.30, 0.04), (0.0, 1.0, 0.0)),
+    ((0.55, 0.30, 0.04), (0.0, 1.0, 0.0)),
+    ((0.25, 0.15, 0.10), (1.0, 0.5, 0.0)),
+]
+#: the real arm with only the straight candidate
+STRAIGHT_ONLY = URArmConfig(approach=ApproachSettings(yaws_deg=(0.0,), pitches_deg=(0.0,)), approach_rolls_deg=(0.0,))
 
 
 def _unit(v) -> np.ndarray:
@@ -54,22 +67,16 @@ def _unit(v) -> np.ndarray:
 
 
 def _route(plan, config: URArmConfig) -> list[np.ndarray]:
-    """The tcp2shelf poses (4x4) the plan's steps reach in order, the touch stopping at the contact.
+    """The tcp2shelf poses (4x4) the plan's steps reach in order (the touch left out: it ends at the contact).
 
-    The moveJ to home is left out (a joint move, not a straight line); the
-    touch ends where the stroke starts, distance_m before the stroke's end.
+    The first moveJ's joints give the transit pose (its forward kinematics
+    with the tool); the moveJ to home is left out.
     """
     base2shelf = np.linalg.inv(np.asarray(config.shelf2base))
     steps = plan.reach + plan.push
-    stroke = next(s for s in steps if s.check_force)
-    poses = []
-    for step in steps:
-        if step.kind == "moveL":
-            poses.append(base2shelf @ matrix_from_pose(step.target))
-        elif step.kind == "moveUntilContact":
-            touch_end = stroke.target.copy()
-            touch_end[:3] -= step.direction * DISTANCE_M
-            poses.append(base2shelf @ matrix_from_pose(touch_end))
+    assert steps[0].kind == "moveJ"
+    poses = [base2shelf @ matrix_from_pose(fk_pose(steps[0].target, config.tcp2flange()))]
+    poses += [base2shelf @ matrix_from_pose(step.target) for step in steps if step.kind == "moveL"]
     return poses
 
 
@@ -77,33 +84,54 @@ def _inside(point: np.ndarray) -> bool:
     return bool(0.0 < point[1] and 0.0 <= point[0] <= SHELF.width_m and 0.0 <= point[2] <= SHELF.height_m)
 
 
-def _assert_shelf_route(poses: list[np.ndarray], contact, direction, settings: ApproachSettings) -> None:
-    """In front of the shelf first and last, through the opening only, inside only on the line along the push."""
+def _assert_shelf_route(poses: list[np.ndarray], contact, direction, settings: ApproachSettings, way,
+                        roll_deg: float = 0.0) -> None:
+    """In front of the shelf first and last, through the opening only, inside only on the approach line.
+
+    way: the plan's waypoints (its approach direction: the push's, or turned
+    or tilted by the candidate); roll_deg: the tool's roll about its axis.
+    """
     u = _unit(direction)
+    d = way.approach.direction
+    # the approach keeps the push's heading unless turned, and only ever a tilt away from it
+    assert d[1] > 0.1 and np.degrees(np.arccos(np.clip(_unit([*d[:2], 0.0]) @ _unit([*u[:2], 0.0]), -1, 1))) <= 30.1
     points = np.array([t[:3, 3] for t in poses])
     assert points[0][1] == pytest.approx(settings.transit_y_m) and points[-1][1] == pytest.approx(settings.transit_y_m)
     assert crossing_outside_opening(points, SHELF) is None
     at = np.array([contact[0], contact[1], min(contact[2], settings.push_height_m)])
+    np.testing.assert_allclose(way.approach.at[:3, 3], at, atol=1e-12)  # the (lowered) contact
+    stroke_end = at + way.stroke_direction * DISTANCE_M
     for point in points:
-        # every pose on the straight line through the (lowered) contact along the push
-        off_line = (point - at) - u * float((point - at) @ u)
-        assert np.linalg.norm(off_line) < 1e-6, f"{point} is off the approach line"
+        # every pose on the straight line through the contact along the approach, but the stroke's end
+        off_line = (point - at) - d * float((point - at) @ d)
+        assert np.linalg.norm(off_line) < 1e-6 or np.allclose(point, stroke_end, atol=1e-9), f"{point} is off"
         if point[1] > 0.0:
             assert _inside(point)
+    c, s = np.cos(np.radians(roll_deg)), np.sin(np.radians(roll_deg))
+    rolled = tool_rotation(d) @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     for t in poses:
-        np.testing.assert_allclose(t[:3, 2], u, atol=1e-9)  # the cup's normal along the push
-        assert t[2, 0] < 0.0  # the sim's roll: tool x as near straight down as the direction allows
-    assert max(points[:, 2]) <= settings.push_height_m + 1e-9
+        np.testing.assert_allclose(t[:3, :3], rolled, atol=1e-6)  # the cup's normal along the approach
 
 
 @pytest.mark.parametrize(("contact", "direction"), ACCEPTED)
 def test_real_push_goes_in_and_out_through_the_opening_along_the_push_and_ends_home(contact, direction):
     config = URArmConfig()
     plan = check_push(np.array(contact), np.array(direction), DISTANCE_M, config)
-    _assert_shelf_route(_route(plan, config), contact, direction, config.approach)
+    _assert_shelf_route(_route(plan, config), contact, direction, config.approach, plan.waypoints,
+                        plan.candidate.roll_deg)
     steps = plan.reach + plan.push
     assert steps[-1].kind == "moveJ" and np.allclose(steps[-1].target, config.home_q)
-    assert [s.kind for s in steps[:-1]].count("moveJ") == 0
+    # joint moves only from home to the transit pose in front of the shelf and back home
+    assert [s.kind for s in steps].count("moveJ") == 2 and steps[0].kind == "moveJ"
+
+
+@pytest.mark.parametrize(("contact", "direction"), TILTED_OR_TURNED)
+def test_pushes_the_straight_approach_cannot_make_come_in_tilted_turned_or_rolled(contact, direction):
+    with pytest.raises(ArmFault) as info:
+        check_push(np.array(contact), np.array(direction), DISTANCE_M, STRAIGHT_ONLY)
+    assert info.value.code == "envelope"
+    plan = check_push(np.array(contact), np.array(direction), DISTANCE_M, URArmConfig())
+    assert plan.candidate != STRAIGHT
 
 
 @pytest.mark.parametrize(("contact", "direction"), REFUSED)
@@ -114,7 +142,7 @@ def test_real_push_whose_straight_approach_misses_the_opening_is_refused(contact
 
 
 @pytest.mark.parametrize("config", [SimArmConfig(), URArmConfig()], ids=["sim", "real"])
-@pytest.mark.parametrize(("contact", "direction"), ACCEPTED + REFUSED[:4])
+@pytest.mark.parametrize(("contact", "direction"), ACCEPTED + REFUSED[:3])
 def test_shared_push_waypoints_stay_on_the_approach_line(config, contact, direction):
     way = plan_push_waypoints(np.array(contact), np.array(direction), DISTANCE_M, config.approach)
     a = way.approach
@@ -125,7 +153,7 @@ def test_shared_push_waypoints_stay_on_the_approach_line(config, contact, direct
     at = a.at[:3, 3]
     np.testing.assert_allclose(np.cross(points - at, u), 0.0, atol=1e-12)
     if (contact, direction) in ACCEPTED:
-        _assert_shelf_route(poses, contact, direction, config.approach)
+        _assert_shelf_route(poses, contact, direction, config.approach, way)
     else:  # sideways through a wall: the sim turns or refuses it, the real arm refuses it
         assert crossing_outside_opening(points, SHELF, 0.0) is not None
 
@@ -186,8 +214,9 @@ def test_real_and_simulated_arm_plan_the_same_waypoints(sim_push, direction):
     for step, shared in zip(real, [way.approach.outside, way.approach.near, *way.retreat]):
         np.testing.assert_allclose(np.linalg.inv(config.shelf2base) @ matrix_from_pose(step.target), shared,
                                    atol=1e-9)
-    np.testing.assert_allclose(np.linalg.inv(config.shelf2base) @ matrix_from_pose(plan.reach[0].target),
-                               way.approach.transit, atol=1e-9)
+    # the moveJ from home reaches the same transit pose (its joints by IK)
+    transit = matrix_from_pose(fk_pose(plan.reach[0].target, config.tcp2flange()))
+    np.testing.assert_allclose(np.linalg.inv(config.shelf2base) @ transit, way.approach.transit, atol=1e-9)
     np.testing.assert_allclose(arm.joint_positions(), arm.home_q, atol=1e-3)  # the simulated arm is home too
 
 
@@ -209,7 +238,7 @@ def test_push_ends_home_out_of_the_shelf_and_the_cameras_view(sim_push):
         assert z <= 0 or not (0 <= u < camera.image_size[0] and 0 <= v < camera.image_size[1]), (u, v)
     # the way from home to the transit pose stays in front of the shelf
     start = (base2shelf @ matrix_from_pose(fk_pose(home.target)))[:3, 3]
-    transit = (base2shelf @ matrix_from_pose(plan.reach[0].target))[:3, 3]
+    transit = (base2shelf @ matrix_from_pose(fk_pose(plan.reach[0].target, config.tcp2flange())))[:3, 3]
     assert max(start[1], transit[1]) < 0.0
 
 

@@ -15,9 +15,10 @@ from hardware import make_arm, make_camera
 from hardware.calibrate import render_board_view
 from hardware.dry_run import DryRunArm
 from hardware.ur_emulator.process import EmulatorProcess
+from clutter_search.kinematics import fk_pose, matrix_from_pose
 from hardware.replay import ReplayCamera
 from hardware.ur_config import DEFAULT_SHELF2BASE, URArmConfig, arm_config_from_json, shelf2base_from_points
-from hardware.ur_plan import plan_push, plan_remove
+from hardware.ur_plan import check_push, plan_push, plan_remove
 
 
 def test_dry_run_logs_what_urarm_would_send_and_refuses_the_same():
@@ -27,16 +28,18 @@ def test_dry_run_logs_what_urarm_would_send_and_refuses_the_same():
     plan = plan_remove(np.array([0.3, 0.2, 0.08]), arm.config)
     planned = plan.reach + plan.take
     assert [s.note for s in arm.sent] == [s.note for s in planned]
-    assert [s.kind for s in plan.reach] == ["moveL", "moveL", "touch"]
+    assert [s.kind for s in plan.reach] == ["moveJ", "moveL", "touch"]  # leaves home by joints
     arm.push(np.array([0.3, 0.1, 0.05]), np.array([0.0, 1.0, 0.0]), 0.05)
-    assert [s.kind for s in arm.sent[len(planned):]] == ["moveL"] * 3 + ["touch"] + ["moveL"] * 4 + ["moveJ"]
+    pushed = [s.kind for s in arm.sent[len(planned):]]
+    assert pushed == ["moveJ"] + ["moveL"] * 2 + ["touch"] + ["moveL"] * 4 + ["moveJ"]
     n = len(arm.sent)
     with pytest.raises(ArmFault, match="push distance"):
         arm.push(np.array([0.3, 0.1, 0.05]), np.array([0.0, 1.0, 0.0]), 0.5)
     with pytest.raises(ArmFault, match="outside workspace"):
         arm.remove(np.array([0.3, 3.0, 0.08]), "milk")
-    with pytest.raises(ArmFault, match="farthest point|outside workspace"):
-        arm.remove(np.array([0.3, 0.45, 0.08]), "milk")  # the touch could go past the workspace
+    # the touch could go past the workspace, or the lift already puts the rod into the back wall
+    with pytest.raises(ArmFault, match="farthest point|outside workspace|keep-out box 'back'"):
+        arm.remove(np.array([0.3, 0.45, 0.08]), "milk")
     assert len(arm.sent) == n
 
 
@@ -57,10 +60,14 @@ def test_dry_run_push_sends_the_push_plan_and_refuses_what_urarm_refuses():
     d_base = np.asarray(arm.config.shelf2base)[:3, :3] @ [0.0, 1.0, 0.0]
     near = arm.sent[2].target[:3]
     np.testing.assert_allclose(arm.sent[4].target[:3], near + d_base * (arm.config.approach.push_standoff_m + 0.05))
-    for back, way_in in ((5, 2), (6, 1), (7, 0)):
+    for back, way_in in ((5, 2), (6, 1)):
         np.testing.assert_array_equal(arm.sent[back].target, arm.sent[way_in].target)
-    # The push end is inside the box, but a touch that finds no contact could carry it out: refused by both arms.
-    with pytest.raises(ArmFault, match=r"touch \(farthest point\)"):
+    # back to the transit pose the first moveJ reached (its joints by IK)
+    np.testing.assert_allclose(matrix_from_pose(arm.sent[7].target),
+                               matrix_from_pose(fk_pose(arm.sent[0].target, arm.config.tcp2flange())), atol=1e-9)
+    # The push end is inside the box, but a touch that finds no contact could carry it out, or the wrist would
+    # scrape the floor board on the way in: refused by both arms.
+    with pytest.raises(ArmFault, match=r"touch \(farthest point\)|keep-out box"):
         arm.push(np.array([0.3, 0.42, 0.05]), np.array([0.0, 1.0, 0.0]), 0.02)
     assert len(arm.sent) == 9
 
@@ -68,12 +75,13 @@ def test_dry_run_push_sends_the_push_plan_and_refuses_what_urarm_refuses():
 def test_push_plan_starts_where_the_touch_stopped():
     config = URArmConfig()
     contact, direction = np.array([0.25, 0.15, 0.1]), np.array([1.0, 0.5, 0.0])
-    expected = plan_push(contact, direction, 0.04, config)
+    expected = check_push(contact, direction, 0.04, config)  # a candidate turned from the straight approach
     touch_base = expected.push[0].target.copy()
     touch_base[:3] += np.array([0.01, -0.002, 0.003])
-    stopped = plan_push(contact, direction, 0.04, config, touch_base=touch_base)
-    unit = direction / np.linalg.norm(direction)
-    np.testing.assert_allclose(stopped.direction_base, np.asarray(config.shelf2base)[:3, :3] @ unit)
+    stopped = plan_push(contact, direction, 0.04, config, touch_base=touch_base, candidate=expected.candidate)
+    stroke = expected.waypoints.stroke_direction
+    np.testing.assert_allclose(stroke[:2] / np.linalg.norm(stroke[:2]), direction[:2] / np.linalg.norm(direction[:2]))
+    np.testing.assert_allclose(stopped.direction_base, np.asarray(config.shelf2base)[:3, :3] @ stroke)
     np.testing.assert_allclose(stopped.push[0].target[:3], touch_base[:3] + stopped.direction_base * 0.04)
     np.testing.assert_array_equal(stopped.push[0].target[3:], touch_base[3:])
     for a, b in zip(stopped.reach + stopped.push[1:], expected.reach + expected.push[1:]):

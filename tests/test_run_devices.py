@@ -16,17 +16,17 @@ from clutter_search.cli import main
 from clutter_search.episode_log import read_episode
 from hardware import readiness
 from hardware.bumblebee2 import BB2CaptureConfig
-from hardware.ur_config import DEFAULT_SHELF2BASE, URArmConfig
+from hardware.ur_config import DEFAULT_HOME_Q, DEFAULT_SHELF2BASE, URArmConfig
 from hardware.ur_emulator.process import EmulatorProcess
-from hardware.ur_plan import plan_remove
+from hardware.ur_plan import check_remove
 
 #: A measured shelf2base: the nominal one 4 mm off (what a real measurement gives).
 MEASURED_SHELF2BASE = DEFAULT_SHELF2BASE + np.array([[0, 0, 0, 0.004], [0, 0, 0, -0.002], [0, 0, 0, 0.001],
                                                      [0, 0, 0, 0]])
-#: Where the complete config releases objects: home with the base turned 0.4 rad (inside the workspace box).
-DROP_Q = [0.4, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
-#: A measured home pose (the UR5e home with the base turned -0.1 rad).
-HOME_Q = [-0.1, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
+#: A measured home pose (the simulated rig's home, beside the shelf, with the base turned 0.1 rad).
+HOME_Q = [DEFAULT_HOME_Q[0] + 0.1, *DEFAULT_HOME_Q[1:]]
+#: Where the complete config releases objects: that home turned 0.2 rad further (inside the workspace box).
+DROP_Q = [DEFAULT_HOME_Q[0] + 0.3, *DEFAULT_HOME_Q[1:]]
 MOTION = {"moveJ", "moveL", "moveUntilContact", "moveJ_IK", "moveL_FK", "speedL", "speedJ", "servoL", "servoJ"}
 
 
@@ -67,6 +67,8 @@ def test_run_with_a_ur_arm_refuses_placeholders_before_anything_moves(emulator, 
 @pytest.mark.hardware
 def test_run_with_a_complete_ur_config_uses_it(emulator, tmp_path, capsys):
     emulator.admin.request("reset")
+    # the arm stands at the measured home, the rod already the installation's TCP
+    emulator.admin.request("set", tcp_offset=list(URArmConfig().tcp_pose_flange), q=HOME_Q)
     config = _write_config(tmp_path / "arm.json", shelf2base=MEASURED_SHELF2BASE, gripper_digital_out=2,
                            gripper_settle_s=0.05, drop_q=DROP_Q, home_q=HOME_Q, stream_timeout_s=3.0)
     code = _run(emulator.host, tmp_path / "runs", "--arm-config", str(config), "--max-steps", "1")
@@ -80,11 +82,13 @@ def test_run_with_a_complete_ur_config_uses_it(emulator, tmp_path, capsys):
     # The remove approached the detected face through the measured shelf2base, not the placeholder.
     key = ep.steps[0]["action"]["key"]
     point = np.asarray(next(d["point_shelf"] for d in ep.steps[0]["detections"] if d["key"] == key))
+    # (the first moveL: the pre-touch pose; the moveJ before it reaches the pose in front of the shelf)
     approach = next(c for c in moves if c["name"] == "moveL")
-    measured = plan_remove(point, URArmConfig(shelf2base=MEASURED_SHELF2BASE, home_q=tuple(HOME_Q))).reach[0].target
-    placeholder = plan_remove(point, URArmConfig(home_q=tuple(HOME_Q))).reach[0].target
-    np.testing.assert_allclose(approach["target"], measured, atol=1e-6)
-    assert np.linalg.norm(measured[:3] - placeholder[:3]) > 0.004
+    measured = check_remove(point, URArmConfig(shelf2base=MEASURED_SHELF2BASE, home_q=tuple(HOME_Q))).reach
+    placeholder = check_remove(point, URArmConfig(home_q=tuple(HOME_Q))).reach[1].target
+    np.testing.assert_allclose(moves[moves.index(approach) - 1]["target"], measured[0].target, atol=1e-6)
+    np.testing.assert_allclose(approach["target"], measured[1].target, atol=1e-6)
+    assert np.linalg.norm(measured[1].target[:3] - placeholder[:3]) > 0.004
 
 
 def test_run_with_a_bumblebee2_needs_calibration_and_cam2shelf(tmp_path, capsys):

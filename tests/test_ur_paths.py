@@ -39,10 +39,10 @@ def _config() -> URArmConfig:
 
 
 def _transit_q(point_shelf: np.ndarray, config: URArmConfig) -> np.ndarray:
-    """Joints at the remove's approach pose in front of the shelf (12 cm before the opening)."""
-    front = plan_remove(point_shelf, config).reach[0].target.copy()
-    front[:3] += SHELF2BASE[:3, :3] @ np.array([0.0, -0.02, 0.0])
-    return ik_dls(READY_Q, matrix_from_pose(front), tcp2flange=TOOL, iterations=300, damping=1e-4, tol=1e-10)
+    """Joints at the remove's approach pose in front of the shelf: the target of the plan's moveJ from home."""
+    front = plan_remove(point_shelf, config).reach[0]
+    assert front.kind == "moveJ"
+    return front.target
 
 
 def _paths(steps: list[Step], q_start: np.ndarray, **kwargs) -> np.ndarray:
@@ -62,19 +62,22 @@ def test_a_remove_entered_from_a_joint_move_in_front_of_the_shelf_is_clear(point
     config = _config()
     p = np.array(point)
     plan = check_remove(p, config)
-    steps = [Step("moveJ", _transit_q(p, config), 1.0, 1.0, "transit"), *plan.reach, *plan.take]
-    q_end = _paths(steps, HOME_Q)
+    assert plan.reach[0].kind == "moveJ"  # home -> in front of the shelf by joints, then straight in
+    q_end = _paths([*plan.reach, *plan.take], HOME_Q)
     np.testing.assert_allclose(q_end, HOME_Q)
 
 
 def test_a_deep_low_reach_is_refused_where_the_wrist_meets_the_floor_board():
     config = _config()
     p = np.array([0.05, 0.35, 0.04])
-    plan = check_remove(p, config)  # every end pose lies inside the workspace: the endpoint checks pass
-    steps = [Step("moveJ", _transit_q(p, config), 1.0, 1.0, "transit"), *plan.reach]
+    plan = plan_remove(p, config)
+    check_steps(plan.reach + plan.take + plan.retreat, config)  # every end pose lies inside the workspace
     with pytest.raises(ArmFault, match="below the floor") as info:
-        _paths(steps, HOME_Q)
+        _paths(plan.reach, HOME_Q)
     assert info.value.code == "envelope"
+    # no turned or rolled approach gets the wrist over the board's edge either: check_remove refuses it
+    with pytest.raises(ArmFault, match="below the floor"):
+        check_remove(p, config)
 
 
 def test_a_joint_move_whose_ends_are_clear_is_refused_where_its_path_sweeps_a_box():

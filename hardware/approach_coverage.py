@@ -4,8 +4,9 @@ Run as ``python -m hardware.approach_coverage``. Pure planning (no robot):
 ``check_remove`` / ``check_push`` with the default ``URArmConfig`` (the
 simulated rig) over a grid of remove points (x 0.05..0.55, y 0.05..0.30,
 z 0.03..0.22 m, shelf frame) and push contacts (the same x, y at z 0.04 m)
-with straight and +-0.5 oblique directions, once with only the straight
-candidate and once with the default candidate lists.
+with straight and +-0.5 oblique directions: with only the straight
+candidate, with the simulated arm's turns and tilts (no roll), and with the
+default candidate lists (turns, tilts and the tool's rolls).
 """
 
 from __future__ import annotations
@@ -58,11 +59,13 @@ def coverage(config: URArmConfig) -> dict[str, collections.Counter]:
 def main(argv: list[str] | None = None) -> int:
     argparse.ArgumentParser(description=__doc__.splitlines()[0]).parse_args(argv)
     config = URArmConfig()
-    for name, cfg in (("straight only", straight_only(config)), ("with candidates", config)):
+    no_roll = dataclasses.replace(config, approach_rolls_deg=(0.0,))
+    for name, cfg in (("straight only", straight_only(config)), ("sim's turn/tilt", no_roll),
+                      ("with candidates", config)):
         for kind, counts in coverage(cfg).items():
             total = sum(counts.values())
             accepted = total - counts["refused"]
-            print(f"{name:<16} {kind:<15} accepted {accepted:>3}/{total} (straight {counts['straight']}, "
+            print(f"{name:<16} {kind:<14} accepted {accepted:>3}/{total} (straight {counts['straight']}, "
                   f"other candidate {counts['candidate']})")
     return 0
 

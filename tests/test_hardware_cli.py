@@ -120,6 +120,14 @@ def test_arm_config_from_json(tmp_path):
     path.write_text(json.dumps({"approach": {"standoff": 0.04}}))
     with pytest.raises(ValueError, match="approach.standoff"):
         arm_config_from_json(str(path))
+    # the approach candidates: JSON lists become the tuples the configs hold (and are checked)
+    path.write_text(json.dumps({"approach": {"yaws_deg": [0, 20], "pitches_deg": [0]}, "approach_rolls_deg": [0, 180]}))
+    config = arm_config_from_json(str(path))
+    assert (config.approach.yaws_deg, config.approach.pitches_deg, config.approach_rolls_deg) == ((0.0, 20.0), (0.0,),
+                                                                                                 (0.0, 180.0))
+    path.write_text(json.dumps({"approach": {"yaws_deg": []}}))
+    with pytest.raises(ValueError, match="yaws_deg"):
+        arm_config_from_json(str(path))
 
 
 def test_arm_check_dry_run(capsys):

@@ -77,7 +77,9 @@ def _first_passing(options: list[Candidate], check: Callable[[Candidate], _Plan]
         if candidate != options[0]:
             logger.info("%s: the first approach is refused (%s); taking %s", what, first.reason, candidate)
         return plan
-    raise ArmFault(f"{first.reason} (and every other of the {len(options)} approach candidates is refused)",
+    if len(options) == 1:
+        raise first
+    raise ArmFault(f"{first.reason} (and the other {len(options) - 1} approach candidates are refused too)",
                    code=first.code)
 
 

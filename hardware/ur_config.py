@@ -17,12 +17,17 @@ import numpy as np
 
 from clutter_search.approach_plan import ApproachSettings
 from clutter_search.interfaces import ArmFault, ShelfGeometry
-from clutter_search.kinematics import UR5E_HOME_Q, fk_pose, matrix_from_pose
+from clutter_search.kinematics import fk_pose, matrix_from_pose
 
-# Shelf in front of the robot: shelf y (into the shelf) is base -x, shelf z is base z.
+# The simulated rig (clutter_search.sim.SimArmConfig): the base 0.65 m in front of the opening, 0.20 m below the
+# compartment floor, in line with its middle (shelf x = 0.30); shelf y (into the shelf) is base -x, shelf z base z.
+# Placeholders for a real rig (refused by hardware.readiness), and what the emulator tests and dry runs use.
 DEFAULT_SHELF2BASE = np.array(
-    [[0.0, -1.0, 0.0, -0.40], [1.0, 0.0, 0.0, -0.30], [0.0, 0.0, 1.0, 0.10], [0.0, 0.0, 0.0, 1.0]]
+    [[0.0, -1.0, 0.0, -0.65], [1.0, 0.0, 0.0, -0.30], [0.0, 0.0, 1.0, 0.20], [0.0, 0.0, 0.0, 1.0]]
 )
+#: The simulated rig's home (6,) rad: the TCP beside the shelf at shelf (0.75, -0.50, 0.0) m, clear of the
+#: camera's view, the tool facing away from the base.
+DEFAULT_HOME_Q = (-2.116741, -2.055821, 2.710402, -0.654581, 0.703102, -1.570796)
 # Tool z points into the shelf (shelf +y), tool y points down (shelf -z).
 DEFAULT_TOOL2SHELF = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
 #: rated payload of a UR5e, kg
@@ -34,9 +39,9 @@ class SafetyEnvelope:
     """Limits every command is checked against (base frame, SI units)."""
 
     #: lower corner (x, y, z) of the box the TCP must stay in, metres in base
-    workspace_min_base: tuple[float, float, float] = (-0.85, -0.45, 0.02)
+    workspace_min_base: tuple[float, float, float] = (-1.15, -0.40, 0.12)
     #: upper corner (x, y, z) of that box, metres in base
-    workspace_max_base: tuple[float, float, float] = (-0.15, 0.45, 0.75)
+    workspace_max_base: tuple[float, float, float] = (-0.10, 0.60, 0.70)
     #: fastest TCP speed of a moveL or a touch, m/s
     max_tcp_speed_mps: float = 0.25
     #: largest TCP acceleration of a moveL or a touch, m/s^2
@@ -118,7 +123,7 @@ class URArmConfig:
     #: the limits every command is checked against before it is sent
     envelope: SafetyEnvelope = field(default_factory=SafetyEnvelope)
     #: joint angles (6,) in radians of the home pose: where every remove ends, and ``arm check`` moves
-    home_q: tuple[float, ...] = tuple(UR5E_HOME_Q)
+    home_q: tuple[float, ...] = DEFAULT_HOME_Q
     #: joint angles (6,) in radians where a removed object is released; None: released after the pull-out
     drop_q: tuple[float, ...] | None = None
     #: standard digital output that closes the gripper (suction on) while high; None: no gripper
@@ -153,6 +158,9 @@ class URArmConfig:
     shelf: ShelfGeometry = field(default_factory=ShelfGeometry)
     #: ... at least this far from the opening's edges (the tool's radius and slack), metres
     opening_margin_m: float = 0.02
+    #: turns of the tool about its own z axis (free for a suction rod; only the wrist moves), tried in this
+    #: order for each of the approach's yaws and tilts until a plan passes every check, deg
+    approach_rolls_deg: tuple[float, ...] = (0.0, 180.0, 90.0, -90.0)
     #: frequency of ur_rtde's receive and control interfaces, Hz
     rtde_frequency_hz: float = 125.0
     #: seconds to wait for the ur_rtde client to connect before the fault ``lost_connection``
@@ -221,6 +229,10 @@ class URArmConfig:
         if not 0 <= self.opening_margin_m < 0.5 * min(self.shelf.width_m, self.shelf.height_m):
             raise ValueError(f"URArmConfig.opening_margin_m: expected in [0, half the opening), "
                              f"got {self.opening_margin_m}")
+        if not (isinstance(self.approach_rolls_deg, tuple) and self.approach_rolls_deg
+                and all(abs(r) <= 180.0 for r in self.approach_rolls_deg)):
+            raise ValueError(f"URArmConfig.approach_rolls_deg: expected a non-empty tuple of angles within "
+                             f"+-180 deg, got {self.approach_rolls_deg!r}")
         if not 0 < self.remove_obstruction_m < self.remove_touch_start_m:
             raise ValueError(f"URArmConfig.remove_obstruction_m: expected in (0, remove_touch_start_m = "
                              f"{self.remove_touch_start_m}) m, got {self.remove_obstruction_m}")
@@ -295,13 +307,14 @@ def arm_config_from_json(path: str) -> URArmConfig:
     for key in ("shelf2base", "tool2shelf"):
         if key in data:
             data[key] = np.asarray(data[key], dtype=float)
-    for key in ("home_q", "drop_q", "tcp_pose_flange", "payload_cog_flange_m"):
+    for key in ("home_q", "drop_q", "tcp_pose_flange", "payload_cog_flange_m", "approach_rolls_deg"):
         if data.get(key) is not None:
             data[key] = tuple(float(v) for v in data[key])
-    env = parts["envelope"]
-    for key in ("workspace_min_base", "workspace_max_base"):
-        if key in env:
-            env[key] = tuple(float(v) for v in env[key])
+    for part, keys in ((parts["envelope"], ("workspace_min_base", "workspace_max_base")),
+                       (parts["approach"], ("yaws_deg", "pitches_deg"))):
+        for key in keys:
+            if key in part:
+                part[key] = tuple(float(v) for v in part[key])
     try:
         return URArmConfig(**{key: cls(**parts[key]) for key, cls in _NESTED.items()}, **data)
     except (ValueError, ArmFault, TypeError) as exc:

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import threading
+
 import pytest
 
 from hardware.ur_emulator.process import EmulatorProcess
+from clutter_search.interfaces import ArmFault
 from hardware.ur_config import DEFAULT_HOME_Q, URArmConfig
+from hardware.ur_plan import Step
 
 #: Stream watchdog for the tests that are not about it: an emulator process starved of CPU on a loaded
 #: test machine must not turn the fault under test into ``stream_stopped`` (the default is 0.5 s).
@@ -32,3 +36,24 @@ def controller(emulator):
     admin.request("set", contact_distance_m=0.03, push_force_n=10.0, tcp_offset=list(URArmConfig().tcp_pose_flange),
                   q=list(DEFAULT_HOME_Q))
     return host, admin
+
+
+def start_slow_move(arm, down_m: float, speed_mps: float) -> tuple[threading.Thread, dict]:
+    """A moveL down_m metres straight down at speed_mps, run by arm on a thread of its own.
+
+    Returns the thread and a dict that gets ``result`` ("finished") or ``fault`` (the ArmFault).
+    """
+    target = arm.tcp_pose().copy()
+    target[2] -= down_m
+    outcome: dict = {}
+
+    def move() -> None:
+        try:
+            arm._run(Step("moveL", target, speed_mps, 0.5, "slow move"))
+            outcome["result"] = "finished"
+        except ArmFault as exc:
+            outcome["fault"] = exc
+
+    thread = threading.Thread(target=move)
+    thread.start()
+    return thread, outcome

@@ -8,19 +8,18 @@ The emulator runs in its own process on a loopback address of its own
 from __future__ import annotations
 
 import re
-import threading
 import time
 
 import numpy as np
 import pytest
 
 from clutter_search.interfaces import ArmFault
-from conftest import patient_config
+from conftest import patient_config, start_slow_move
 
 from clutter_search.kinematics import UR5E_HOME_Q, fk_pose, matrix_from_pose
 from hardware.ur_arm import URArm
 from hardware.ur_config import SafetyEnvelope, URArmConfig
-from hardware.ur_plan import Step, check_push, plan_remove
+from hardware.ur_plan import check_push, plan_remove
 
 pytestmark = pytest.mark.hardware
 
@@ -264,19 +263,7 @@ def test_injected_fault_becomes_arm_fault_and_stops_commanding(controller, fault
     arm = URArm(host)
     try:
         # A long, slow move: 0.25 m at 0.02 m/s (3 s at the emulator's 4x time scale).
-        target = arm.tcp_pose().copy()
-        target[2] -= 0.25
-        outcome: dict = {}
-
-        def move() -> None:
-            try:
-                arm._run(Step("moveL", target, 0.02, 0.5, "slow move"))
-                outcome["result"] = "finished"
-            except ArmFault as exc:
-                outcome["fault"] = exc
-
-        thread = threading.Thread(target=move)
-        thread.start()
+        thread, outcome = start_slow_move(arm, 0.25, 0.02)
         time.sleep(0.3)
         admin.request("fault", fault=fault)
         # Undetected, the move would finish after ~3 s (or ur_rtde would hang): the

@@ -12,16 +12,14 @@ import os
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import numpy as np
 import pytest
-from conftest import patient_config
+from conftest import patient_config, start_slow_move
 
 from clutter_search.interfaces import ArmFault
 from hardware.ur_arm import URArm
-from hardware.ur_plan import Step
 
 pytestmark = pytest.mark.hardware
 
@@ -125,20 +123,8 @@ def test_ctrl_c_halts_the_arm_and_the_child_survives_until_the_halt_is_confirmed
 def test_stop_from_another_thread_interrupts_an_async_move(controller):
     host, admin = controller
     arm = URArm(host, patient_config())
-    outcome: dict = {}
     try:
-        target = arm.tcp_pose().copy()
-        target[2] -= SLOW_MOVE_M
-
-        def move() -> None:
-            try:
-                arm._run(Step("moveL", target, 0.005, 0.5, "slow move"))
-                outcome["result"] = "finished"
-            except ArmFault as exc:
-                outcome["fault"] = exc
-
-        thread = threading.Thread(target=move)
-        thread.start()
+        thread, outcome = start_slow_move(arm, SLOW_MOVE_M, 0.005)
         _wait_moving(admin)
         arm.stop()
         thread.join(timeout=10.0)

@@ -49,7 +49,16 @@ import numpy as np
 from clutter_search.interfaces import ActionResult, ArmFault
 from hardware.ur_config import SafetyEnvelope, URArmConfig
 from hardware.ur_dashboard import DashboardHalt
-from hardware.ur_plan import Step, check_push, check_remove, check_steps, plan_push, plan_remove
+from hardware.ur_plan import (
+    Step,
+    check_paths,
+    check_push,
+    check_remove,
+    check_steps,
+    plan_back_out,
+    plan_push,
+    plan_remove,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -58,8 +67,12 @@ RUNTIME_PLAYING = 2
 STILL_MPS = 1e-3
 
 
-def fault_from_state(state: dict, envelope: SafetyEnvelope) -> ArmFault | None:
-    """The fault a controller state snapshot shows, if any (pure; see hardware.rtde_worker)."""
+def fault_from_state(state: dict, envelope: SafetyEnvelope, *, check_workspace: bool = True) -> ArmFault | None:
+    """The fault a controller state snapshot shows, if any (pure; see hardware.rtde_worker).
+
+    check_workspace: also fault a TCP outside the envelope's box (off until the driver's tool is set and
+    confirmed, and while backing out of the shelf, which may start outside it).
+    """
     if not state["connected"]:
         return ArmFault("lost connection to the controller (RTDE disconnected)", code="lost_connection")
     if state["emergency_stop"]:
@@ -71,6 +84,8 @@ def fault_from_state(state: dict, envelope: SafetyEnvelope) -> ArmFault | None:
     if state["runtime_state"] != RUNTIME_PLAYING:
         return ArmFault(f"control program is not running (runtime state {state['runtime_state']})",
                         code="program_stopped")
+    if not check_workspace:
+        return None
     p = np.asarray(state["pose"][:3])
     # A little slack: the TCP overshoots a limit-touching target by servo noise.
     lo, hi = np.asarray(envelope.workspace_min_base) - 0.01, np.asarray(envelope.workspace_max_base) + 0.01
@@ -144,9 +159,13 @@ class URArm:
             code, reason = payload
             raise ArmFault(f"UR controller at {host}: {reason}", code=code)
         self.info: dict = payload
+        # The installation's TCP (or wherever a fault left the arm) may lie outside the box: the
+        # workspace is watched once the tool is ours, and home() first backs out of the shelf.
+        self._watch_workspace = False
         self._wait_state()
         self._check_state()
         self._set_tool()
+        self._watch_workspace = True
         logger.info("connected to UR at %s: %s", host, self.info)
 
     # ----------------------------------------------------------- state & faults
@@ -226,7 +245,7 @@ class URArm:
         if now - self._last_stamp_change > self.config.stream_timeout_s:
             self._raise(ArmFault(f"RTDE stream stopped: no new controller data for "
                                  f"{now - self._last_stamp_change:.2f} s", code="stream_stopped"))
-        fault = fault_from_state(self._state, self.config.envelope)
+        fault = fault_from_state(self._state, self.config.envelope, check_workspace=self._watch_workspace)
         if fault is not None:
             self._raise(fault)
 
@@ -428,10 +447,30 @@ class URArm:
         return ActionResult(ok=True, duration_s=time.monotonic() - t0)
 
     def home(self) -> None:
+        """Go home; from inside the shelf (after a fault, or an arm left there) first back out along the tool.
+
+        The back-out is a slow moveL along the tool's axis until the TCP stands
+        ``approach_clearance_m`` in front of the opening (``plan_back_out``),
+        never a moveJ from inside the shelf. The moveJ home is checked through
+        joint space from where the back-out ends.
+        """
         cfg = self.config
         q = np.asarray(cfg.home_q)
         cfg.envelope.check_joint(q, cfg.joint_speed_rps, cfg.joint_accel_rps2, "home", cfg.tcp2flange())
-        self._run(Step("moveJ", q, cfg.joint_speed_rps, cfg.joint_accel_rps2, "home"))
+        back_out = plan_back_out(self.tcp_pose(), cfg)
+        home = Step("moveJ", q, cfg.joint_speed_rps, cfg.joint_accel_rps2, "home")
+        if back_out is not None:
+            check_steps([back_out], cfg)
+            check_paths([back_out], self._state["q"], cfg, keepout=[])
+            logger.warning("the TCP is inside the shelf: backing out along the tool before going home")
+            self._watch_workspace = False  # it may start outside the box; the target lies inside
+            try:
+                self._run(back_out)
+            finally:
+                self._watch_workspace = True
+        # the joints the controller took, not a prediction: its moveJ interpolates from them
+        check_paths([home], self.status()["q"], cfg)
+        self._run(home)
 
     def stop(self) -> None:
         """Stop any motion now; a move under way (in another thread) ends with ArmFault ``stopped``.

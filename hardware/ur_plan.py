@@ -147,12 +147,19 @@ def _joint_move(pose_base: np.ndarray, config: URArmConfig, note: str) -> Step:
     return Step("moveJ", q, config.joint_speed_rps, config.joint_accel_rps2, note)
 
 
+def check_paths(steps: list[Step], q_start: np.ndarray, config: URArmConfig, *, keepout=None) -> np.ndarray:
+    """Follow steps from joints q_start (6,) rad through joint space (``hardware.ur_paths``) with config's tool,
+    shelf and workspace box; ArmFault on the first unsafe sample. keepout: boxes instead of the cabinet's.
+    Returns the joints at the end."""
+    return check_plan_paths(steps, np.asarray(q_start, dtype=float), tcp2flange=config.tcp2flange(),
+                            shelf2base=np.asarray(config.shelf2base), shelf=config.shelf, keepout=keepout,
+                            workspace_base=(config.envelope.workspace_min_base, config.envelope.workspace_max_base))
+
+
 def _check_paths(plans: list[list[Step]], config: URArmConfig) -> None:
-    """Follow each step list from home through joint space (hardware.ur_paths); ArmFault on the first unsafe one."""
+    """Follow each step list from home (plans start there); ArmFault on the first unsafe one."""
     for steps in plans:
-        check_plan_paths(steps, np.asarray(config.home_q), tcp2flange=config.tcp2flange(),
-                         shelf2base=np.asarray(config.shelf2base), shelf=config.shelf,
-                         workspace_base=(config.envelope.workspace_min_base, config.envelope.workspace_max_base))
+        check_paths(steps, np.asarray(config.home_q), config)
 
 
 def check_steps(steps: list[Step], config: URArmConfig) -> None:
@@ -402,3 +409,34 @@ def _check_push_candidate(contact_shelf: np.ndarray, direction_shelf: np.ndarray
         check_steps(plan_push(contact_shelf, direction_shelf, distance_m, config, touch_base, candidate).push, config)
     _check_paths([plan.reach + plan.push], config)
     return plan
+
+
+def plan_back_out(tcp_pose_base: np.ndarray, config: URArmConfig) -> Step | None:
+    """The slow moveL that takes a TCP at tcp_pose_base (6,) out of the shelf along the tool's axis; None outside.
+
+    Inside means in front of the cabinet's plane by less than the approach
+    clearance (shelf y > -approach_clearance_m) within the opening's width and
+    height (a margin of the clearance around them). Every approach enters with
+    the tool's z axis along its line, so backing out along -z retraces it,
+    whatever candidate brought the tool in; the target stands
+    ``approach_clearance_m`` in front of the opening. A tool that does not
+    point into the shelf cannot have come in that way: ArmFault (``envelope``),
+    jog it out by hand.
+    """
+    shelf2base = np.asarray(config.shelf2base, dtype=float)
+    tcp2shelf = np.linalg.inv(shelf2base) @ matrix_from_pose(np.asarray(tcp_pose_base, dtype=float))
+    x, y, z = tcp2shelf[:3, 3]
+    clearance, shelf = config.approach_clearance_m, config.shelf
+    inside = (y > -clearance and -clearance < x < shelf.width_m + clearance
+              and -clearance < z < shelf.height_m + clearance)
+    if not inside:
+        return None
+    axis = tcp2shelf[:3, 2]
+    if axis[1] < 0.1:
+        raise ArmFault(f"the TCP is in the shelf at {np.round([x, y, z], 3).tolist()} m (shelf) with the tool "
+                       f"pointing {np.round(axis, 2).tolist()}, not into it: no straight way out; jog the arm out "
+                       "on the teach pendant", code="envelope")
+    target = np.array(tcp2shelf)
+    target[:3, 3] -= axis * (y + clearance) / axis[1]
+    return Step("moveL", pose_from_matrix(shelf2base @ target), config.touch_speed_mps, config.move_accel_mps2,
+                "back out of the shelf along the tool")

@@ -16,10 +16,10 @@ import pytest
 from clutter_search.interfaces import ArmFault
 from conftest import patient_config, start_slow_move
 
-from clutter_search.kinematics import UR5E_HOME_Q, fk_pose, matrix_from_pose
+from clutter_search.kinematics import UR5E_HOME_Q, fk_pose, ik_nearest, matrix_from_pose
 from hardware.ur_arm import URArm
 from hardware.ur_config import SafetyEnvelope, URArmConfig
-from hardware.ur_plan import check_push, plan_remove
+from hardware.ur_plan import check_push, check_remove, plan_remove
 
 pytestmark = pytest.mark.hardware
 
@@ -340,3 +340,34 @@ def test_unknown_output_variable_is_not_found(controller):
     host, _ = controller
     with pytest.raises(RuntimeError, match="no_such_variable"):
         rtde_receive.RTDEReceiveInterface(host, 125.0, ["timestamp", "no_such_variable"])
+
+
+def test_home_from_inside_the_shelf_backs_out_along_the_tool_before_the_joint_move(controller):
+    """After a fault (a new connection finds the arm at a remove's pre-touch pose), home never moveJs from there."""
+    host, admin = controller
+    config = patient_config()
+    plan = check_remove(np.array([0.30, 0.20, 0.08]), config)
+    pre_touch = plan.reach[1].target
+    # where the remove's moveJ and moveL took the arm: the branch of its moveJ joints
+    q_inside = ik_nearest(plan.reach[0].target, matrix_from_pose(pre_touch), tcp2flange=config.tcp2flange())
+    admin.request("set", q=list(q_inside))
+    with URArm(host, config) as arm:
+        np.testing.assert_allclose(arm.tcp_pose()[:3], pre_touch[:3], atol=1e-3)
+        arm.home()
+        sent = moves(admin)
+        assert [c["name"] for c in sent] == ["moveL", "moveJ"]
+        out = np.linalg.inv(config.shelf2base) @ matrix_from_pose(np.asarray(sent[0]["target"]))
+        assert out[1, 3] == pytest.approx(-config.approach_clearance_m, abs=1e-6)  # in front of the opening
+        # straight back along the tool: same x and z in the shelf, same orientation
+        inside = np.linalg.inv(config.shelf2base) @ matrix_from_pose(pre_touch)
+        np.testing.assert_allclose(out[[0, 2], 3], inside[[0, 2], 3], atol=1e-6)
+        np.testing.assert_allclose(out[:3, :3], inside[:3, :3], atol=1e-9)
+        np.testing.assert_allclose(arm.tcp_pose()[:3], fk_pose(np.asarray(config.home_q), config.tcp2flange())[:3],
+                                   atol=2e-3)
+
+
+def test_home_from_in_front_of_the_shelf_is_one_joint_move(controller):
+    host, admin = controller
+    with URArm(host, patient_config()) as arm:
+        arm.home()
+        assert [c["name"] for c in moves(admin)] == ["moveJ"]

@@ -13,7 +13,8 @@ def register(actions: argparse._SubParsersAction) -> None:
         help="after a stop: close the safety pop-up, unlock a protective stop, restart safety, power on",
         description="Bring a UR controller back after a protective stop or a safety violation (each step asks "
         "first), then power on and release the brakes. An emergency stop needs its button turned back first. "
-        "Nothing moves; the next episode's first motion backs out along its approach (docs/hardware.md).",
+        "Nothing moves; the next `arm check` or episode goes home first, backing out of the shelf along the "
+        "tool if the arm stands in it (docs/hardware.md).",
     )
     power = actions.add_parser("power-on", help="power the arm on and release its brakes (asks first)")
     for parser, func in ((recover, _recover), (power, _power_on)):

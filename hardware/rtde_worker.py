@@ -15,8 +15,10 @@ the arm through its own dashboard connection and then ends this process.
 If the driver dies (the command pipe closes), this process stops the arm
 and the control script before it exits.
 
-This module imports only the standard library and ur_rtde: a spawned child
-starts fast.
+At connect it refuses a controller whose safety status stops the arm, or
+whose robot mode is not RUNNING (powered off, idle), and reports the
+speed slider. This module imports only the standard library, ur_rtde and
+``hardware.ur_safety``: a spawned child starts fast.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ import time
 import traceback
 from multiprocessing.connection import Connection
 
-PROTECTIVE_BIT, ESTOP_BIT = 2, 7
+from hardware import ur_safety
+
 #: a move's asynchronous operation must show up in the progress register within this time, seconds
 ASYNC_START_TIMEOUT_S = 2.0
 #: below this TCP speed (m/s) the arm counts as standing still (the contact's step-back has ended)
@@ -39,6 +42,7 @@ def _snapshot(rcv, remote: bool | None) -> dict:
     # a stop that lands between the two reads never shows as a halted program without its safety cause.
     runtime_state = rcv.getRuntimeState()
     bits = rcv.getSafetyStatusBits()
+    robot_mode = rcv.getRobotMode()
     return {
         "monotonic": time.monotonic(),
         "timestamp": rcv.getTimestamp(),
@@ -47,25 +51,36 @@ def _snapshot(rcv, remote: bool | None) -> dict:
         "tcp_speed": list(rcv.getActualTCPSpeed()),
         "q": list(rcv.getActualQ()),
         "force": list(rcv.getActualTCPForce()),
-        "payload_kg": rcv.getPayload(),
-        "payload_cog": list(rcv.getPayloadCog()),
-        "robot_mode": rcv.getRobotMode(),
+        **_payload(rcv),
+        "robot_mode": robot_mode,
         "safety_mode": rcv.getSafetyMode(),
-        "protective_stop": bool(bits >> PROTECTIVE_BIT & 1),
-        "emergency_stop": bool(bits >> ESTOP_BIT & 1),
+        "safety_bits": bits,
         "runtime_state": runtime_state,
+        # the slider times the trajectory limiter's scaling: the fraction of the commanded speed the arm makes
+        "speed_fraction": rcv.getTargetSpeedFraction(),
+        "speed_scaling": rcv.getSpeedScaling(),
         "remote": remote,
     }
 
 
-def _state_loop(rcv, host: str, state_conn: Connection, period_s: float, stop: threading.Event) -> None:
+def _payload(rcv) -> dict:
+    # Older PolyScope 5 releases have no payload outputs (ur_rtde leaves them out of its recipe): None then.
+    try:
+        return {"payload_kg": rcv.getPayload(), "payload_cog": list(rcv.getPayloadCog())}
+    except RuntimeError:
+        return {"payload_kg": None, "payload_cog": None}
+
+
+def _state_loop(rcv, host: str, state_conn: Connection, period_s: float, stop: threading.Event,
+                remote_query: bool) -> None:
     import dashboard_client
 
-    dash = dashboard_client.DashboardClient(host)
+    dash = dashboard_client.DashboardClient(host) if remote_query else None
     remote: bool | None = None
     tick = 0
     try:
-        dash.connect()
+        if dash is not None:
+            dash.connect()
     except RuntimeError:
         dash = None
     while not stop.is_set():
@@ -93,7 +108,7 @@ class _Mover:
 
     def __init__(self, ctrl, rcv, cmd_conn: Connection, settings: dict) -> None:
         self.ctrl, self.rcv, self.cmd_conn = ctrl, rcv, cmd_conn
-        self.period_s = 1.0 / settings["frequency_hz"]
+        self.period_s = 1.0 / settings["effective_hz"]
         self.stop_decel = settings["stop_decel"]
         hz = settings["watchdog_hz"]
         # Four kicks per watchdog period: one late kick is no expiry.
@@ -194,7 +209,7 @@ class _Mover:
 def worker_main(host: str, settings: dict, cmd_conn: Connection, state_conn: Connection) -> None:
     """Connect to the controller at host, then serve the pipes until told to close.
 
-    settings: ``frequency_hz`` (RTDE), ``period_s`` (state snapshots),
+    settings: ``frequency_hz`` (RTDE; None: the controller's default), ``period_s`` (state snapshots),
     ``use_io`` (create an RTDEIOInterface for ``io.NAME`` methods),
     ``watchdog_hz`` (0: no watchdog), ``stop_decel`` (stopL/stopJ, m/s^2 or rad/s^2).
     """
@@ -207,31 +222,27 @@ def worker_main(host: str, settings: dict, cmd_conn: Connection, state_conn: Con
     try:
         dash = dashboard_client.DashboardClient(host)
         dash.connect()
-        info = {"polyscope": dash.polyscopeVersion(), "remote": bool(dash.isInRemoteControl())}
-        if not info["remote"]:
-            cmd_conn.send(("error", ("not_remote", "controller is not in remote control")))
-            return
-        info["robot_mode"] = dash.robotmode()
-        info["safety_status"] = dash.safetystatus()
+        info = _startup_checks(dash, host, settings)
         dash.disconnect()
-        safety = info["safety_status"].split(":")[-1].strip()
-        if safety != "NORMAL":
-            other = "emergency_stop" if "EMERGENCY" in safety else "safety"
-            code = {"PROTECTIVE_STOP": "protective_stop"}.get(safety, other)
-            cmd_conn.send(("error", (code, f"safety status {safety}")))
+        if "refused" in info:
+            cmd_conn.send(("error", info["refused"]))
             return
-        rcv = rtde_receive.RTDEReceiveInterface(host, settings["frequency_hz"])
-        ctrl = rtde_control.RTDEControlInterface(host, settings["frequency_hz"])
+        # -1: ur_rtde asks for the controller's own frequency (e-Series 500 Hz, CB3 125 Hz)
+        frequency = settings["frequency_hz"] or -1.0
+        rcv = rtde_receive.RTDEReceiveInterface(host, frequency)
+        ctrl = rtde_control.RTDEControlInterface(host, frequency)
         io = rtde_io.RTDEIOInterface(host) if settings["use_io"] else None
         if settings["watchdog_hz"] > 0 and not ctrl.setWatchdog(settings["watchdog_hz"]):
             cmd_conn.send(("error", ("controller", "the controller refused setWatchdog")))
             return
+        info["speed_fraction"], info["speed_scaling"] = rcv.getTargetSpeedFraction(), rcv.getSpeedScaling()
     except Exception as exc:  # ur_rtde raises bare RuntimeError/logic_error translations
         cmd_conn.send(("error", ("lost_connection", f"{type(exc).__name__}: {exc}")))
         return
+    settings = {**settings, "effective_hz": info["rtde_frequency_hz"]}
     stop = threading.Event()
-    threading.Thread(target=_state_loop, args=(rcv, host, state_conn, settings["period_s"], stop),
-                     daemon=True).start()
+    threading.Thread(target=_state_loop, args=(rcv, host, state_conn, settings["period_s"], stop,
+                                               info["remote_checked"]), daemon=True).start()
     mover = _Mover(ctrl, rcv, cmd_conn, settings)
     cmd_conn.send(("ready", info))
     try:
@@ -249,6 +260,38 @@ def worker_main(host: str, settings: dict, cmd_conn: Connection, state_conn: Con
             io.disconnect()
     except RuntimeError:
         pass
+
+
+def _startup_checks(dash, host: str, settings: dict) -> dict:
+    """The dashboard's view at connect: info for the driver, with ``refused`` (code, reason) if it may not go on.
+
+    ``is in remote control`` exists from PolyScope 5.6: below, the check is
+    skipped with a ``warnings`` entry (the driver logs it) rather than failing.
+    """
+    reply = dash.polyscopeVersion()
+    version = ur_safety.polyscope_version(reply)
+    info = {"polyscope": reply, "warnings": [], "remote_checked": ur_safety.remote_query_supported(version),
+            "rtde_frequency_hz": settings["frequency_hz"] or ur_safety.default_rtde_frequency_hz(version)}
+    if info["remote_checked"]:
+        info["remote"] = bool(dash.isInRemoteControl())
+        if not info["remote"]:
+            info["refused"] = ("not_remote", "controller is not in remote control")
+            return info
+    else:
+        info["remote"] = None
+        info["warnings"].append(f"PolyScope {reply!r} has no 'is in remote control' query (from 5.6): remote "
+                                f"control is not checked; put the pendant in remote mode yourself")
+    info["robot_mode"] = dash.robotmode()
+    info["safety_status"] = dash.safetystatus()
+    safety = info["safety_status"].split(":")[-1].strip()
+    mode = info["robot_mode"].split(":")[-1].strip()
+    if safety not in ur_safety.SAFETY_STATUS_RUNNABLE:
+        info["refused"] = (ur_safety.SAFETY_STATUS_CODES.get(safety, "safety"), f"safety status {safety}")
+    elif mode != "RUNNING":
+        info["refused"] = ("not_running", f"robot mode {mode}, not RUNNING: {ur_safety.power_on_hint(host)}")
+    elif safety == "REDUCED":
+        info["warnings"].append("the safety system is in reduced mode: the arm runs with reduced limits")
+    return info
 
 
 def _serve(mover: _Mover, io, cmd_conn: Connection) -> None:

@@ -15,14 +15,20 @@ in a child process (``hardware.rtde_worker``) that sends every move
 asynchronously and watches it to its end, kicking the controller's RTDE
 watchdog meanwhile (the arm stops if the process dies). While a move runs
 the driver watches the controller's state stream and raises ``ArmFault`` on
-a protective stop, an emergency stop, a lost connection, a stopped stream,
-a controller out of remote control or a TCP leaving the workspace; Ctrl-C
+any stop of the safety system (each its own code, see ``hardware.ur_safety``;
+reduced mode is a warning), a robot mode leaving RUNNING, a lost connection,
+a stopped stream, a controller out of remote control or a TCP leaving the
+workspace; Ctrl-C
 and ``stop()`` from another thread interrupt it too. On every fault the
 driver halts the arm: the child's stopL/stopJ and the dashboard's ``stop``
 over the driver's own connection (``hardware.ur_dashboard``), confirmed
 (program stopped, or the stream shows the arm still) or logged as
 unconfirmed; then the child is ended and every further call raises the same
 fault: nothing more is sent.
+
+At connect the robot must be RUNNING (powered on, brakes released); the
+speed slider is read (a warning under 100%), and command timeouts count
+time at full speed: a move at a 10% slider may take ten times as long.
 
 Removes and pushes reach the object with a touch: a moveL at
 ``touch_speed_mps`` to ``max_touch_travel_m`` with the controller's contact
@@ -47,8 +53,9 @@ import time
 import numpy as np
 
 from clutter_search.interfaces import ActionResult, ArmFault
-from hardware.ur_config import SafetyEnvelope, URArmConfig
+from hardware.ur_config import URArmConfig
 from hardware.ur_dashboard import DashboardHalt
+from hardware.ur_safety import fault_from_state, is_reduced
 from hardware.ur_plan import (
     Step,
     check_paths,
@@ -62,36 +69,11 @@ from hardware.ur_plan import (
 
 logger = logging.getLogger(__name__)
 
-RUNTIME_PLAYING = 2
 #: below this TCP speed (m/s) the state stream shows the arm standing still
 STILL_MPS = 1e-3
-
-
-def fault_from_state(state: dict, envelope: SafetyEnvelope, *, check_workspace: bool = True) -> ArmFault | None:
-    """The fault a controller state snapshot shows, if any (pure; see hardware.rtde_worker).
-
-    check_workspace: also fault a TCP outside the envelope's box (off until the driver's tool is set and
-    confirmed, and while backing out of the shelf, which may start outside it).
-    """
-    if not state["connected"]:
-        return ArmFault("lost connection to the controller (RTDE disconnected)", code="lost_connection")
-    if state["emergency_stop"]:
-        return ArmFault("emergency stop", code="emergency_stop")
-    if state["protective_stop"]:
-        return ArmFault("protective stop", code="protective_stop")
-    if state["remote"] is False:
-        return ArmFault("controller is not in remote control", code="not_remote")
-    if state["runtime_state"] != RUNTIME_PLAYING:
-        return ArmFault(f"control program is not running (runtime state {state['runtime_state']})",
-                        code="program_stopped")
-    if not check_workspace:
-        return None
-    p = np.asarray(state["pose"][:3])
-    # A little slack: the TCP overshoots a limit-touching target by servo noise.
-    lo, hi = np.asarray(envelope.workspace_min_base) - 0.01, np.asarray(envelope.workspace_max_base) + 0.01
-    if np.any(p < lo) or np.any(p > hi):
-        return ArmFault(f"TCP left the workspace at {np.round(p, 3).tolist()} m", code="envelope")
-    return None
+#: a slower slider still counts this fraction of a command's timeout: a slider at 0 stops the arm, so a
+#: command waiting on it ends in ``timeout`` after command_timeout_s / MIN_SPEED_FRACTION seconds
+MIN_SPEED_FRACTION = 0.05
 
 
 @contextlib.contextmanager
@@ -159,6 +141,12 @@ class URArm:
             code, reason = payload
             raise ArmFault(f"UR controller at {host}: {reason}", code=code)
         self.info: dict = payload
+        for warning in self.info.pop("warnings"):
+            logger.warning("UR at %s: %s", host, warning)
+        if self.info["speed_fraction"] < 1.0:
+            logger.warning("UR at %s: the speed slider stands at %.0f%%: every move takes longer (its timeouts are "
+                           "scaled by the slider)", host, 100 * self.info["speed_fraction"])
+        self._reduced = False
         # The installation's TCP (or wherever a fault left the arm) may lie outside the box: the
         # workspace is watched once the tool is ours, and home() first backs out of the shelf.
         self._watch_workspace = False
@@ -245,9 +233,17 @@ class URArm:
         if now - self._last_stamp_change > self.config.stream_timeout_s:
             self._raise(ArmFault(f"RTDE stream stopped: no new controller data for "
                                  f"{now - self._last_stamp_change:.2f} s", code="stream_stopped"))
+        if is_reduced(self._state["safety_bits"]) != self._reduced:
+            self._reduced = not self._reduced
+            if self._reduced:
+                logger.warning("the safety system entered reduced mode: the arm runs with reduced limits")
         fault = fault_from_state(self._state, self.config.envelope, check_workspace=self._watch_workspace)
         if fault is not None:
             self._raise(fault)
+
+    def _speed_fraction(self) -> float:
+        """The fraction of commanded speed the arm makes now: the speed slider times the speed scaling."""
+        return float(self._state["speed_fraction"]) * float(self._state["speed_scaling"])
 
     def _settle_then_raise(self, fault: ArmFault) -> None:
         # ur_rtde gives up with False or an exception; the state stream says why, a moment later.
@@ -265,16 +261,21 @@ class URArm:
         self._busy.set()
         try:
             self._cmd.send((method, [_plain(a) for a in args]))
-            deadline = time.monotonic() + self.config.command_timeout_s
+            # The timeout counts time at full speed: each wait counts times the slider and the speed scaling
+            # of the moment, so a 10% slider gives a move ten times as long (down to MIN_SPEED_FRACTION).
+            budget_s, last = self.config.command_timeout_s, time.monotonic()
             stop_sent = False
             while not self._cmd.poll(0.01):
                 if self._stop_requested.is_set() and not stop_sent:
                     self._cmd.send(("stop", []))
                     stop_sent = True
                 self._check_state()
-                if time.monotonic() > deadline:
-                    self._raise(ArmFault(f"{method} did not finish within {self.config.command_timeout_s} s",
-                                         code="timeout"))
+                now = time.monotonic()
+                budget_s -= (now - last) * max(self._speed_fraction(), MIN_SPEED_FRACTION)
+                last = now
+                if budget_s < 0:
+                    self._raise(ArmFault(f"{method} did not finish within {self.config.command_timeout_s} s at "
+                                         f"full speed", code="timeout"))
             try:
                 status, result = self._cmd.recv()
             except (EOFError, OSError):
@@ -333,6 +334,10 @@ class URArm:
         while True:
             self._check_state()
             got_mass, got_cog = self._state["payload_kg"], self._state["payload_cog"]
+            if got_mass is None:
+                logger.warning("the controller's RTDE has no payload outputs: setPayload(%.3f kg) not read back",
+                               mass)
+                return
             if abs(got_mass - mass) < 1e-4 and np.allclose(got_cog, cog, atol=1e-5):
                 return
             if time.monotonic() > deadline:

@@ -161,11 +161,11 @@ class URArmConfig:
     #: turns of the tool about its own z axis (free for a suction rod; only the wrist moves), tried in this
     #: order for each of the approach's yaws and tilts until a plan passes every check, deg
     approach_rolls_deg: tuple[float, ...] = (0.0, 180.0, 90.0, -90.0)
-    #: frequency of ur_rtde's receive and control interfaces, Hz
-    rtde_frequency_hz: float = 125.0
+    #: frequency of ur_rtde's receive and control interfaces, Hz; None: the controller's own (e-Series 500, CB3 125)
+    rtde_frequency_hz: float | None = None
     #: seconds to wait for the ur_rtde client to connect before the fault ``lost_connection``
     connect_timeout_s: float = 15.0
-    #: seconds a command may take before the fault ``timeout``
+    #: seconds a command may take at full speed before the fault ``timeout`` (scaled by the speed slider)
     command_timeout_s: float = 30.0
     #: seconds without new controller data before the fault ``stream_stopped``
     stream_timeout_s: float = 0.5
@@ -206,6 +206,9 @@ class URArmConfig:
             raise ValueError("URArmConfig: expected watchdog_min_frequency_hz >= 0 (0: off), stop_decel > 0 and "
                              f"halt_confirm_timeout_s > 0, got {self.watchdog_min_frequency_hz}, "
                              f"{self.stop_decel}, {self.halt_confirm_timeout_s}")
+        if self.rtde_frequency_hz is not None and not 0 < self.rtde_frequency_hz <= 500:
+            raise ValueError(f"URArmConfig.rtde_frequency_hz: expected Hz in (0, 500] or null (the controller's "
+                             f"default), got {self.rtde_frequency_hz}")
         if self.payload_mass_kg + self.grasped_object_mass_kg > UR5E_MAX_PAYLOAD_KG:
             raise ValueError(f"URArmConfig: payload_mass_kg + grasped_object_mass_kg exceeds the UR5e's "
                              f"{UR5E_MAX_PAYLOAD_KG} kg")

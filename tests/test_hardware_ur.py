@@ -29,6 +29,11 @@ FAULT_CODES = {
     "drop_connection": "lost_connection",
     "stop_stream": "stream_stopped",
     "no_remote": "not_remote",
+    # every stop of the safety system has its own code, not the program_stopped it leaves behind
+    "violation": "safety_violation",
+    "safety_fault": "safety_fault",
+    "safeguard_stop": "safeguard_stop",
+    "system_emergency_stop": "system_emergency_stop",
 }
 MOVES = {"moveL", "moveJ", "moveUntilContact"}
 
@@ -293,6 +298,66 @@ def test_refuses_to_connect_out_of_remote_control(controller):
     with pytest.raises(ArmFault) as info:
         URArm(host)
     assert info.value.code == "not_remote"
+
+
+@pytest.mark.parametrize("robot_mode, name", [(3, "POWER_OFF"), (5, "IDLE")])
+def test_refuses_an_arm_that_is_not_running_and_says_how_to_power_it_on(controller, robot_mode, name):
+    host, admin = controller
+    admin.request("set", robot_mode=robot_mode)
+    try:
+        with pytest.raises(ArmFault) as info:
+            URArm(host, patient_config())
+        assert info.value.code == "not_running" and name in info.value.reason
+        assert f"clutter-search arm power-on ur:{host}" in info.value.reason
+        assert not admin.request("commands")["scripts"]  # refused before ur_rtde uploads its control script
+    finally:
+        admin.request("clear_faults")
+
+
+def test_slow_speed_slider_warns_at_connect_and_stretches_the_move_timeout(controller, caplog):
+    host, admin = controller
+    admin.request("set", speed_fraction=0.1)
+    # 0.06 m at 0.03 m/s: 2 s of robot time at full speed (0.5 s at the emulator's 4x), ten times that at 10%,
+    # far beyond a 1.5 s timeout unless the timeout counts time at full speed.
+    with URArm(host, patient_config(command_timeout_s=1.5)) as arm:
+        assert arm.status()["speed_fraction"] == pytest.approx(0.1)
+        assert any("speed slider stands at 10%" in r.getMessage() for r in caplog.records)
+        thread, outcome = start_slow_move(arm, 0.06, 0.03)
+        thread.join(timeout=60.0)
+        assert outcome == {"result": "finished"}
+        assert admin.request("state")["speed_fraction"] == pytest.approx(0.1)
+
+
+def test_reduced_mode_is_one_warning_and_the_arm_goes_on(controller, caplog):
+    host, admin = controller
+    try:
+        with URArm(host, patient_config()) as arm:
+            admin.request("fault", fault="reduced")
+            for down_m in (0.02, 0.02):
+                thread, outcome = start_slow_move(arm, down_m, 0.1)
+                thread.join(timeout=30.0)
+                assert outcome == {"result": "finished"}
+        assert sum("reduced mode" in r.getMessage() for r in caplog.records) == 1
+    finally:
+        admin.request("clear_faults")
+
+
+def test_rtde_runs_at_the_controllers_default_frequency(controller):
+    host, admin = controller
+    assert URArmConfig().rtde_frequency_hz is None
+    with URArm(host) as arm:
+        # ur_rtde given -1 asks an e-Series controller (the emulator is PolyScope 5.11) for 500 Hz
+        assert admin.request("state")["rtde_output_hz"] == pytest.approx(500.0)
+        assert arm.status()["rtde_frequency_hz"] == pytest.approx(500.0)
+
+
+def test_polyscope_before_5_6_skips_the_remote_check_with_a_warning(controller, caplog):
+    host, admin = controller
+    admin.request("set", polyscope_version="URSoftware 5.4.2.76197 (Jun 09 2019)")
+    with URArm(host, patient_config()) as arm:
+        assert arm.status()["remote"] is None
+        arm.tcp_pose()  # the state stream has no remote flag either, and that is no fault
+    assert any("remote control is not checked" in r.getMessage() for r in caplog.records)
 
 
 def test_remove_closes_and_opens_the_gripper_and_carries_the_object_as_payload(controller):

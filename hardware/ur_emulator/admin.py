@@ -8,8 +8,10 @@ off), ``{"op": "reset"}``,
 ``{"op": "set", "contact_distance_m": .., "push_force_n": .., "time_scale":
 .., "q": [..]}`` (also ``push_lateral_n``, ``jam_stiffness_n_per_m``,
 ``ft_bias`` [6 values] and ``freeze_tool``: the controller takes setTcp and
-setPayload without applying them; ``reset`` puts these four back; ``tcp_offset``
-[6 values]: the TCP the installation has before any setTcp). Each
+setPayload without applying them; ``speed_fraction``: the speed slider, every motion
+runs at that fraction; ``polyscope_version``: the dashboard's version reply; ``reset`` puts
+these back; ``tcp_offset`` [6 values]: the TCP the installation has before any setTcp;
+``robot_mode``: 3 power off, 5 idle, 7 running, until ``clear_faults``). Each
 reply is a JSON object with ``ok``. ``AdminClient`` is the client side
 (tests, demos).
 """
@@ -74,6 +76,12 @@ def admin_reply(controller: FakeURController, request: dict) -> dict:
             if "tcp_offset" in request:  # the installation's TCP: a started program has it before any setTcp
                 st.installation_tcp = np.array(request["tcp_offset"], dtype=float).reshape(6)
                 controller.robot.set_tcp(st.installation_tcp)
+            if "speed_fraction" in request:
+                st.speed_fraction = float(request["speed_fraction"])
+            if "robot_mode" in request:
+                st.robot_mode = int(request["robot_mode"])
+            if "polyscope_version" in request:
+                st.polyscope_version = str(request["polyscope_version"])
             if "q" in request:
                 st.q = np.array(request["q"], dtype=float)
                 st.pose = fk_pose(st.q, st.tcp2flange)
@@ -91,7 +99,8 @@ def admin_reply(controller: FakeURController, request: dict) -> dict:
                 "safety_mode": st.safety_mode, "runtime_state": st.runtime_state,
                 "in_remote": st.in_remote, "stream_stopped": st.stream_stopped,
                 "moving": st.motion is not None, "ports_open": controller.ports_open,
-                "digital_out": st.digital_out,
+                "digital_out": st.digital_out, "speed_fraction": st.speed_fraction,
+                "rtde_output_hz": st.rtde_output_hz,
             }
     raise ValueError(f"unknown op {op!r}")
 

@@ -1,6 +1,7 @@
 """The emulator's dashboard server (port 29999): the queries ur_rtde and operators make.
 
-Plain text, one command a line; the replies are PolyScope 5.11's. ``stop``
+Plain text, one command a line; the replies are PolyScope 5.11's (below 5.6,
+``is in remote control`` is not understood, as on those versions). ``stop``
 and ``pause`` halt the ``RobotModel``; ``unlock protective stop`` clears a
 protective stop once ``PROTECTIVE_UNLOCK_DELAY_S`` have passed (scaled by
 the emulator's time scale); ``power on`` (to IDLE), ``brake release`` (to
@@ -10,8 +11,8 @@ a safety violation (the robot then powers off, as a real one does).
 
 from __future__ import annotations
 
+import re
 import socket
-
 import time
 
 from hardware.ur_emulator.robot import (
@@ -22,23 +23,35 @@ from hardware.ur_emulator.robot import (
     RUNTIME_PAUSED,
     RUNTIME_PLAYING,
     RUNTIME_STOPPED,
+    SAFETY_FAULT,
     SAFETY_NORMAL,
     SAFETY_PROTECTIVE_STOP,
+    SAFETY_REDUCED,
     SAFETY_ROBOT_EMERGENCY_STOP,
+    SAFETY_SAFEGUARD_STOP,
+    SAFETY_SYSTEM_EMERGENCY_STOP,
     SAFETY_VIOLATION,
     RobotModel,
 )
 
+
 DASHBOARD_PORT = 29999
-POLYSCOPE_VERSION = "URSoftware 5.11.1.108318 (Nov 04 2021)"
 SERIAL_NUMBER = "20235500001"
 _ROBOT_MODES = {ROBOT_MODE_POWER_OFF: "POWER_OFF", ROBOT_MODE_IDLE: "IDLE", ROBOT_MODE_RUNNING: "RUNNING"}
-_SAFETY_NAMES = {SAFETY_NORMAL: "NORMAL", SAFETY_PROTECTIVE_STOP: "PROTECTIVE_STOP",
-                 SAFETY_ROBOT_EMERGENCY_STOP: "ROBOT_EMERGENCY_STOP", SAFETY_VIOLATION: "VIOLATION"}
+_SAFETY_NAMES = {SAFETY_NORMAL: "NORMAL", SAFETY_REDUCED: "REDUCED", SAFETY_PROTECTIVE_STOP: "PROTECTIVE_STOP",
+                 SAFETY_SAFEGUARD_STOP: "SAFEGUARD_STOP", SAFETY_SYSTEM_EMERGENCY_STOP: "SYSTEM_EMERGENCY_STOP",
+                 SAFETY_ROBOT_EMERGENCY_STOP: "ROBOT_EMERGENCY_STOP", SAFETY_VIOLATION: "VIOLATION",
+                 SAFETY_FAULT: "FAULT"}
 
 #: the commands that change something, recorded for the admin channel's ``commands`` (queries are not)
 _RECORDED = {"stop", "pause", "play", "unlock protective stop", "close safety popup", "restart safety",
              "power on", "power off", "brake release"}
+
+
+def _knows_remote_query(version_reply: str) -> bool:
+    # PolyScope added the query in 5.6; the emulator keeps its own reading of the version, not the driver's.
+    m = re.search(r"(\d+)\.(\d+)", version_reply)
+    return m is not None and (int(m.group(1)), int(m.group(2))) >= (5, 6)
 
 
 def serve_dashboard(conn: socket.socket, robot: RobotModel) -> None:
@@ -62,12 +75,12 @@ def dashboard_reply(robot: RobotModel, line: str) -> tuple[str, bool]:
     cmd = line.lower()
     with st.lock:
         if cmd == "polyscopeversion":
-            return POLYSCOPE_VERSION, False
+            return st.polyscope_version, False
         if cmd == "get serial number":
             return SERIAL_NUMBER, False
         if cmd == "get robot model":
             return "UR5", False
-        if cmd == "is in remote control":
+        if cmd == "is in remote control" and _knows_remote_query(st.polyscope_version):
             return "true" if st.in_remote else "false", False
         if cmd == "robotmode":
             return "Robotmode: " + _ROBOT_MODES[st.robot_mode], False
@@ -99,7 +112,7 @@ def dashboard_reply(robot: RobotModel, line: str) -> tuple[str, bool]:
         if cmd == "close safety popup":
             return "closing safety popup", False
         if cmd == "restart safety":
-            if st.safety_mode == SAFETY_VIOLATION:
+            if st.safety_mode in (SAFETY_VIOLATION, SAFETY_FAULT):
                 st.safety_mode, st.safety_bits = SAFETY_NORMAL, 1
                 st.robot_mode = ROBOT_MODE_POWER_OFF
             return "Restarting safety", False

@@ -34,9 +34,14 @@ logger = logging.getLogger(__name__)
 
 # Robot, safety and runtime codes as RTDE reports them
 ROBOT_MODE_POWER_OFF, ROBOT_MODE_IDLE, ROBOT_MODE_RUNNING = 3, 5, 7
-SAFETY_NORMAL, SAFETY_PROTECTIVE_STOP, SAFETY_ROBOT_EMERGENCY_STOP, SAFETY_VIOLATION = 1, 3, 7, 8
+SAFETY_NORMAL, SAFETY_REDUCED, SAFETY_PROTECTIVE_STOP, SAFETY_SAFEGUARD_STOP = 1, 2, 3, 5
+SAFETY_SYSTEM_EMERGENCY_STOP, SAFETY_ROBOT_EMERGENCY_STOP, SAFETY_VIOLATION, SAFETY_FAULT = 6, 7, 8, 9
 RUNTIME_STOPPED, RUNTIME_PLAYING, RUNTIME_PAUSED = 1, 2, 4
-BIT_NORMAL, BIT_PROTECTIVE, BIT_ROBOT_ESTOP, BIT_ESTOP, BIT_SAFETY_STOP = 0, 2, 6, 7, 10
+# safety_status_bits (UR's RTDE guide)
+BIT_NORMAL, BIT_REDUCED, BIT_PROTECTIVE, BIT_SAFEGUARD, BIT_SYSTEM_ESTOP = 0, 1, 2, 4, 5
+BIT_ROBOT_ESTOP, BIT_ESTOP, BIT_VIOLATION, BIT_FAULT, BIT_SAFETY_STOP = 6, 7, 8, 9, 10
+#: the dashboard's PolyscopeVersion reply (admin ``set polyscope_version`` changes it)
+POLYSCOPE_VERSION = "URSoftware 5.11.1.108318 (Nov 04 2021)"
 
 # Control-script command numbers (ur_rtde's RTDE::RobotCommand::Type)
 CMD_NAMES = {
@@ -50,7 +55,15 @@ CMD_NAMES = {
 #: records that are not control-script commands: the emulator's own events
 EVENT_WATCHDOG = -1
 _REALTIME_CMDS = {24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71}
-FAULTS = ("protective_stop", "emergency_stop", "violation", "drop_connection", "stop_stream", "no_remote")
+FAULTS = ("protective_stop", "emergency_stop", "violation", "drop_connection", "stop_stream", "no_remote",
+          "safeguard_stop", "system_emergency_stop", "safety_fault", "reduced")
+#: faults of the safety system that stop the program and power the arm off: (safety mode, status bits)
+_POWER_OFF_FAULTS = {
+    "emergency_stop": (SAFETY_ROBOT_EMERGENCY_STOP, (1 << BIT_ROBOT_ESTOP) | (1 << BIT_ESTOP)),
+    "system_emergency_stop": (SAFETY_SYSTEM_EMERGENCY_STOP, (1 << BIT_SYSTEM_ESTOP) | (1 << BIT_ESTOP)),
+    "violation": (SAFETY_VIOLATION, 1 << BIT_VIOLATION),
+    "safety_fault": (SAFETY_FAULT, 1 << BIT_FAULT),
+}
 #: A protective stop can be unlocked this long after it happened (PolyScope's rule), seconds of real time
 PROTECTIVE_UNLOCK_DELAY_S = 5.0
 
@@ -73,6 +86,11 @@ class ControllerState:
     tcp_speed: np.ndarray = field(default_factory=lambda: np.zeros(6))
     tcp_force: np.ndarray = field(default_factory=lambda: np.zeros(6))
     robot_mode: int = ROBOT_MODE_RUNNING
+    #: the speed slider (RTDE target_speed_fraction): every motion runs at this fraction of its speed
+    speed_fraction: float = 1.0
+    polyscope_version: str = POLYSCOPE_VERSION
+    #: the frequency the last RTDE client asked its outputs at, Hz
+    rtde_output_hz: float | None = None
     safety_mode: int = SAFETY_NORMAL
     safety_bits: int = 1 << BIT_NORMAL
     protective_since: float = 0.0
@@ -113,7 +131,7 @@ class ControllerState:
 
 #: what ``reset`` puts back: the knobs tests turn through the admin channel
 _ADMIN_DEFAULTS = {"push_lateral_n": 0.0, "jam_stiffness_n_per_m": 0.0, "freeze_tool": False,
-                   "installation_tcp": np.zeros(6)}
+                   "installation_tcp": np.zeros(6), "speed_fraction": 1.0, "polyscope_version": POLYSCOPE_VERSION}
 
 
 class RobotModel:
@@ -195,7 +213,7 @@ class RobotModel:
             return
         off = st.reg_offset
         if st.motion is not None:
-            outcome = step_motion(st, st.motion, dt * st.time_scale)
+            outcome = step_motion(st, st.motion, dt * st.time_scale * st.speed_fraction)
             if outcome == "runaway":
                 self.inject("protective_stop")
             elif outcome is not None:
@@ -341,7 +359,8 @@ class RobotModel:
             if first.startswith("def rtde_control"):
                 m = re.search(r"reg_offset_int\s*=\s*(?:#[^\n\d]*)?\s*(\d+)", text)
                 st.reg_offset = int(m.group(1)) if m else 0
-                if st.safety_mode != SAFETY_NORMAL or not st.in_remote or st.robot_mode != ROBOT_MODE_RUNNING:
+                runnable = st.safety_mode in (SAFETY_NORMAL, SAFETY_REDUCED) and st.robot_mode == ROBOT_MODE_RUNNING
+                if not runnable or not st.in_remote:
                     logger.info("control script refused: robot not ready")
                     return
                 st.motion = None
@@ -363,17 +382,20 @@ class RobotModel:
                 st.safety_mode = SAFETY_PROTECTIVE_STOP
                 st.safety_bits = (1 << BIT_PROTECTIVE) | (1 << BIT_SAFETY_STOP)
                 st.protective_since = time.monotonic()
-            elif fault == "emergency_stop":
+            elif fault in _POWER_OFF_FAULTS:
                 self.halt(RUNTIME_STOPPED)
-                st.safety_mode = SAFETY_ROBOT_EMERGENCY_STOP
-                st.safety_bits = (1 << BIT_ROBOT_ESTOP) | (1 << BIT_ESTOP) | (1 << BIT_SAFETY_STOP)
+                st.safety_mode, bits = _POWER_OFF_FAULTS[fault]
+                st.safety_bits = bits | (1 << BIT_SAFETY_STOP)
                 st.robot_mode = ROBOT_MODE_POWER_OFF
-                st.estop_pressed = True
-            elif fault == "violation":
-                self.halt(RUNTIME_STOPPED)
-                st.safety_mode = SAFETY_VIOLATION
-                st.safety_bits = 1 << BIT_SAFETY_STOP
-                st.robot_mode = ROBOT_MODE_POWER_OFF
+                st.estop_pressed = fault.endswith("emergency_stop")
+            elif fault == "safeguard_stop":
+                # a safeguard input opened: the program pauses, the arm stays powered
+                self.halt(RUNTIME_PAUSED)
+                st.safety_mode = SAFETY_SAFEGUARD_STOP
+                st.safety_bits = (1 << BIT_SAFEGUARD) | (1 << BIT_SAFETY_STOP)
+            elif fault == "reduced":
+                # a reduced-mode plane or input: the program goes on with reduced limits
+                st.safety_mode, st.safety_bits = SAFETY_REDUCED, 1 << BIT_REDUCED
             elif fault == "stop_stream":
                 st.stream_stopped = True
             elif fault == "no_remote":

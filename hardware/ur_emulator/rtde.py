@@ -1,6 +1,6 @@
 """The emulator's RTDE protocol 2 server (port 30004): recipes, start/pause, and data packages.
 
-It answers the protocol version, the controller version (5.11), output and
+It answers the protocol version, the controller version (the dashboard's, 5.11 unless set), output and
 input recipe setup (``NOT_FOUND`` for unknown names), start and pause, and
 streams data packages at the requested frequency, in network byte order with
 the types UR documents for each variable. Values come from and go to the
@@ -86,6 +86,12 @@ def variable_type(name: str, output: bool) -> str:
     return table.get(name, "NOT_FOUND")
 
 
+def _controller_version(robot: RobotModel) -> tuple[int, int, int, int]:
+    """(major, minor, bugfix, build) of the dashboard's version reply: one controller, one version."""
+    numbers = [int(n) for n in re.findall(r"\d+", robot.state.polyscope_version)[:4]]
+    return tuple(numbers + [0] * (4 - len(numbers))) if numbers else CONTROLLER_VERSION
+
+
 def _recv_exact(conn: socket.socket, n: int) -> bytes:
     buf = b""
     while len(buf) < n:
@@ -131,9 +137,10 @@ def serve_rtde(conn: socket.socket, robot: RobotModel, stop: threading.Event) ->
             (version,) = struct.unpack(">H", payload[:2])
             send(_package(kind, struct.pack(">B", 1 if version in (1, 2) else 0)))
         elif kind == V_URCONTROL:
-            send(_package(kind, struct.pack(">4I", *CONTROLLER_VERSION)))
+            send(_package(kind, struct.pack(">4I", *_controller_version(robot))))
         elif kind == SETUP_OUTPUTS:
             (freq,) = struct.unpack(">d", payload[:8])
+            robot.state.rtde_output_hz = freq
             names = [n for n in payload[8:].decode().split(",") if n]
             types = [variable_type(n, output=True) for n in names]
             if "NOT_FOUND" not in types:
@@ -212,7 +219,7 @@ def _values(robot: RobotModel, names: list[str]) -> list:
             "safety_status_bits": st.safety_bits, "robot_status_bits": status_bits,
             "runtime_state": st.runtime_state, "joint_mode": [253] * 6,
             "actual_digital_output_bits": st.digital_out,
-            "speed_scaling": 1.0, "target_speed_fraction": 1.0, "actual_main_voltage": 48.0,
+            "speed_scaling": 1.0, "target_speed_fraction": st.speed_fraction, "actual_main_voltage": 48.0,
             "actual_robot_voltage": 48.0, "joint_temperatures": [30.0] * 6,
             "actual_tool_accelerometer": [0.0, 0.0, 9.81], "actual_execution_time": 0.1,
             "output_bit_registers0_to_31": st.out_bits & 0xFFFFFFFF,

@@ -193,6 +193,6 @@ def test_jammed_push_stops_and_returns_blocked(controller):
     # Stopped within a few mm of where the force passed the limit (10 mm into the stroke).
     pushed = 0.08 - np.linalg.norm(np.subtract(stops[0]["pose"][:3], stroke["target"][:3]))
     # 30 N is reached 10 mm in; the stop comes a little after (later on a loaded machine, when the child's
-    # force check is starved), but always far short of the 40 mm stroke
+    # force check is starved), but always far short of the 80 mm stroke
     assert 0.004 <= pushed <= 0.025, pushed
     assert admin.request("commands")["dashboard"] == []

@@ -22,9 +22,9 @@ NO_ARM_CONFIG = (f"arm ur:HOST: no arm config; write one (URArmConfig fields as 
                  f"--arm-config arm.json ({DOC}#the-arm-config)")
 PLACEHOLDER_SHELF2BASE = (f"arm config: shelf2base is the placeholder DEFAULT_SHELF2BASE, not your rig's; "
                           f"measure it ({DOC}#measure-shelf2base)")
-NO_GRIPPER = (f"arm config: no gripper configured (gripper_digital_out is null), so a remove would grasp "
-              f"nothing and report success; set it to the digital output that switches the suction "
-              f"({DOC}#gripper-and-drop-pose)")
+NO_GRIPPER = (f"arm config: no gripper configured (gripper_output is null), so a remove would grasp "
+              f"nothing and report success; set it to the digital output that switches the suction, "
+              f"\"standard:N\" or \"tool:N\" ({DOC}#gripper-and-drop-pose)")
 PLACEHOLDER_HOME_Q = (f"arm config: home_q is the simulated rig's home (DEFAULT_HOME_Q; with your shelf it may "
                       f"stand over the compartment or in the camera's view); jog the arm to a pose clear of both, "
                       f"read its joints with `clutter-search arm check ur:HOST --no-move` and put them in home_q "
@@ -47,7 +47,7 @@ def ur_arm_gaps(config: URArmConfig | None) -> list[str]:
         gaps.append(PLACEHOLDER_SHELF2BASE)
     if np.allclose(config.home_q, DEFAULT_HOME_Q, rtol=0.0, atol=1e-9):
         gaps.append(PLACEHOLDER_HOME_Q)
-    if config.gripper_digital_out is None:
+    if config.gripper_output is None:
         gaps.append(NO_GRIPPER)
     elif config.drop_q is None:
         gaps.append(NO_DROP_Q)

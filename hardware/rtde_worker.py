@@ -51,6 +51,7 @@ def _snapshot(rcv, remote: bool | None) -> dict:
         "tcp_speed": list(rcv.getActualTCPSpeed()),
         "q": list(rcv.getActualQ()),
         "force": list(rcv.getActualTCPForce()),
+        "digital_in": rcv.getActualDigitalInputBits(),
         **_payload(rcv),
         "robot_mode": robot_mode,
         "safety_mode": rcv.getSafetyMode(),

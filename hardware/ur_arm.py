@@ -56,6 +56,7 @@ from clutter_search.interfaces import ActionResult, ArmFault
 from hardware.ur_config import URArmConfig
 from hardware.ur_dashboard import DashboardHalt
 from hardware.ur_safety import fault_from_state, is_reduced
+from hardware.ur_tool import ToolControl
 from hardware.ur_plan import (
     Step,
     check_paths,
@@ -93,7 +94,7 @@ def _plain(value):
     return value.tolist() if isinstance(value, np.ndarray) else value
 
 
-class URArm:
+class URArm(ToolControl):
     """Arm protocol implementation for a UR controller at host (robot or emulator)."""
 
     def __init__(self, host: str, config: URArmConfig | None = None) -> None:
@@ -118,7 +119,7 @@ class URArm:
         self._cmd, child_cmd = ctx.Pipe()
         self._states, child_states = ctx.Pipe(duplex=False)
         settings = {"frequency_hz": cfg.rtde_frequency_hz, "period_s": cfg.state_period_s,
-                    "use_io": cfg.gripper_digital_out is not None, "watchdog_hz": cfg.watchdog_min_frequency_hz,
+                    "use_io": cfg.gripper_output is not None, "watchdog_hz": cfg.watchdog_min_frequency_hz,
                     "stop_decel": cfg.stop_decel}
         self._proc = ctx.Process(target=worker_main, args=(host, settings, child_cmd, child_states),
                                  daemon=True, name=f"ur_rtde-{host}")
@@ -147,6 +148,10 @@ class URArm:
             logger.warning("UR at %s: the speed slider stands at %.0f%%: every move takes longer (its timeouts are "
                            "scaled by the slider)", host, 100 * self.info["speed_fraction"])
         self._reduced = False
+        self._holding = False
+        if cfg.gripper_output is not None and cfg.vacuum_digital_in is None:
+            logger.warning("no vacuum switch configured (vacuum_digital_in is null): grasps are not checked, "
+                           "every remove that reaches the face counts as removed")
         # The installation's TCP (or wherever a fault left the arm) may lie outside the box: the
         # workspace is watched once the tool is ours, and home() first backs out of the shelf.
         self._watch_workspace = False
@@ -315,36 +320,7 @@ class URArm:
             self._latch(ArmFault("interrupted by the operator (Ctrl-C)", code="interrupted"))
             raise
 
-    # ------------------------------------------------------------ tool & steps
-
-    def _set_tool(self) -> None:
-        """setTcp and setPayload from the config, read back; a controller that differs is refused."""
-        tcp = np.asarray(self.config.tcp_pose_flange, dtype=float)
-        self._call("setTcp", tcp)
-        reported = np.asarray(self._call("getTCPOffset"), dtype=float)
-        if reported.shape != (6,) or not np.allclose(reported, tcp, atol=1e-6):
-            self._raise(ArmFault(f"the controller reports TCP offset {np.round(reported, 4).tolist()} after "
-                                 f"setTcp({tcp.tolist()}): something else sets the tool", code="tool_mismatch"))
-        self._set_payload(holding=False)
-
-    def _set_payload(self, holding: bool) -> None:
-        mass, cog = self.config.payload(holding)
-        self._call("setPayload", mass, cog)
-        deadline = time.monotonic() + self.config.stream_timeout_s + 0.5
-        while True:
-            self._check_state()
-            got_mass, got_cog = self._state["payload_kg"], self._state["payload_cog"]
-            if got_mass is None:
-                logger.warning("the controller's RTDE has no payload outputs: setPayload(%.3f kg) not read back",
-                               mass)
-                return
-            if abs(got_mass - mass) < 1e-4 and np.allclose(got_cog, cog, atol=1e-5):
-                return
-            if time.monotonic() > deadline:
-                self._raise(ArmFault(f"the controller reports payload {got_mass:.3f} kg at "
-                                     f"{np.round(got_cog, 4).tolist()} m after setPayload({mass:.3f}, "
-                                     f"{np.round(cog, 4).tolist()})", code="tool_mismatch"))
-            time.sleep(self.config.state_period_s)
+    # ------------------------------------------------------------------ steps
 
     def _run(self, step: Step) -> dict | None:
         """Execute one planned step; a move's outcome dict (``rtde_worker._Mover.move``), None for the gripper."""
@@ -361,11 +337,10 @@ class URArm:
             if step.kind == "touch":
                 return self._touch(step)
             if step.kind == "gripper":
-                closing = bool(step.target[0])
-                self._call("io.setStandardDigitalOut", self.config.gripper_digital_out, closing)
-                time.sleep(self.config.gripper_settle_s)
-                self._set_payload(holding=closing)
+                self._suction(bool(step.target[0]))
                 return None
+            if step.kind == "check_vacuum":
+                return {"vacuum": self._wait_vacuum()}
         raise ValueError(f"unknown step kind {step.kind!r}")
 
     def _touch(self, step: Step) -> dict:
@@ -375,6 +350,8 @@ class URArm:
         target[:3] += step.target
         result = self._move("moveL", target, step.speed, step.accel, contact_direction=step.direction)
         if result["outcome"] != "contact":
+            if self.config.gripper_output is not None:
+                self._suction(False)  # the controller is well: the pump need not run on after this fault
             self._raise(ArmFault(f"no contact within {self.config.envelope.max_touch_travel_m} m ({step.note})",
                                  code="no_contact"))
         return result
@@ -402,7 +379,9 @@ class URArm:
         A touch that stops more than remove_obstruction_m before the expected
         grasp pose met something in front of the object: the arm retreats
         and goes home without grasping, and the result is not ok with a
-        ``blocked: ...`` fault (as SimArm's). Real faults raise ArmFault.
+        ``blocked: ...`` fault (as SimArm's). With a gripper and a vacuum switch,
+        no vacuum within vacuum_timeout_s after the press is the same retreat
+        with a ``grasp_failed: ...`` fault. Real faults raise ArmFault.
         """
         t0 = time.monotonic()
         cfg = self.config
@@ -415,13 +394,22 @@ class URArm:
             # (the touch was gentle and stopped), so the arm backs out and the loop may go on.
             reason = (f"the touch stopped {-depth_m * 1e3:.0f} mm before the object's face "
                       f"(more than remove_obstruction_m = {cfg.remove_obstruction_m * 1e3:.0f} mm)")
-            logger.warning("remove blocked: %s; retreating", reason)
-            for step in plan.retreat:
-                self._run(step)
-            return ActionResult(ok=False, fault=f"blocked: {reason}", duration_s=time.monotonic() - t0)
+            return self._retreat(plan.retreat, "blocked", reason, t0)
         for step in plan_remove(point_shelf, cfg, touch_depth_m=depth_m, candidate=plan.candidate).take:
-            self._run(step)
+            result = self._run(step)
+            if step.kind == "check_vacuum" and not result["vacuum"]:
+                # Nothing held: suction off, out of the shelf and home; the loop may try again.
+                reason = (f"no vacuum on input {cfg.vacuum_digital_in} within vacuum_timeout_s = "
+                          f"{cfg.vacuum_timeout_s} s after pressing {cfg.grasp_press_m * 1e3:.0f} mm past contact")
+                return self._retreat(plan.retreat, "grasp_failed", reason, t0)
         return ActionResult(ok=True, removed_count=1, duration_s=time.monotonic() - t0)
+
+    def _retreat(self, retreat: list[Step], fault: str, reason: str, t0: float) -> ActionResult:
+        """A remove that took nothing: the retreat (suction off, out of the shelf, home), then not ok."""
+        logger.warning("remove %s: %s; retreating", fault, reason)
+        for step in retreat:
+            self._run(step)
+        return ActionResult(ok=False, fault=f"{fault}: {reason}", duration_s=time.monotonic() - t0)
 
     def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float) -> ActionResult:
         """Push distance_m metres at contact_shelf (3,) m along direction_shelf (3,), shelf frame.

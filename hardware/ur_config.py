@@ -126,10 +126,18 @@ class URArmConfig:
     home_q: tuple[float, ...] = DEFAULT_HOME_Q
     #: joint angles (6,) in radians where a removed object is released; None: released after the pull-out
     drop_q: tuple[float, ...] | None = None
-    #: standard digital output that closes the gripper (suction on) while high; None: no gripper
-    gripper_digital_out: int | None = None
+    #: digital output that switches the suction on while high: "standard:N" (N 0-7, control box) or "tool:N"
+    #: (N 0-1, the tool flange's connector); None: no gripper
+    gripper_output: str | None = None
     #: seconds to wait after switching the gripper output before moving on
     gripper_settle_s: float = 0.3
+    #: after the touch's contact the cup presses this much further along the approach to seal, metres
+    grasp_press_m: float = 0.005
+    #: digital input of the vacuum switch (high = vacuum), an index of RTDE's actual_digital_input_bits:
+    #: 0-7 standard, 8-15 configurable, 16-17 tool; None: no sensor, grasps are not checked
+    vacuum_digital_in: int | None = None
+    #: seconds after the press within which the vacuum switch must report vacuum, else ``grasp_failed``
+    vacuum_timeout_s: float = 0.5
     #: TCP speed of the free moveL moves (approach, lift, pull out, retreat, retract), m/s
     move_speed_mps: float = 0.25
     #: TCP acceleration of every moveL and touch, m/s^2
@@ -212,6 +220,15 @@ class URArmConfig:
         if self.payload_mass_kg + self.grasped_object_mass_kg > UR5E_MAX_PAYLOAD_KG:
             raise ValueError(f"URArmConfig: payload_mass_kg + grasped_object_mass_kg exceeds the UR5e's "
                              f"{UR5E_MAX_PAYLOAD_KG} kg")
+        if self.gripper_output is not None:
+            gripper_output_channel(self.gripper_output)
+        if self.vacuum_digital_in is not None and not 0 <= self.vacuum_digital_in <= 17:
+            raise ValueError(f"URArmConfig.vacuum_digital_in: expected an index of actual_digital_input_bits in "
+                             f"[0, 17] (0-7 standard, 8-15 configurable, 16-17 tool) or null, "
+                             f"got {self.vacuum_digital_in}")
+        if not 0 <= self.grasp_press_m <= 0.02 or not self.vacuum_timeout_s > 0:
+            raise ValueError(f"URArmConfig: expected grasp_press_m in [0, 0.02] m and vacuum_timeout_s > 0, "
+                             f"got {self.grasp_press_m}, {self.vacuum_timeout_s}")
         for q_name in ("home_q", "drop_q"):
             q = getattr(self, q_name)
             if q is not None and len(q) != 6:
@@ -258,6 +275,19 @@ class URArmConfig:
         return float(mass), cog.tolist()
 
 
+#: gripper_output's kinds: the digital outputs of the control box and of the tool connector, and how many each has
+GRIPPER_OUTPUTS = {"standard": 8, "tool": 2}
+
+
+def gripper_output_channel(spec: str) -> tuple[str, int]:
+    """("standard" | "tool", output number) of a ``gripper_output`` such as "standard:2" or "tool:0"."""
+    kind, _, number = str(spec).partition(":")
+    if kind not in GRIPPER_OUTPUTS or not number.isdigit() or int(number) >= GRIPPER_OUTPUTS[kind]:
+        raise ValueError(f"URArmConfig.gripper_output: expected \"standard:N\" (N 0-7) or \"tool:N\" (N 0-1), "
+                         f"got {spec!r}")
+    return kind, int(number)
+
+
 def shelf2base_from_points(origin_base: np.ndarray, x_point_base: np.ndarray, y_point_base: np.ndarray) -> np.ndarray:
     """4x4 shelf2base from three TCP positions (3,) m in base, touched on the compartment floor.
 
@@ -294,6 +324,9 @@ def arm_config_from_json(path: str) -> URArmConfig:
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a JSON object of URArmConfig fields")
     fields = {f.name for f in dataclasses.fields(URArmConfig)}
+    if "gripper_digital_out" in data:
+        raise ValueError(f"{path}: gripper_digital_out was replaced by gripper_output: write "
+                         f"\"gripper_output\": \"standard:{data['gripper_digital_out']}\" (or \"tool:N\")")
     unknown = set(data) - fields
     parts = {}
     for key, cls in _NESTED.items():

@@ -180,10 +180,14 @@ def check_steps(steps: list[Step], config: URArmConfig) -> None:
 class RemovePlan:
     """The commands of a guarded remove, in three parts.
 
-    reach: in front of the shelf, to the pre-touch pose, then the touch along
-    the approach. take (sent when the touch stopped at the face): grasp,
-    lift, pull out, drop, release, home. retreat (sent when it stopped short,
-    ``blocked``): back to the pre-touch pose, out in front of the shelf, home.
+    reach: in front of the shelf, to the pre-touch pose, (with a gripper:
+    suction on, so the cup seals as it meets the face), then the touch along
+    the approach. take (sent when the touch stopped at the face): with a
+    gripper the press ``grasp_press_m`` further and the vacuum check
+    (``check_vacuum``), then lift, pull out, drop, release, home. retreat
+    (sent when the touch stopped short, ``blocked``, or no vacuum came,
+    ``grasp_failed``): suction off, back to the pre-touch pose, out in front
+    of the shelf, home.
     touch_base: (6,) UR pose in base where the touch should stop, the grasp
     pose (``grasp_standoff_m`` before the object's point). direction_base:
     (3,) unit approach direction in base. candidate: the way in (yaw and
@@ -219,7 +223,7 @@ def plan_remove(point_shelf: np.ndarray, config: URArmConfig, touch_depth_m: flo
     grasp = p + d * (touch_depth_m - config.grasp_standoff_m)
     v, a = config.move_speed_mps, config.move_accel_mps2
     qv, qa = config.joint_speed_rps, config.joint_accel_rps2
-    grip = config.gripper_digital_out is not None
+    grip = config.gripper_output is not None
     d_base = np.asarray(config.shelf2base)[:3, :3] @ d
     front_pose = _pose_base(front_point, rotation, config)
     front = _joint_move(front_pose, config, "approach in front of the shelf")
@@ -227,21 +231,29 @@ def plan_remove(point_shelf: np.ndarray, config: URArmConfig, touch_depth_m: flo
     pre = Step("moveL", _pose_base(pre_shelf, rotation, config), v, a, "approach the object's face")
     touch = _touch(d_base, config, "touch the object's face")
     home = Step("moveJ", np.asarray(config.home_q), qv, qa, "home")
+    # With a gripper the cup presses on past the contact to seal, and lifts from there.
+    held = grasp + d * config.grasp_press_m if grip else grasp
+    grasp_steps = [
+        Step("moveL", _pose_base(held, rotation, config), config.touch_speed_mps, a, "press the cup on"),
+        Step("check_vacuum", np.zeros(1), 0.0, 0.0, "vacuum switch"),
+    ]
     take = [
-        *([Step("gripper", np.array([1.0]), 0.0, 0.0, "grasp")] if grip else []),
-        Step("moveL", _pose_base(grasp + [0.0, 0.0, config.lift_m], rotation, config), v, a, "lift"),
+        *(grasp_steps if grip else []),
+        Step("moveL", _pose_base(held + [0.0, 0.0, config.lift_m], rotation, config), v, a, "lift"),
         Step("moveL", _pose_base(front_point + [0.0, 0.0, config.lift_m], rotation, config), v, a, "pull out"),
         *([Step("moveJ", np.asarray(config.drop_q), qv, qa, "drop")] if config.drop_q is not None else []),
         *([Step("gripper", np.array([0.0]), 0.0, 0.0, "release")] if grip else []),
         home,
     ]
     retreat = [
+        *([Step("gripper", np.array([0.0]), 0.0, 0.0, "suction off")] if grip else []),
         Step("moveL", pre.target, v, a, "retreat from the obstruction"),
         Step("moveL", front_pose, v, a, "retreat out of the shelf"),
         home,
     ]
     touch_base = _pose_base(p - d * config.grasp_standoff_m, rotation, config)
-    return RemovePlan([front, pre, touch], take, retreat, touch_base, d_base, candidate)
+    suction_on = [Step("gripper", np.array([1.0]), 0.0, 0.0, "suction on before the touch")] if grip else []
+    return RemovePlan([front, pre, *suction_on, touch], take, retreat, touch_base, d_base, candidate)
 
 
 def check_remove(point_shelf: np.ndarray, config: URArmConfig) -> RemovePlan:

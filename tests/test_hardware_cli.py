@@ -108,8 +108,14 @@ def test_arm_config_from_json(tmp_path):
     path.write_text(json.dumps({"envelope": {"max_force": 1}}))
     with pytest.raises(ValueError, match="envelope.max_force.*in envelope: .*max_push_force_n"):
         arm_config_from_json(str(path))
-    path.write_text(json.dumps({"gripper_output": 1}))
-    with pytest.raises(ValueError, match=r"\['gripper_output'\]; valid: .*gripper_digital_out"):
+    path.write_text(json.dumps({"gripper_out": 1}))
+    with pytest.raises(ValueError, match=r"\['gripper_out'\]; valid: .*gripper_output"):
+        arm_config_from_json(str(path))
+    path.write_text(json.dumps({"gripper_digital_out": 1}))  # the field gripper_output replaced
+    with pytest.raises(ValueError, match=r"replaced by gripper_output: write \"gripper_output\": \"standard:1\""):
+        arm_config_from_json(str(path))
+    path.write_text(json.dumps({"gripper_output": "tool:2"}))
+    with pytest.raises(ValueError, match=r"gripper_output: expected \"standard:N\" \(N 0-7\) or \"tool:N\""):
         arm_config_from_json(str(path))
     path.write_text(json.dumps({"approach": {"push_height_m": 0.06}, "shelf": {"width_m": 0.8}}))
     config = arm_config_from_json(str(path))
@@ -216,8 +222,10 @@ def test_shelf2base_from_touched_points():
 
 def test_dry_run_plans_gripper_steps_only_when_configured():
     plain = plan_remove(np.array([0.3, 0.2, 0.08]), URArmConfig())
-    gripped = plan_remove(np.array([0.3, 0.2, 0.08]), URArmConfig(gripper_digital_out=0))
+    gripped = plan_remove(np.array([0.3, 0.2, 0.08]), URArmConfig(gripper_output="standard:0"))
     assert "gripper" not in [s.kind for s in plain.reach + plain.take + plain.retreat]
-    assert [s.note for s in gripped.take if s.kind == "gripper"] == ["grasp", "release"]
-    assert [s.kind for s in gripped.take][:2] == ["gripper", "moveL"]  # grasp at the touch, then lift
-    assert "gripper" not in [s.kind for s in gripped.reach + gripped.retreat]
+    # suction on before the touch; the press past the contact and the vacuum check before the lift
+    assert [s.kind for s in gripped.reach] == ["moveJ", "moveL", "gripper", "touch"]
+    assert [s.kind for s in gripped.take][:3] == ["moveL", "check_vacuum", "moveL"]
+    assert [s.note for s in gripped.take if s.kind == "gripper"] == ["release"]
+    assert [s.kind for s in gripped.retreat][0] == "gripper"  # suction off before backing out

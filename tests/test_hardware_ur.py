@@ -137,7 +137,7 @@ def test_remove_touches_the_face_then_takes_the_object(controller, face_offset_m
 
 def test_remove_blocked_in_front_of_the_face_retreats_without_grasping(controller):
     host, admin = controller
-    config = patient_config(gripper_digital_out=2, gripper_settle_s=0.05)
+    config = patient_config(gripper_output="standard:2", gripper_settle_s=0.05)
     # Another object stands 30 mm in front of the face: the touch stops 20 mm after the pre-touch pose.
     admin.request("set", contact_distance_m=config.remove_touch_start_m - 0.03)
     point = np.array([0.30, 0.20, 0.08])
@@ -149,19 +149,20 @@ def test_remove_blocked_in_front_of_the_face_retreats_without_grasping(controlle
         sent = moves(admin)
         assert [c["name"] for c in sent] == ["moveJ", "moveL", "moveL", "moveL", "moveL", "moveJ"]
         plan = plan_remove(point, config)
-        for cmd, step in zip(sent[3:], plan.retreat):
+        for cmd, step in zip(sent[3:], [s for s in plan.retreat if s.kind != "gripper"]):
             np.testing.assert_allclose(cmd["target"], step.target, atol=1e-9)
         np.testing.assert_allclose(admin.request("state")["q"], config.home_q, atol=1e-6)
         # Not a fault of the arm: it takes the next command.
         admin.request("set", contact_distance_m=config.remove_touch_start_m)
         assert arm.remove(point, "milk").ok
     outputs = [c for c in admin.commands() if c["name"] == "setStandardDigitalOut"]
-    assert [(c["mask"], c["value"]) for c in outputs] == [(4, 4), (4, 0)]  # only the second remove grasped
+    # suction on before each touch; the blocked one switched it off before backing out
+    assert [(c["mask"], c["value"]) for c in outputs] == [(4, 4), (4, 0), (4, 4), (4, 0)]
 
 
 def test_remove_without_contact_aborts_before_grasping(controller):
     host, admin = controller
-    config = patient_config(gripper_digital_out=2, gripper_settle_s=0.05)
+    config = patient_config(gripper_output="standard:2", gripper_settle_s=0.05)
     admin.request("set", contact_distance_m=None)
     with URArm(host, config) as arm:
         with pytest.raises(ArmFault) as info:
@@ -171,7 +172,9 @@ def test_remove_without_contact_aborts_before_grasping(controller):
             arm.home()
         assert arm.halt_report["confirmed"]
     assert [c["name"] for c in moves(admin)] == ["moveJ", "moveL", "moveL"]
-    assert "setStandardDigitalOut" not in [c["name"] for c in admin.commands()]
+    # suction on before the touch, off again before the fault halts the arm
+    outputs = [(c["mask"], c["value"]) for c in admin.commands() if c["name"] == "setStandardDigitalOut"]
+    assert outputs == [(4, 4), (4, 0)] and admin.request("state")["digital_out"] == 0
     state = admin.request("state")
     assert not state["moving"] and state["runtime_state"] != 2  # halted through the dashboard
     assert [d["command"] for d in admin.request("commands")["dashboard"]] == ["stop"]
@@ -360,22 +363,75 @@ def test_polyscope_before_5_6_skips_the_remote_check_with_a_warning(controller, 
     assert any("remote control is not checked" in r.getMessage() for r in caplog.records)
 
 
-def test_remove_closes_and_opens_the_gripper_and_carries_the_object_as_payload(controller):
+GRIP_EVENTS = MOVES | {"setStandardDigitalOut", "setToolDigitalOut", "setPayload"}
+
+
+def test_remove_without_a_vacuum_switch_grasps_unchecked_and_says_so(controller, caplog):
     host, admin = controller
-    config = patient_config(gripper_digital_out=2, gripper_settle_s=0.05)
+    config = patient_config(gripper_output="standard:2", gripper_settle_s=0.05)
     admin.request("set", contact_distance_m=config.remove_touch_start_m)
     with URArm(host, config) as arm:
         assert arm.remove(np.array([0.30, 0.20, 0.08]), "milk").ok
-    names = [c["name"] for c in admin.commands() if c["name"] in MOVES | {"setStandardDigitalOut", "setPayload"}]
-    # closed once the touch found the face, before the lift; opened after the pull-out; the payload follows
-    assert names == ["setPayload", "moveJ", "moveL", "moveL", "setStandardDigitalOut", "setPayload", "moveL",
-                     "moveL", "setStandardDigitalOut", "setPayload", "moveJ"]
+    assert any("grasps are not checked" in r.getMessage() for r in caplog.records)
+    names = [c["name"] for c in admin.commands() if c["name"] in GRIP_EVENTS]
+    # suction on before the touch, the press past the contact, then the object is payload; off after the pull-out
+    assert names == ["setPayload", "moveJ", "moveL", "setStandardDigitalOut", "moveL", "moveL", "setPayload",
+                     "moveL", "moveL", "setStandardDigitalOut", "setPayload", "moveJ"]
     outputs = [c for c in admin.commands() if c["name"] == "setStandardDigitalOut"]
     assert [(c["mask"], c["value"]) for c in outputs] == [(4, 4), (4, 0)]
     masses = [c["mass"] for c in admin.commands() if c["name"] == "setPayload"]
     tool, held = config.payload_mass_kg, config.payload_mass_kg + config.grasped_object_mass_kg
     assert masses == [pytest.approx(tool), pytest.approx(held), pytest.approx(tool)]
     assert admin.request("state")["payload_kg"] == pytest.approx(tool)
+
+
+def test_grasp_without_vacuum_returns_grasp_failed_and_ends_home_with_the_suction_off(controller):
+    """Fails on the code before issue 16's major 9: it returned ok=True, removed_count=1 for every grasp."""
+    host, admin = controller
+    config = patient_config(gripper_output="standard:2", gripper_settle_s=0.05, vacuum_digital_in=3)
+    admin.request("set", contact_distance_m=config.remove_touch_start_m, vacuum_input=3, vacuum_fails=True)
+    point = np.array([0.30, 0.20, 0.08])
+    with URArm(host, config) as arm:
+        result = arm.remove(point, "milk")
+        assert not result.ok and result.removed_count == 0
+        assert result.fault.startswith("grasp_failed: no vacuum on input 3 within vacuum_timeout_s = 0.5 s")
+        state = admin.request("state")
+        np.testing.assert_allclose(state["q"], config.home_q, atol=1e-6)
+        assert state["digital_out"] == 0 and state["payload_kg"] == pytest.approx(config.payload_mass_kg)
+        sent = moves(admin)
+        # in front, pre-touch, touch, press; then straight back out along the approach before the moveJ home
+        assert [c["name"] for c in sent] == ["moveJ", "moveL", "moveL", "moveL", "moveL", "moveL", "moveJ"]
+        plan = plan_remove(point, config)
+        np.testing.assert_allclose(sent[4]["target"], plan.reach[1].target, atol=1e-9)
+        np.testing.assert_allclose(sent[5]["target"], plan.retreat[2].target, atol=1e-9)
+        # no ArmFault: the next grasp, with vacuum, takes the object
+        admin.request("set", vacuum_fails=False)
+        assert arm.remove(point, "milk").ok
+    outputs = [(c["mask"], c["value"]) for c in admin.commands() if c["name"] == "setStandardDigitalOut"]
+    assert outputs == [(4, 4), (4, 0), (4, 4), (4, 0)]
+
+
+def test_grasp_on_a_tool_output_presses_past_the_contact_and_waits_for_the_vacuum_switch(controller):
+    host, admin = controller
+    config = patient_config(gripper_output="tool:1", gripper_settle_s=0.05, vacuum_digital_in=16)
+    admin.request("set", contact_distance_m=config.remove_touch_start_m, vacuum_input=16)
+    point = np.array([0.30, 0.20, 0.08])
+    with URArm(host, config) as arm:
+        assert arm.remove(point, "milk").ok
+    events = [c for c in admin.commands() if c["name"] in GRIP_EVENTS]
+    assert [c["name"] for c in events][3:7] == ["setToolDigitalOut", "moveL", "moveL", "setPayload"]
+    assert [(c["mask"], c["value"]) for c in events if c["name"] == "setToolDigitalOut"] == [(2, 2), (2, 0)]
+    touch, press = events[4], events[5]
+    assert press["speed"] == pytest.approx(config.touch_speed_mps)
+    grasp = plan_remove(point, config).touch_base  # where the touch stopped: the face was where expected
+    np.testing.assert_allclose(press["target"][:3], grasp[:3] + plan_remove(point, config).direction_base
+                               * config.grasp_press_m, atol=2e-3)
+    assert touch["t"] < press["t"]
+    # the object was payload from the confirmed vacuum until the release
+    masses = [c["mass"] for c in events if c["name"] == "setPayload"]
+    assert masses == [pytest.approx(config.payload_mass_kg),
+                      pytest.approx(config.payload_mass_kg + config.grasped_object_mass_kg),
+                      pytest.approx(config.payload_mass_kg)]
 
 
 def test_raw_receive_interface_decodes_every_default_variable(controller):

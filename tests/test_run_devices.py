@@ -55,7 +55,7 @@ def test_run_with_a_ur_arm_refuses_placeholders_before_anything_moves(emulator, 
     for gap in (readiness.NO_ARM_CONFIG, readiness.PLACEHOLDER_SHELF2BASE, readiness.PLACEHOLDER_HOME_Q,
                 readiness.NO_GRIPPER):
         assert gap in err
-    partial = _write_config(tmp_path / "partial.json", gripper_digital_out=2)
+    partial = _write_config(tmp_path / "partial.json", gripper_output="standard:2")
     assert _run(emulator.host, tmp_path / "runs", "--arm-config", str(partial)) == 2
     err = capsys.readouterr().err
     assert readiness.PLACEHOLDER_SHELF2BASE in err and readiness.NO_DROP_Q in err
@@ -69,7 +69,7 @@ def test_run_with_a_complete_ur_config_uses_it(emulator, tmp_path, capsys):
     emulator.admin.request("reset")
     # the arm stands at the measured home, the rod already the installation's TCP
     emulator.admin.request("set", tcp_offset=list(URArmConfig().tcp_pose_flange), q=HOME_Q)
-    config = _write_config(tmp_path / "arm.json", shelf2base=MEASURED_SHELF2BASE, gripper_digital_out=2,
+    config = _write_config(tmp_path / "arm.json", shelf2base=MEASURED_SHELF2BASE, gripper_output="standard:2",
                            gripper_settle_s=0.05, drop_q=DROP_Q, home_q=HOME_Q, stream_timeout_s=3.0)
     code = _run(emulator.host, tmp_path / "runs", "--arm-config", str(config), "--max-steps", "1")
     assert code in (0, 1), capsys.readouterr().err  # 1: the step limit, not a refusal (2)
@@ -108,7 +108,7 @@ def test_run_refuses_misplaced_device_options(argv, message, tmp_path, capsys):
 
 
 def test_a_complete_config_has_no_gaps():
-    assert readiness.ur_arm_gaps(URArmConfig(shelf2base=MEASURED_SHELF2BASE, gripper_digital_out=0,
+    assert readiness.ur_arm_gaps(URArmConfig(shelf2base=MEASURED_SHELF2BASE, gripper_output="standard:0",
                                              drop_q=tuple(DROP_Q), home_q=tuple(HOME_Q))) == []
     assert readiness.bumblebee2_gaps(BB2CaptureConfig(calibration_path="calib.yml")) == []
     assert readiness.bumblebee2_gaps(None) == [readiness.NO_CALIBRATION]
@@ -141,7 +141,7 @@ def test_the_episode_closes_a_real_camera(tmp_path, monkeypatch):
 @pytest.mark.hardware
 def test_arm_check_prints_what_it_uses_and_asks_before_it_moves(emulator, tmp_path, capsys, monkeypatch):
     emulator.admin.request("reset")
-    config = _write_config(tmp_path / "arm.json", shelf2base=MEASURED_SHELF2BASE, gripper_digital_out=2,
+    config = _write_config(tmp_path / "arm.json", shelf2base=MEASURED_SHELF2BASE, gripper_output="standard:2",
                            drop_q=DROP_Q, home_q=HOME_Q, envelope={"max_push_force_n": 12.0})
     argv = ["arm", "check", f"ur:{emulator.host}", "--arm-config", str(config)]
 

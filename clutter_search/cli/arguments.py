@@ -32,7 +32,7 @@ def positive_int(text: str) -> int:
 
 def add_arm_config_option(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--arm-config", type=Path, default=None,
-                        help="ur:HOST and dry-run: JSON of URArmConfig fields (shelf2base, gripper_digital_out, "
+                        help="ur:HOST and dry-run: JSON of URArmConfig fields (shelf2base, gripper_output, "
                              "drop_q, envelope, ...); see docs/hardware.md")
 
 

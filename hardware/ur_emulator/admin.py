@@ -11,7 +11,9 @@ off), ``{"op": "reset"}``,
 setPayload without applying them; ``speed_fraction``: the speed slider, every motion
 runs at that fraction; ``polyscope_version``: the dashboard's version reply; ``reset`` puts
 these back; ``tcp_offset`` [6 values]: the TCP the installation has before any setTcp;
-``robot_mode``: 3 power off, 5 idle, 7 running, until ``clear_faults``). Each
+``robot_mode``: 3 power off, 5 idle, 7 running, until ``clear_faults``; the vacuum switch:
+``vacuum_input`` (its bit of actual_digital_input_bits), ``vacuum_delay_s``, ``vacuum_fails``
+(no vacuum ever: a failed grasp), put back by ``reset``). Each
 reply is a JSON object with ``ok``. ``AdminClient`` is the client side
 (tests, demos).
 """
@@ -76,6 +78,9 @@ def admin_reply(controller: FakeURController, request: dict) -> dict:
             if "tcp_offset" in request:  # the installation's TCP: a started program has it before any setTcp
                 st.installation_tcp = np.array(request["tcp_offset"], dtype=float).reshape(6)
                 controller.robot.set_tcp(st.installation_tcp)
+            for name, kind in (("vacuum_fails", bool), ("vacuum_delay_s", float), ("vacuum_input", int)):
+                if name in request:
+                    setattr(st, name, kind(request[name]))
             if "speed_fraction" in request:
                 st.speed_fraction = float(request["speed_fraction"])
             if "robot_mode" in request:
@@ -99,7 +104,7 @@ def admin_reply(controller: FakeURController, request: dict) -> dict:
                 "safety_mode": st.safety_mode, "runtime_state": st.runtime_state,
                 "in_remote": st.in_remote, "stream_stopped": st.stream_stopped,
                 "moving": st.motion is not None, "ports_open": controller.ports_open,
-                "digital_out": st.digital_out, "speed_fraction": st.speed_fraction,
+                "digital_out": st.digital_out, "digital_in": st.digital_in, "speed_fraction": st.speed_fraction,
                 "rtde_output_hz": st.rtde_output_hz,
             }
     raise ValueError(f"unknown op {op!r}")

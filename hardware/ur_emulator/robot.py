@@ -103,7 +103,16 @@ class ControllerState:
     out_int: list = field(default_factory=lambda: [0] * 48)
     out_double: list = field(default_factory=lambda: [0.0] * 48)
     in_bits: int = 0
+    #: actual_digital_output_bits: standard outputs in bits 0-7, the tool's in bits 16-17
     digital_out: int = 0
+    #: actual_digital_input_bits (the vacuum switch's bit is set by the model)
+    digital_in: int = 0
+    #: the vacuum switch: input bit vacuum_input goes high vacuum_delay_s (robot time) after a digital output
+    #: is high with the TCP in contact, and stays high until the outputs go low; vacuum_fails: it never does
+    vacuum_input: int = 0
+    vacuum_delay_s: float = 0.1
+    vacuum_fails: bool = False
+    vacuum_s: float = 0.0
     out_bits: int = 0
     reg_offset: int = 0
     executing: bool = False
@@ -131,7 +140,8 @@ class ControllerState:
 
 #: what ``reset`` puts back: the knobs tests turn through the admin channel
 _ADMIN_DEFAULTS = {"push_lateral_n": 0.0, "jam_stiffness_n_per_m": 0.0, "freeze_tool": False,
-                   "installation_tcp": np.zeros(6), "speed_fraction": 1.0, "polyscope_version": POLYSCOPE_VERSION}
+                   "installation_tcp": np.zeros(6), "speed_fraction": 1.0, "polyscope_version": POLYSCOPE_VERSION,
+                   "vacuum_fails": False, "vacuum_delay_s": 0.1, "vacuum_input": 0, "digital_out": 0}
 
 
 class RobotModel:
@@ -207,6 +217,7 @@ class RobotModel:
         st = self.state
         now = time.monotonic()
         real_dt, st.last_tick = min(now - st.last_tick, 0.02), now
+        self._vacuum(dt * st.time_scale)
         if st.runtime_state != RUNTIME_PLAYING:
             return
         if self._watchdog_expired(real_dt):
@@ -239,6 +250,16 @@ class RobotModel:
         elif not st.executing:
             st.executing = True
             self._start_command(cmd)
+
+    def _vacuum(self, dt: float) -> None:
+        """The vacuum switch: a cup sealed on a face (suction on, in contact) for vacuum_delay_s reads vacuum."""
+        st = self.state
+        if st.digital_out == 0:
+            st.vacuum_s = 0.0
+        elif st.vacuum_s > 0.0 or (st.in_contact_dir is not None and not st.vacuum_fails):
+            st.vacuum_s += dt  # once sealed, the object hangs on the cup wherever the arm goes
+        bit = 1 << st.vacuum_input
+        st.digital_in = st.digital_in | bit if st.vacuum_s >= st.vacuum_delay_s else st.digital_in & ~bit
 
     def _watchdog_expired(self, real_dt: float) -> bool:
         """Count idle time of the command register; past 1/min_frequency the watchdog stops the program."""

@@ -191,14 +191,18 @@ def _write_inputs(robot: RobotModel, names: list[str], values: tuple) -> None:
                 st.in_double[int(m.group(3))] = float(value[0])
             elif name == "input_bit_registers0_to_31":
                 st.in_bits = (st.in_bits & ~0xFFFFFFFF) | int(value[0])
-            elif name in ("standard_digital_output_mask", "standard_digital_output"):
+            elif name in ("standard_digital_output_mask", "standard_digital_output", "tool_digital_output_mask",
+                          "tool_digital_output"):
                 fields[name] = int(value[0])
-        mask = fields.get("standard_digital_output_mask", 0)
-        if mask:
-            new = (st.digital_out & ~mask) | (fields.get("standard_digital_output", 0) & mask)
-            if new != st.digital_out:
-                robot.record(13, mask=mask, value=new)
-            st.digital_out = new
+        # the tool connector's outputs are bits 16-17 of actual_digital_output_bits
+        for kind, shift, cmd, name in (("standard", 0, 13, "setStandardDigitalOut"),
+                                       ("tool", 16, 13, "setToolDigitalOut")):
+            mask = fields.get(f"{kind}_digital_output_mask", 0) << shift
+            if mask:
+                new = (st.digital_out & ~mask) | ((fields.get(f"{kind}_digital_output", 0) << shift) & mask)
+                if new != st.digital_out:
+                    robot.record(cmd, name=name, mask=mask >> shift, value=new >> shift)
+                st.digital_out = new
 
 
 def _values(robot: RobotModel, names: list[str]) -> list:
@@ -218,7 +222,7 @@ def _values(robot: RobotModel, names: list[str]) -> list:
             "robot_mode": st.robot_mode, "safety_mode": st.safety_mode, "safety_status": st.safety_mode,
             "safety_status_bits": st.safety_bits, "robot_status_bits": status_bits,
             "runtime_state": st.runtime_state, "joint_mode": [253] * 6,
-            "actual_digital_output_bits": st.digital_out,
+            "actual_digital_output_bits": st.digital_out, "actual_digital_input_bits": st.digital_in,
             "speed_scaling": 1.0, "target_speed_fraction": st.speed_fraction, "actual_main_voltage": 48.0,
             "actual_robot_voltage": 48.0, "joint_temperatures": [30.0] * 6,
             "actual_tool_accelerometer": [0.0, 0.0, 9.81], "actual_execution_time": 0.1,

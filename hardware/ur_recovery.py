@@ -18,6 +18,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from hardware.ur_safety import polyscope_version, remote_query_supported
+
 logger = logging.getLogger(__name__)
 
 #: Asked before a step that changes the robot's state; True to go on.
@@ -34,13 +36,14 @@ class ControllerStatus:
 
     robot_mode: str
     safety_status: str
-    remote: bool
+    #: None: PolyScope before 5.6 cannot say (``is in remote control`` is from 5.6)
+    remote: bool | None
     program_state: str
 
     @property
     def ready(self) -> bool:
-        """Powered, brakes released, safety normal and in remote control: an episode may start."""
-        return self.robot_mode == "RUNNING" and self.safety_status == "NORMAL" and self.remote
+        """Powered, brakes released, safety normal and in remote control (or unknown): an episode may start."""
+        return self.robot_mode == "RUNNING" and self.safety_status == "NORMAL" and self.remote is not False
 
 
 def _name(reply: str) -> str:
@@ -50,8 +53,13 @@ def _name(reply: str) -> str:
 
 def read_status(dash) -> ControllerStatus:
     """The status of the controller behind a connected DashboardClient."""
+    remote = None
+    if remote_query_supported(polyscope_version(dash.polyscopeVersion())):
+        remote = bool(dash.isInRemoteControl())
+    else:
+        logger.warning("PolyScope before 5.6: remote control cannot be checked; make sure the pendant is in Remote")
     return ControllerStatus(robot_mode=_name(dash.robotmode()), safety_status=_name(dash.safetystatus()),
-                            remote=bool(dash.isInRemoteControl()), program_state=dash.programState().strip())
+                            remote=remote, program_state=dash.programState().strip())
 
 
 def connect_dashboard(host: str, timeout_s: float = 2.0):
@@ -98,7 +106,7 @@ def power_on(host: str, confirm: Confirm, *, timeout_s: float = 60.0, poll_s: fl
         status = read_status(dash)
         if status.robot_mode == "RUNNING":
             return status
-        if not status.remote:
+        if status.remote is False:
             raise RecoveryError("the controller is not in remote control: switch it to Remote on the teach pendant")
         if status.safety_status != "NORMAL":
             raise RecoveryError(f"safety status is {status.safety_status}: run `clutter-search arm recover` first")
@@ -129,7 +137,7 @@ def recover(host: str, confirm: Confirm, *, timeout_s: float = 30.0, poll_s: flo
     try:
         status = read_status(dash)
         logger.info("arm at %s before recovery: %s", host, status)
-        if not status.remote:
+        if status.remote is False:
             raise RecoveryError("the controller is not in remote control: switch it to Remote on the teach pendant")
         safety = status.safety_status
         if "EMERGENCY" in safety:

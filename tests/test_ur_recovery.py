@@ -104,6 +104,18 @@ def test_power_on_from_power_off_and_nothing_to_do_when_running(controller):
     assert power_on(host, again).ready and again.questions == []
 
 
+def test_power_on_below_polyscope_5_6_goes_on_without_the_remote_query(controller, caplog):
+    """Fails on the code before: ur_rtde's isInRemoteControl() answers False there, read as out of remote control."""
+    host, admin = controller
+    admin.request("set", polyscope_version="URSoftware 5.4.2.76197 (Jun 09 2019)")
+    dash = connect_dashboard(host)
+    dash.powerOff()
+    dash.disconnect()
+    status = power_on(host, Operator())
+    assert status.robot_mode == "RUNNING" and status.remote is None and status.ready
+    assert any("remote control cannot be checked" in r.getMessage() for r in caplog.records)
+
+
 def test_recovery_out_of_remote_control_says_how_to_get_it(controller):
     host, admin = controller
     admin.request("fault", fault="no_remote")

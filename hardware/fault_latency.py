@@ -23,6 +23,7 @@ from hardware.ur_plan import Step
 def measure(host: str, admin: AdminClient, fault: str) -> tuple[float, str]:
     """Seconds from injection to ArmFault, and the fault code."""
     admin.request("reset")
+    admin.request("clear_faults")  # the last run's fault stays in the emulator until cleared
     with URArm(host) as arm:
         target = arm.tcp_pose().copy()
         target[2] -= 0.3
@@ -49,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args(argv)
     with EmulatorProcess(args.host) as emu:
-        for fault in FAULTS:
+        for fault in (f for f in FAULTS if f != "reduced"):  # reduced mode is a warning, not a stop
             runs = [measure(emu.host, emu.admin, fault) for _ in range(args.repeat)]
             lat = sorted(r[0] for r in runs)
             codes = sorted({r[1] for r in runs})

@@ -14,6 +14,7 @@ import time
 
 from clutter_search.interfaces import ArmFault
 from hardware.ur_arm import URArm
+from hardware.ur_config import URArmConfig
 from hardware.ur_emulator.admin import AdminClient
 from hardware.ur_emulator.process import EmulatorProcess
 from hardware.ur_emulator.robot import FAULTS
@@ -24,6 +25,7 @@ def measure(host: str, admin: AdminClient, fault: str) -> tuple[float, str]:
     """Seconds from injection to ArmFault, and the fault code."""
     admin.request("reset")
     admin.request("clear_faults")  # the last run's fault stays in the emulator until cleared
+    admin.request("set", q=list(URArmConfig().home_q))  # each slow move starts at home, inside the workspace
     with URArm(host) as arm:
         target = arm.tcp_pose().copy()
         target[2] -= 0.3

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import threading
 
 import pytest
@@ -57,3 +58,12 @@ def start_slow_move(arm, down_m: float, speed_mps: float) -> tuple[threading.Thr
     thread = threading.Thread(target=move)
     thread.start()
     return thread, outcome
+
+
+def default_sigint() -> None:
+    """``preexec_fn`` for a subprocess a test sends Ctrl-C to: SIGINT back to its default action.
+
+    A job started in the background of a non-interactive shell (CI may run the suite so) inherits SIGINT
+    ignored, and Python then never raises KeyboardInterrupt; a process in a terminal's foreground has it.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

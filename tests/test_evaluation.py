@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from clutter_search.cli import main
+from conftest import default_sigint
 from clutter_search.episode_log import read_episode
 from clutter_search.evaluation.episode import EpisodeOutcome, base_row
 from clutter_search.evaluation.plan import EpisodeTask, EvaluationConfig, object_count, plan_sweep, draw_target
@@ -373,7 +374,8 @@ def test_an_interrupted_sweep_keeps_its_rows_and_leaves_no_ray_behind(sig, tmp_p
     out = tmp_path / "sweep"
     cmd = [sys.executable, "-m", "clutter_search.cli", "evaluate", "--scenes", "6", "--planners", "closest-first",
            *TINY, "--workers", "1", "--out", str(out)]
-    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=default_sigint)
     try:
         lines = []
         for line in proc.stderr:  # the first finished episode, then the signal

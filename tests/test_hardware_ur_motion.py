@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import patient_config, start_slow_move
+from conftest import default_sigint, patient_config, start_slow_move
 
 from clutter_search.interfaces import ArmFault
 from hardware.ur_arm import URArm
@@ -47,7 +47,8 @@ SLOW_MOVE_M = 0.25
 def _start_driver(host: str) -> tuple[subprocess.Popen, int]:
     """The driver subprocess, once its move has been sent; and its ur_rtde child's pid."""
     proc = subprocess.Popen([sys.executable, "-c", DRIVER, host], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                            text=True, start_new_session=True, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                            preexec_fn=default_sigint)
     line = proc.stdout.readline()
     if not line.startswith("moving"):
         proc.kill()

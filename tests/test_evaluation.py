@@ -393,7 +393,9 @@ def test_an_interrupted_sweep_keeps_its_rows_and_leaves_no_ray_behind(sig, tmp_p
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     kept = _rows(out)
-    assert 1 <= len(kept) < 6
+    reported = [line for line in (*lines, *rest.splitlines()) if line.startswith("[")]
+    # every episode reported finished has its row, none more; and the signal ended the sweep early
+    assert len(kept) == len(reported) and len(kept) < 6, (len(kept), reported)
     _check_rows_against_logs(out, kept)
     deadline = time.monotonic() + 30
     while _alive(started) and time.monotonic() < deadline:  # Ray's processes end with the driver

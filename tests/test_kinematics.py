@@ -162,7 +162,10 @@ def test_closed_form_ik_finds_the_configuration_among_its_solutions() -> None:
         q = rng.uniform(-np.pi, np.pi, 6)
         target = kin.fk_dh(q) @ tool
         solutions = kin.ik_solutions(target, tcp2flange=tool)
-        assert 1 <= len(solutions) <= 8
+        # solutions come in pairs (elbow up and down), at most 8, none returned twice
+        assert len(solutions) in (2, 4, 6, 8)
+        distinct = {tuple(np.round(sol, 6)) for sol in solutions}
+        assert len(distinct) == len(solutions)
         for s in solutions:  # every solution reaches the pose
             np.testing.assert_allclose(kin.fk_dh(s) @ tool, target, atol=1e-9)
         wrapped = [np.max(np.abs((s - q + np.pi) % (2 * np.pi) - np.pi)) for s in solutions]

@@ -138,25 +138,38 @@ def render_board_view(
 
     K: 3x3 intrinsics. board2cam: 4x4 pose of the board frame (origin at the
     first inner corner, x along the columns, z = 0 plane) in the camera frame.
-    Rendered at 4x the resolution and averaged down, as a sensor integrates
-    light over its pixels (plain warping aliases squares seen at a grazing angle).
     """
     cols, rows = board
     s_px, margin_px = 40, 40
     squares = np.indices((rows + 1, cols + 1)).sum(axis=0) % 2
     texture = np.kron(squares, np.ones((s_px, s_px))).astype(np.uint8) * 255
     texture = cv2.copyMakeBorder(texture, margin_px, margin_px, margin_px, margin_px, cv2.BORDER_CONSTANT, value=255)
-    scale = square_m / s_px
     # pixel i spans [i - 0.5, i + 0.5]: the first inner corner is at margin + s - 0.5
-    offset = (margin_px + s_px - 0.5) * scale
-    tex2board = np.array([[scale, 0, -offset], [0, scale, -offset], [0, 0, 1]])
-    plane2img = K @ np.column_stack([board2cam[:3, 0], board2cam[:3, 1], board2cam[:3, 3]])
+    return render_plane_view(K, board2cam, texture, square_m / s_px, (margin_px + s_px - 0.5), image_size)
+
+
+def render_plane_view(
+    K: np.ndarray, plane2cam: np.ndarray, texture: np.ndarray, metres_per_px: float, origin_px: float,
+    image_size: tuple[int, int], *, background: int = 128,
+) -> np.ndarray:
+    """HxW uint8 image of a flat printed texture seen by a pinhole camera (tests, demos).
+
+    texture: HxW uint8 print; its pixel (u, v) lies at ((u - origin_px),
+    (v - origin_px)) * metres_per_px on the plane's x, y axes (z = 0), pixel
+    centres at integer u, v. plane2cam: 4x4 pose of the plane frame in the
+    camera frame; K: 3x3 intrinsics. Rendered at 4x the resolution and averaged
+    down, as a sensor integrates light over its pixels (plain warping aliases
+    squares seen at a grazing angle).
+    """
+    tex2plane = np.array([[metres_per_px, 0, -origin_px * metres_per_px],
+                          [0, metres_per_px, -origin_px * metres_per_px], [0, 0, 1]])
+    plane2img = K @ np.column_stack([plane2cam[:3, 0], plane2cam[:3, 1], plane2cam[:3, 3]])
     ss = 4
     # pixel centres: pixel i of the large image covers [i - 0.5, i + 0.5] / ss - 0.5 ... of the small one
     big2small = np.array([[1.0 / ss, 0, 0.5 / ss - 0.5], [0, 1.0 / ss, 0.5 / ss - 0.5], [0, 0, 1]])
-    h = np.linalg.inv(big2small) @ plane2img @ tex2board
+    h = np.linalg.inv(big2small) @ plane2img @ tex2plane
     big = cv2.warpPerspective(texture, h, (image_size[0] * ss, image_size[1] * ss), flags=cv2.INTER_LINEAR,
-                              borderValue=128)
+                              borderValue=background)
     return cv2.resize(big, image_size, interpolation=cv2.INTER_AREA)
 
 

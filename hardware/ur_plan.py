@@ -119,7 +119,7 @@ class Step:
     check_force: bool = False
 
 
-def _pose_base(point_shelf: np.ndarray, rotation: np.ndarray, config: URArmConfig) -> np.ndarray:
+def pose_in_base(point_shelf: np.ndarray, rotation: np.ndarray, config: URArmConfig) -> np.ndarray:
     """UR pose (6,) in base of the TCP at point_shelf (3,) with the 3x3 tool2shelf rotation."""
     t = np.eye(4)
     t[:3, :3] = rotation
@@ -134,7 +134,7 @@ def _touch(direction_base: np.ndarray, config: URArmConfig, note: str) -> Step:
     return Step("touch", travel, config.touch_speed_mps, config.move_accel_mps2, note, direction=d)
 
 
-def _joint_move(pose_base: np.ndarray, config: URArmConfig, note: str) -> Step:
+def joint_move_to(pose_base: np.ndarray, config: URArmConfig, note: str) -> Step:
     """moveJ from home to the joints reaching the UR pose pose_base (6,): the closed-form IK nearest home_q.
 
     The arm leaves home for the shelf in joint space (a moveL from home would turn the wrist through the
@@ -225,22 +225,22 @@ def plan_remove(point_shelf: np.ndarray, config: URArmConfig, touch_depth_m: flo
     qv, qa = config.joint_speed_rps, config.joint_accel_rps2
     grip = config.gripper_output is not None
     d_base = np.asarray(config.shelf2base)[:3, :3] @ d
-    front_pose = _pose_base(front_point, rotation, config)
-    front = _joint_move(front_pose, config, "approach in front of the shelf")
+    front_pose = pose_in_base(front_point, rotation, config)
+    front = joint_move_to(front_pose, config, "approach in front of the shelf")
     pre_shelf = p - d * (config.grasp_standoff_m + config.remove_touch_start_m)
-    pre = Step("moveL", _pose_base(pre_shelf, rotation, config), v, a, "approach the object's face")
+    pre = Step("moveL", pose_in_base(pre_shelf, rotation, config), v, a, "approach the object's face")
     touch = _touch(d_base, config, "touch the object's face")
     home = Step("moveJ", np.asarray(config.home_q), qv, qa, "home")
     # With a gripper the cup presses on past the contact to seal, and lifts from there.
     held = grasp + d * config.grasp_press_m if grip else grasp
     grasp_steps = [
-        Step("moveL", _pose_base(held, rotation, config), config.touch_speed_mps, a, "press the cup on"),
+        Step("moveL", pose_in_base(held, rotation, config), config.touch_speed_mps, a, "press the cup on"),
         Step("check_vacuum", np.zeros(1), 0.0, 0.0, "vacuum switch"),
     ]
     take = [
         *(grasp_steps if grip else []),
-        Step("moveL", _pose_base(held + [0.0, 0.0, config.lift_m], rotation, config), v, a, "lift"),
-        Step("moveL", _pose_base(front_point + [0.0, 0.0, config.lift_m], rotation, config), v, a, "pull out"),
+        Step("moveL", pose_in_base(held + [0.0, 0.0, config.lift_m], rotation, config), v, a, "lift"),
+        Step("moveL", pose_in_base(front_point + [0.0, 0.0, config.lift_m], rotation, config), v, a, "pull out"),
         *([Step("moveJ", np.asarray(config.drop_q), qv, qa, "drop")] if config.drop_q is not None else []),
         *([Step("gripper", np.array([0.0]), 0.0, 0.0, "release")] if grip else []),
         home,
@@ -251,7 +251,7 @@ def plan_remove(point_shelf: np.ndarray, config: URArmConfig, touch_depth_m: flo
         Step("moveL", front_pose, v, a, "retreat out of the shelf"),
         home,
     ]
-    touch_base = _pose_base(p - d * config.grasp_standoff_m, rotation, config)
+    touch_base = pose_in_base(p - d * config.grasp_standoff_m, rotation, config)
     suction_on = [Step("gripper", np.array([1.0]), 0.0, 0.0, "suction on before the touch")] if grip else []
     return RemovePlan([front, pre, *suction_on, touch], take, retreat, touch_base, d_base, candidate)
 
@@ -346,7 +346,7 @@ def plan_push(
 
     approach = way.approach
     reach = [
-        _joint_move(base(approach.transit), config, "in front of the shelf"),
+        joint_move_to(base(approach.transit), config, "in front of the shelf"),
         Step("moveL", base(approach.outside), v, a, "at the opening"),
         Step("moveL", base(approach.near), v, a, "before the contact"),
         # along the (maybe turned) approach, as the simulated creep; the stroke keeps the push's heading

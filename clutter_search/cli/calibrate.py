@@ -3,7 +3,8 @@
 ``calibrate --images DIR`` calibrates the stereo pair from board pairs,
 ``calibrate extrinsics`` gives ``cam2shelf`` from one image of a board lying
 on the shelf floor, ``calibrate check`` compares camera -> shelf -> base with
-an independent camera -> base estimate.
+an independent camera -> base estimate; ``handeye`` and ``verify`` (with the
+arm) are in ``calibrate_rig``.
 """
 
 from __future__ import annotations
@@ -27,11 +28,12 @@ def _board_options(parser: argparse.ArgumentParser, *, required_square: bool) ->
 def register(subparsers: argparse._SubParsersAction) -> None:
     cal = subparsers.add_parser(
         "calibrate",
-        help="checkerboard calibration: stereo pair (--images), cam2shelf (extrinsics), cross-check (check)",
+        help="calibration: stereo pair (--images), cam2shelf (extrinsics), shelf2base, handeye, verify, check",
         description="Without an action: cv2.findChessboardCorners + cv2.stereoCalibrate on left_*/right_* pairs "
                     "(a raw `clutter-search record` directory); writes calib.yml and reports the RMS error. "
-                    "Actions: extrinsics (cam2shelf from a board on the shelf floor), check (camera -> shelf -> "
-                    "base against a camera -> base estimate).",
+                    "Actions: extrinsics (cam2shelf from a board on the shelf floor), shelf2base (three touched "
+                    "points), handeye (camera -> base from a board on the tool), verify (the tool above a "
+                    "marker on the floor), check (camera -> shelf -> base against a camera -> base estimate).",
     )
     cal.add_argument("--images", type=Path, help="directory with left_*.png / right_*.png pairs")
     _board_options(cal, required_square=False)
@@ -85,6 +87,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     chk.add_argument("--max-distance-mm", type=float, default=10.0, help="default 10 mm")
     chk.add_argument("--max-angle-deg", type=float, default=1.0, help="default 1 degree")
     chk.set_defaults(func=_check)
+
+    from clutter_search.cli.calibrate_rig import register_actions
+
+    register_actions(actions)
 
 
 def _fail(exc: Exception, code: int = 1) -> int:

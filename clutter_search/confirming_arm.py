@@ -2,8 +2,9 @@
 
 For the first episodes on a real arm: before ``home``, ``remove`` and
 ``push`` the wrapped arm's next motion is described in numbers (shelf frame,
-and robot base when a ``shelf2base`` is known) and ``confirm(description)``
-decides. A refusal raises KeyboardInterrupt, so the loop stops the arm and
+and robot base when a ``shelf2base`` is known), drawn on the top view when a
+``picture`` function is given (its file named in the description), and
+``confirm(description)`` decides. A refusal raises KeyboardInterrupt, so the loop stops the arm and
 ends the episode as ``interrupted`` with its log intact. ``stop`` is never
 asked about.
 """
@@ -29,12 +30,17 @@ class ConfirmingArm:
     """Arm protocol implementation asking ``confirm(text) -> bool`` before each motion of ``arm``.
 
     shelf2base: 4x4 shelf -> robot base, to show targets in base too (None: shelf frame only).
+    picture(number, label, path_shelf): draws motion ``number`` (its
+    path, Nx3 metres in the shelf frame: from the shelf's front edge to the
+    touch, and on along a push) and returns the file it wrote, or None.
     """
 
-    def __init__(self, arm: Arm, confirm: Callable[[str], bool], shelf2base: np.ndarray | None = None) -> None:
+    def __init__(self, arm: Arm, confirm: Callable[[str], bool], shelf2base: np.ndarray | None = None, *,
+                 picture: Callable[[int, str, np.ndarray], str | None] | None = None) -> None:
         self.arm = arm
         self.confirm = confirm
         self.shelf2base = None if shelf2base is None else np.asarray(shelf2base, dtype=float)
+        self.picture = picture
         self.motions = 0
 
     def _where(self, point_shelf: np.ndarray) -> str:
@@ -43,20 +49,27 @@ class ConfirmingArm:
             text += f" = base {_fmt(self.shelf2base[:3, :3] @ point_shelf + self.shelf2base[:3, 3])} m"
         return text
 
-    def _ask(self, text: str) -> None:
+    def _ask(self, text: str, path_shelf: list | None = None) -> None:
         self.motions += 1
         description = f"next motion {self.motions}: {text}"
+        if self.picture is not None and path_shelf is not None:
+            drawn = self.picture(self.motions, f"{self.motions}: {text.split(' at ')[0]}",
+                                 np.asarray(path_shelf, dtype=float))
+            if drawn is not None:
+                description += f"\n  top view: {drawn}"
         if not self.confirm(description):
             logger.warning("declined: %s", description)
             raise KeyboardInterrupt(f"declined: {description}")
 
     def remove(self, point_shelf: np.ndarray, name: str) -> ActionResult:
-        self._ask(f"remove {name} at {self._where(point_shelf)}")
+        p = np.asarray(point_shelf, dtype=float)
+        self._ask(f"remove {name} at {self._where(p)}", [[p[0], 0.0, p[2]], p])
         return self.arm.remove(point_shelf, name)
 
     def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float) -> ActionResult:
-        self._ask(f"push {distance_m * 100:.1f} cm along {_fmt(direction_shelf)} (shelf) from "
-                  f"{self._where(contact_shelf)}")
+        c, u = np.asarray(contact_shelf, dtype=float), np.asarray(direction_shelf, dtype=float)
+        self._ask(f"push {distance_m * 100:.1f} cm along {_fmt(u)} (shelf) from {self._where(c)}",
+                  [[c[0], 0.0, c[2]], c, c + u * distance_m])
         return self.arm.push(contact_shelf, direction_shelf, distance_m)
 
     def home(self) -> None:

@@ -1,4 +1,5 @@
-"""Detections drawn on the image they were found in: the episode's step pictures and ``perception detect --show``."""
+"""Pictures for people: detections drawn on the image they were found in (the episode's step pictures and
+``perception detect --show``), and the arm's next motion drawn on the top view (``run --step``)."""
 
 from __future__ import annotations
 
@@ -39,4 +40,29 @@ def draw_detections(image: np.ndarray, items: Sequence[ObjectLocation | Detectio
         label = f"{det.object_name}#{det.instance} {det.view_angle_deg:.0f}deg" + (" BLOCKED" if blocked else "")
         cv2.putText(out, label, (u + 6, v - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale * 1.4,
                     colour, max(1, round(scale * 1.5)), cv2.LINE_AA)
+    return out
+
+
+#: BGR colour of a planned motion on the top view
+_MAGENTA = (200, 40, 220)
+
+
+def draw_motion(top_view: np.ndarray, path_px: np.ndarray, label: str, *, upscale: int = 2) -> np.ndarray:
+    """A copy of the top view, upscale times larger, with a motion's path drawn as arrows and labelled.
+
+    top_view: HxWx3 uint8 BGR grid picture (open front at the bottom).
+    path_px: Nx2 (u, v) pixels of the path's points in top_view, in order
+    (e.g. in front of the shelf, the touch, the end of a push). The last
+    point is ringed; the label goes along the top. Returns
+    (H * upscale)x(W * upscale)x3 uint8 BGR with a band for the label.
+    """
+    out = cv2.resize(top_view, None, fx=upscale, fy=upscale, interpolation=cv2.INTER_NEAREST)
+    band = np.full((28, out.shape[1], 3), 255, np.uint8)
+    out = np.vstack([band, out])
+    points = np.round(np.asarray(path_px, dtype=np.float64) * upscale + [0, band.shape[0]]).astype(np.int32)
+    for a, b in zip(points[:-1], points[1:]):
+        cv2.arrowedLine(out, tuple(int(v) for v in a), tuple(int(v) for v in b), _MAGENTA, 2, cv2.LINE_AA,
+                        tipLength=min(0.3, 12.0 / max(1.0, float(np.linalg.norm(b - a)))))
+    cv2.circle(out, tuple(int(v) for v in points[-1]), 7, _MAGENTA, 2, cv2.LINE_AA)
+    cv2.putText(out, label, (6, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (40, 40, 40), 1, cv2.LINE_AA)
     return out

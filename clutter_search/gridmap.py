@@ -436,6 +436,12 @@ class GridMap:
             image = np.repeat(np.repeat(image, scale, axis=0), scale, axis=1)
         return np.ascontiguousarray(image)
 
+    def pixel_of(self, xy: np.ndarray, scale: int = 1) -> np.ndarray:
+        """(..., 2) float64 (u, v) pixels in :meth:`to_image` (scale) of shelf x-y points (..., 2) metres."""
+        xy = np.asarray(xy, dtype=np.float64)
+        return np.stack([xy[..., 0] / self.cell_m * scale, self.shape[0] * scale - xy[..., 1] / self.cell_m * scale],
+                        axis=-1)
+
     def to_png(self, path: str | Path, scale: int = 2) -> Path:
         """Write :meth:`to_image` as a PNG; returns the path."""
         path = Path(path)

@@ -325,5 +325,12 @@ class GridMapper:
     def stats(self) -> dict[str, Any]:
         return self.map.stats()
 
+    #: pixels per grid cell in :meth:`image`
+    IMAGE_SCALE = 4
+
     def image(self) -> np.ndarray | None:
-        return self.map.to_image(scale=4) if self.map.frames else None
+        return self.map.to_image(scale=self.IMAGE_SCALE) if self.map.frames else None
+
+    def image_px(self, xy_shelf: np.ndarray) -> np.ndarray:
+        """(..., 2) float64 (u, v) pixels in :meth:`image` of shelf x-y points (..., 2), metres."""
+        return self.map.pixel_of(xy_shelf, self.IMAGE_SCALE)

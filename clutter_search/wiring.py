@@ -163,6 +163,27 @@ def _close_at_exit(stack: ExitStack, device: Any) -> None:
         stack.callback(close)
 
 
+def _confirming(arm: Arm, confirm: Callable[[str], bool], mapper: GridMapper, log: EpisodeLog) -> Arm:
+    """``--step``: arm asking confirm before each motion, the motion drawn on the latest top view."""
+    import cv2
+
+    from clutter_search.confirming_arm import ConfirmingArm
+    from clutter_search.drawing import draw_motion
+
+    def picture(number: int, label: str, path_shelf: np.ndarray) -> str | None:
+        top_view = mapper.image()
+        if top_view is None:
+            return None
+        folder = log.run_dir / "images"
+        folder.mkdir(exist_ok=True)
+        path = folder / f"motion{number:03d}.png"
+        if not cv2.imwrite(str(path), draw_motion(top_view, mapper.image_px(path_shelf[:, :2]), label)):
+            raise OSError(f"{path}: could not write image")
+        return str(path)
+
+    return ConfirmingArm(arm, confirm, getattr(getattr(arm, "config", None), "shelf2base", None), picture=picture)
+
+
 def _cam2shelf(spec: EpisodeSpec, world: Any) -> np.ndarray:
     if spec.camera == "sim":
         return world.cam2shelf
@@ -213,10 +234,6 @@ def run_spec(
             _close_at_exit(stack, camera)
         arm = make_arm(spec.arm, world=world, config=spec.arm_config)
         _close_at_exit(stack, arm)
-        if spec.confirm is not None:
-            from clutter_search.confirming_arm import ConfirmingArm
-
-            arm = ConfirmingArm(arm, spec.confirm, getattr(getattr(arm, "config", None), "shelf2base", None))
         cam2shelf = _cam2shelf(spec, world)
         shelf = world.shelf if world is not None else ShelfGeometry()
         scene_name = spec.scene.name if spec.scene is not None else spec.camera.split(":")[0]
@@ -235,6 +252,8 @@ def run_spec(
             def truth() -> list[Any]:
                 return [t for t in world.ground_truth() if world.in_shelf(t.key)]
         mapper = GridMapper(shelf, {e.name: e.size_m for e in db})
+        if spec.confirm is not None:
+            arm = _confirming(arm, spec.confirm, mapper, log)
         result = run_episode(camera, arm, perceive, PLANNERS[spec.planner], spec.config, log, mapper=mapper,
                              shelf=shelf, known_names=tuple(db.names), truth=truth)
     return result, run_dir

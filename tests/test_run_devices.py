@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import re
 
+import cv2
 import numpy as np
 import pytest
 
@@ -166,6 +167,7 @@ def test_arm_check_prints_what_it_uses_and_asks_before_it_moves(emulator, tmp_pa
 def test_step_shows_each_motion_and_a_refusal_ends_the_episode(tmp_path, capsys, monkeypatch):
     from clutter_search.sim import SimWorld
     from clutter_search.sim.scenes import ObjectPlacement, SceneSpec
+    from clutter_search.search_state import GridMapper
     from hardware.replay import record
 
     scene = SceneSpec("one-box", (ObjectPlacement("cereal_box", 0, 0.30, 0.09),))
@@ -180,7 +182,20 @@ def test_step_shows_each_motion_and_a_refusal_ends_the_episode(tmp_path, capsys,
     assert code == 130
     err = capsys.readouterr().err
     assert "next motion 1: move home" in err
-    assert re.search(r"next motion 2: remove cereal_box at shelf \(\+0\.\d+, [+-]0\.\d+, \+0\.\d+\) m = base \(", err)
+    found = re.search(r"next motion 2: remove cereal_box at shelf \((\+0\.\d+), ([+-]0\.\d+), \+0\.\d+\) m = base \(",
+                      err)
+    assert found
     (run_dir,) = (tmp_path / "runs").iterdir()
+    # the remove drawn on the top view: the approach from the shelf's front edge to the face, ringed there
+    assert "next motion 1: move home\n" in err  # no path to draw for home
+    assert f"top view: {run_dir / 'images' / 'motion002.png'}" in err
+    picture = cv2.imread(str(run_dir / "images" / "motion002.png"))
+    magenta = np.argwhere(np.all(np.abs(picture.astype(int) - [200, 40, 220]) < 30, axis=2))  # (v, u) pixels
+    x_m, y_m = float(found.group(1)), float(found.group(2))
+    # 5 mm cells (GridMap's default), IMAGE_SCALE px per cell, drawn 2x larger (draw_motion), the front at the bottom
+    px_per_m = GridMapper.IMAGE_SCALE * 2 / 0.005
+    u_face, v_face = x_m * px_per_m, picture.shape[0] - y_m * px_per_m
+    assert abs(np.median(magenta[:, 1]) - u_face) < 3  # the approach runs straight into the shelf at the face's x
+    assert magenta[:, 0].max() >= picture.shape[0] - 3 and abs(magenta[:, 0].min() - v_face) < 10
     ep = read_episode(run_dir)
     assert ep.end["status"] == "interrupted" and ep.end["removals"] == 0

@@ -20,9 +20,16 @@ _MATRICES = {"K1": (3, 3), "K2": (3, 3), "R": (3, 3)}
 _VECTORS = {"D1": None, "D2": None, "T": 3}
 
 
-def calibration_to_yaml(calib: StereoCalibration, path: str | os.PathLike) -> Path:
-    """Write ``calib`` as cv2.FileStorage YAML (atomically); returns the path."""
+def calibration_to_yaml(calib: StereoCalibration, path: str | os.PathLike, *,
+                        cam2shelf: np.ndarray | None = None) -> Path:
+    """Write ``calib`` as cv2.FileStorage YAML (atomically); returns the path.
+
+    cam2shelf: 4x4 rectified left camera -> shelf, stored as node
+    ``cam2shelf`` beside the calibration (``detect`` reads it there).
+    """
     path = Path(path)
+    if cam2shelf is not None:
+        cam2shelf = check_rigid(cam2shelf, f"{path}: cam2shelf")
     # FileStorage picks the format from the extension: YAML for a target without one
     with atomic_path(path, suffix=path.suffix or ".yml") as tmp:
         fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
@@ -32,6 +39,8 @@ def calibration_to_yaml(calib: StereoCalibration, path: str | os.PathLike) -> Pa
                 fs.write(name, value.reshape(1, -1) if value.ndim == 1 else value)
             fs.write("T", np.asarray(calib.T, np.float64).reshape(3, 1))
             fs.write("image_size", np.asarray(calib.image_size, np.int32).reshape(1, 2))
+            if cam2shelf is not None:
+                fs.write("cam2shelf", cam2shelf)
         finally:
             fs.release()
     return path

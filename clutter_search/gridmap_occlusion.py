@@ -24,6 +24,17 @@ from clutter_search.interfaces import HiddenRegion, ObjectLocation
 _MAX_KNOWN_OCCLUDERS = 62  # one bit each in an int64, plus one for "unknown"
 
 
+def footprint_centre(point_shelf: np.ndarray, size_m: tuple[float, ...], yaw_rad: float = 0.0) -> np.ndarray:
+    """(2,) shelf x-y, metres: the centre of an object's base whose front face's centre is point_shelf.
+
+    point_shelf: (3,) or (2,) metres, the front face's centre; size_m:
+    (width, depth[, height]) metres; yaw_rad as in :func:`footprint_cells`.
+    The centre lies half the depth back along the object's own y.
+    """
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    return np.asarray(point_shelf, dtype=np.float64)[:2] + np.array([-s, c]) * (float(size_m[1]) / 2.0)
+
+
 def footprint_cells(
     gmap: GridMap,
     location: ObjectLocation | np.ndarray,
@@ -42,11 +53,10 @@ def footprint_cells(
     in when its centre is.
     """
     point = location.point_shelf if isinstance(location, ObjectLocation) else location
-    p = np.asarray(point, dtype=np.float64)[:2]
     half = np.array([size_m[0], size_m[1]], dtype=np.float64) / 2.0
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     rot = np.array([[c, -s], [s, c]])  # object -> shelf
-    centre = p + rot @ np.array([0.0, half[1]])
+    centre = footprint_centre(point, size_m, yaw_rad)
     radius = float(np.hypot(*half))
     lo = np.maximum(gmap.cell_of(centre - radius), 0)
     hi = np.minimum(gmap.cell_of(centre + radius), np.array(gmap.shape) - 1)

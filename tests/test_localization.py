@@ -252,3 +252,81 @@ def test_unknown_box_in_front_of_a_cereal_box_is_not_taken_for_the_cheese_pack(t
     # The known objects are still found, each where it is.
     assert sorted(on(d) for d in result.detections) == sorted(known)
     assert all(on(d).split("#")[0] == d.object_name for d in result.detections)
+
+
+def _truth_by_position(rows, truth):
+    """Each detection row with the ground-truth instance nearest its surface point (instance numbers differ)."""
+    out = []
+    for r in rows:
+        t = min(truth["instances"], key=lambda t: np.linalg.norm(np.array(t["pose_shelf"])[:2, 3]
+                                                                 - np.array(r["position_shelf_m"][:2])))
+        out.append((r, t))
+    return out
+
+
+def test_detect_json_gives_the_footprint_centre_and_yaw_in_the_shelf_frame(monkeypatch, tmp_path):
+    code, out, _ = run_detect(monkeypatch, tmp_path)
+    assert code == 0
+    doc = json.loads(out)
+    assert set(doc["frames"]) >= {"position_shelf_m", "centre_shelf_m", "yaw_shelf_deg", "position_cam_m"}
+    truth = json.loads((FIXTURE / "truth.json").read_text())
+    for row, t in _truth_by_position(doc["detections"], truth):
+        pose = np.array(t["pose_shelf"])
+        # the centre lies behind the visible surface, within 2 cm of the true centre
+        assert np.linalg.norm(np.array(row["centre_shelf_m"]) - pose[:2, 3]) < 0.02, row["key"]
+        assert row["centre_shelf_m"][1] > row["position_shelf_m"][1]
+        true_yaw = np.degrees(np.arctan2(pose[1, 0], pose[0, 0]))
+        assert -180.0 < row["yaw_shelf_deg"] <= 180.0
+        assert abs(row["yaw_shelf_deg"] - true_yaw) < 10.0, (row["key"], row["yaw_shelf_deg"], true_yaw)
+
+
+def test_detect_without_cam2shelf_says_positions_are_in_the_camera_frame(monkeypatch, tmp_path):
+    bare = calibration_to_yaml(calibration_from_yaml(FIXTURE / "calib.yml"), tmp_path / "bare.yml")
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = cli_main(["detect", "--feature", "sift", "--left", str(FIXTURE / "left.png"), "--right",
+                         str(FIXTURE / "right.png"), "--calib", str(bare), "--db", str(FIXTURE / "object_db.xml"),
+                         "--json"])
+    assert code == 0
+    doc = json.loads(out.getvalue())
+    assert "no cam2shelf known" in doc["frames"]["note"] and "position_shelf_m" not in doc["frames"]
+    for row in doc["detections"]:
+        assert row["position_shelf_m"] is None and row["centre_shelf_m"] is None and row["yaw_shelf_deg"] is None
+        assert len(row["position_cam_m"]) == 3 and row["position_cam_m"][2] > 0.5
+
+
+def test_detect_on_one_photo_recognises_without_positions(monkeypatch, tmp_path):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    show = tmp_path / "photo_shown.jpg"
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        code = cli_main(["detect", "--feature", "sift", "--image", str(FIXTURE / "left.png"), "--db",
+                         str(FIXTURE / "object_db.xml"), "--json", "--show", str(show)])
+    assert code == 0
+    doc = json.loads(out.getvalue())
+    rows = doc["detections"]
+    assert sorted(r["key"] for r in rows) == ["juice_carton#0", "milk_carton#0", "milk_carton#1"]
+    truth = {t["key"]: t for t in json.loads((FIXTURE / "truth.json").read_text())["instances"]}
+    for r in rows:
+        assert "position_shelf_m" not in r and np.array(r["quad_px"]).shape == (4, 2)
+        assert any(t["name"] == r["object"] and t["bbox_px"][0] <= r["centroid_px"][0] <= t["bbox_px"][2]
+                   and t["bbox_px"][1] <= r["centroid_px"][1] <= t["bbox_px"][3] for t in truth.values())
+    assert cv2.imread(str(show)).shape == (384, 512, 3)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--show", "{tmp}/x.jpgg"], "expected an image file name OpenCV can write"),
+    (["--show", "{tmp}/missing_dir/x.png"], "no such directory"),
+    (["--feature", "surf-opencv"], "needs cv2.xfeatures2d.SURF_create"),
+    (["--left", "{fixture}/left.png"], "either --image PHOTO, or --left, --right and --calib"),
+])
+def test_detect_bad_options_are_refused_with_a_message(monkeypatch, tmp_path, capsys, args, message):
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    args = [a.format(tmp=tmp_path, fixture=FIXTURE) for a in args]
+    feature = [] if "--feature" in args else ["--feature", "sift"]
+    code = cli_main(["detect", *feature, "--image", str(FIXTURE / "left.png"), "--db", str(FIXTURE / "object_db.xml"),
+                     *args])
+    assert code == 2
+    assert message in capsys.readouterr().err
+    assert not list(tmp_path.glob("x.*"))

@@ -28,6 +28,10 @@ def test_snapshot_writes_images_depth_seg_calib_and_scene(tmp_path, capsys):
     assert calib.image_size == (320, 240) and calib.K1[0, 0] == 819.5 * 320 / 1024
     doc = json.loads((out / "scene.json").read_text())
     assert np.array(doc["cam2shelf"]).shape == (4, 4)
+    # calib.yml carries cam2shelf, so `detect` on the snapshot gives shelf-frame positions without --cam2shelf
+    fs = cv2.FileStorage(str(out / "calib.yml"), cv2.FILE_STORAGE_READ)
+    assert np.allclose(fs.getNode("cam2shelf").mat(), doc["cam2shelf"], atol=1e-9)
+    fs.release()
     objects = doc["objects"]
     assert len(objects) == 6 and sum(o["visible_fraction"] == 0 for o in objects) == 2
     for o in objects:

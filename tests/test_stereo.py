@@ -196,3 +196,16 @@ def test_disparity_cli_writes_float32_npy(tmp_path):
     calib = calibration_to_yaml(make_calib(size=(640, 480)), tmp_path / "calib.yml")
     assert main(["disparity", str(tmp_path / "l.png"), str(tmp_path / "r.png"), "--calib", str(calib),
                  "-o", str(out)]) == 2
+
+
+@pytest.mark.parametrize("output, message", [("disp.png", "expected a .npy file name"),
+                                             ("missing_dir/d.npy", "no such directory")])
+def test_disparity_cli_refuses_an_output_it_would_not_write_as_named(tmp_path, capsys, output, message):
+    from clutter_search.cli import main
+
+    left, right, _ = synthetic_pair(np.random.default_rng(6))
+    cv2.imwrite(str(tmp_path / "l.png"), left)
+    cv2.imwrite(str(tmp_path / "r.png"), right)
+    assert main(["disparity", str(tmp_path / "l.png"), str(tmp_path / "r.png"), "-o", str(tmp_path / output)]) == 2
+    assert message in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["l.png", "r.png"]

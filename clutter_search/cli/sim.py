@@ -108,7 +108,7 @@ def write_snapshot(out: Path, world, frame, truth) -> None:
             }
         )
     cv2.imwrite(str(out / "seg.png"), labels)
-    calibration_to_yaml(world.camera.calibration, out / "calib.yml")
+    calibration_to_yaml(world.camera.calibration, out / "calib.yml", cam2shelf=world.cam2shelf)
     doc = {
         "scene": world.scene.name,
         "seed": world.scene.seed,

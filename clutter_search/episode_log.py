@@ -117,9 +117,20 @@ def new_run_id(*parts: str) -> str:
     return f"{stamp}-{tail}" if tail else stamp
 
 
+def check_out_dir(out_dir: str | os.PathLike[str]) -> Path:
+    """``out_dir`` as a Path; ValueError when it names something other than a directory (``--out``)."""
+    base = Path(out_dir)
+    if base.exists() and not base.is_dir():
+        raise ValueError(f"--out {base}: expected a directory for the run directories, but it is a file")
+    for parent in base.parents:
+        if parent.exists() and not parent.is_dir():
+            raise ValueError(f"--out {base}: {parent} is a file, not a directory")
+    return base
+
+
 def make_run_dir(out_dir: str | os.PathLike[str], run_id: str) -> Path:
     """Create ``out_dir/run_id`` (adding ``-2``, ``-3``... if it exists) and return it."""
-    base = Path(out_dir)
+    base = check_out_dir(out_dir)
     base.mkdir(parents=True, exist_ok=True)
     candidate = base / run_id
     n = 2

@@ -25,6 +25,8 @@ instances by binning matched points in 40x40 px boxes. Here:
 
 from __future__ import annotations
 
+import dataclasses
+
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -101,6 +103,11 @@ class RecognitionConfig:
     interpolate_angle: bool = True
     #: Seed of the randomised kd-trees (set into OpenCV's RNG of the calling thread when the index is built).
     seed: int = 0
+    #: A scene image narrower than this (px) is doubled (bilinear), as often as it takes, before its
+    #: features are extracted; keypoints are mapped back to its own pixels. SURF's smallest filter
+    #: (9 px) misses the detail of objects half a 1024 px image's size (SIFT doubles its input for the
+    #: same reason). 0: never.
+    upsample_below_width_px: int = 800
 
     def __post_init__(self) -> None:
         if self.grouping not in ("ransac", "boxes"):
@@ -291,12 +298,22 @@ class Recognizer:
     def detect_matched(self, image: np.ndarray, mask: np.ndarray | None = None) -> list[MatchedDetection]:
         """:meth:`detect`, each detection with its keypoint matches."""
         grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+        factor = 1
+        while grey.shape[1] * factor < self.config.upsample_below_width_px:
+            factor *= 2
+        if factor > 1:
+            grey = cv2.resize(grey, None, fx=factor, fy=factor, interpolation=cv2.INTER_LINEAR)
+            if mask is not None:
+                mask = cv2.resize(mask, (grey.shape[1], grey.shape[0]), interpolation=cv2.INTER_NEAREST)
         kps, desc = self.feature.extractor.detectAndCompute(grey, mask)
         if desc is None or not kps:
             return []
         pts = np.array([k.pt for k in kps], dtype=np.float64)
         sizes = np.array([k.size for k in kps], dtype=np.float64)
-        return self._from_features(pts, desc, sizes)
+        found = self._from_features(pts, desc, sizes)
+        # Matched in the doubled image, whose pixels the thresholds (areas, scales, RANSAC) are tuned for;
+        # reported in the image's own. Pixel i of the doubled image is at (i + 0.5) / factor - 0.5.
+        return found if factor == 1 else [_scaled(m, 1.0 / factor) for m in found]
 
     def _from_features(self, scene_points: np.ndarray, scene_desc: np.ndarray,
                        scene_sizes: np.ndarray) -> list[MatchedDetection]:
@@ -399,6 +416,17 @@ class Recognizer:
             return float(best.angle_deg)
         offset = 0.5 * (n_prev - n_next) / denom * step_next  # in (-step/2, step/2) since n0 is the max
         return float((a0 + offset) % 360.0)
+
+
+def _scaled(m: MatchedDetection, k: float) -> MatchedDetection:
+    """m with its scene pixels (quad, centroid, keypoints) taken to an image k times the size (pixel centres)."""
+    def to(px: np.ndarray) -> np.ndarray:
+        return (np.asarray(px, dtype=np.float64) + 0.5) * k - 0.5
+
+    d = m.detection
+    u, v = to(np.asarray(d.centroid_px))
+    detection = dataclasses.replace(d, quad_px=to(d.quad_px), centroid_px=(float(u), float(v)))
+    return dataclasses.replace(m, detection=detection, scene_px=to(m.scene_px))
 
 
 def _inside_convex(quad: np.ndarray, points: np.ndarray) -> np.ndarray:

@@ -231,6 +231,27 @@ def test_sim_snapshot_two_of_the_same_and_no_unknown_objects(sim_recognizer, sim
         assert d.inliers >= RecognitionConfig().min_inliers
 
 
+def test_a_small_image_is_matched_doubled_and_reported_in_its_own_pixels(sim_recognizer, sim_truth, tmp_path):
+    """The fixture is 512x384: doubled before SURF, it gives several times the inliers of the image as it is."""
+    from clutter_search.objectdb import load_db
+
+    left = cv2.imread(str(FIXTURE / "left.png"))
+    assert left.shape[1] < RecognitionConfig().upsample_below_width_px
+    as_is = Recognizer.from_db(load_db(FIXTURE / "object_db.xml"), RecognitionConfig(upsample_below_width_px=0),
+                               cache=ModelFeatureCache(tmp_path)).detect_matched(left)
+    doubled = sim_recognizer.detect_matched(left)
+    inliers = {f"{m.detection.object_name}#{m.detection.instance}": m.detection.inliers for m in as_is}
+    assert sum(m.detection.inliers for m in doubled) > 2 * sum(inliers.values())
+    truth = {t["key"]: t for t in sim_truth["instances"]}
+    for m in doubled:
+        x0, y0, x1, y1 = truth[f"{m.detection.object_name}#{m.detection.instance}"]["bbox_px"]
+        quad = np.asarray(m.detection.quad_px)
+        # the quad and the matched keypoints lie on the object in the image's own pixels, not the doubled ones
+        assert np.all((m.scene_px[:, 0] >= x0 - 2) & (m.scene_px[:, 0] <= x1 + 2))
+        assert np.all((m.scene_px[:, 1] >= y0 - 2) & (m.scene_px[:, 1] <= y1 + 2))
+        assert x0 - 20 <= quad[:, 0].min() and quad[:, 0].max() <= x1 + 20  # doubled, it would lie ~x0 to the right
+
+
 def test_boxes_grouping_on_the_sim_snapshot(sim_truth, tmp_path):
     from clutter_search.objectdb import load_db
 

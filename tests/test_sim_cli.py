@@ -6,6 +6,7 @@ import json
 
 import cv2
 import numpy as np
+import pytest
 
 from clutter_search.calibration import calibration_from_yaml
 from clutter_search.cli import main
@@ -48,3 +49,20 @@ def test_snapshot_random_scene_and_bad_scene(tmp_path, capsys):
     doc = json.loads((out / "scene.json").read_text())
     assert doc["seed"] == 4 and len(doc["objects"]) == 5
     assert main(["sim", "snapshot", "--scene", "nope", "--out", str(tmp_path / "x")]) == 2
+
+
+@pytest.mark.parametrize("command", [["simulate", "--teleport"], ["demo"], ["sim", "snapshot"]])
+def test_an_out_that_is_a_file_is_refused_with_a_message(tmp_path, capsys, caplog, command):
+    target = tmp_path / "a_file"
+    target.write_text("keep me")
+    assert main([*command, "--out", str(target)]) == 2
+    said = capsys.readouterr().err + caplog.text
+    assert str(target) in said and "file" in said
+    assert target.read_text() == "keep me"
+
+
+def test_snapshot_refuses_a_folder_that_is_not_empty(tmp_path, caplog):
+    (tmp_path / "old.txt").write_text("keep me")
+    assert main(["sim", "snapshot", "--out", str(tmp_path)]) == 2
+    assert "is not empty" in caplog.text
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["old.txt"]

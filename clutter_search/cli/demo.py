@@ -13,7 +13,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "at the Bumblebee2's 1024x768 and print where the log and the report are.",
     )
     p.add_argument("--out", type=Path, default=Path("runs"), help="where the run directory goes (default: runs)")
-    p.add_argument("--resolution", default="full", help="full or half (default: full)")
     p.add_argument("--planner", default="closest-first", help="removal planner (default: closest-first)")
     p.set_defaults(func=cmd_demo)
 
@@ -21,7 +20,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def cmd_demo(args: argparse.Namespace) -> int:
     from clutter_search.cli import build_parser
 
-    argv = ["simulate", "--scene", "fridge-default", "--planner", args.planner,
-            "--resolution", args.resolution, "--out", str(args.out)]
+    argv = ["simulate", "--scene", "fridge-default", "--planner", args.planner, "--out", str(args.out)]
     sim_args = build_parser().parse_args(argv)
     return int(sim_args.func(sim_args))

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from clutter_search.cli.arguments import add_arm_config_option, add_bumblebee2_options, arm_config, bumblebee2_config
-from clutter_search.episode_log import EpisodeLogError, read_episode
+from clutter_search.episode_log import EpisodeLogError, check_out_dir, read_episode
 from clutter_search.interfaces import ArmFault
 from clutter_search.search import SearchConfig
 from hardware.bumblebee2 import Bumblebee2Error
@@ -48,7 +48,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _scene_options(p)
     _search_options(p)
     p.add_argument("--teleport", action="store_true", help="remove/push by teleporting objects (fast, no arm)")
-    p.add_argument("--resolution", default="full", help="camera resolution: full (1024x768) or half (512x384)")
+    p.add_argument("--resolution", default="full", help="simulated camera: full (1024x768, default) or half (512x384: a quarter of the render time, "
+                        "for tests and sweeps of the map and planners; small objects at the back of the shelf are "
+                        "missed, e.g. fridge-default's soda can)")
     p.add_argument("--no-noise", action="store_true", help="noise-free renders")
     p.set_defaults(func=cmd_simulate)
 
@@ -146,6 +148,7 @@ def _run(args: argparse.Namespace, command: str, **devices: Any) -> int:
     from clutter_search.wiring import EpisodeSpec, run_spec
 
     try:
+        check_out_dir(args.out)
         spec = EpisodeSpec(planner=args.planner, config=_config(args), db_path=args.db, feature=args.feature,
                            **devices)
         if spec.needs_world:

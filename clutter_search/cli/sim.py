@@ -66,6 +66,10 @@ def _snapshot(args) -> int:
     if args.size:
         config = config.at_resolution(*args.size)
     out: Path = args.out
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        what = "is a file" if not out.is_dir() else "is not empty"
+        logger.error("--out %s: %s; choose a new or empty directory for the snapshot", out, what)
+        return 2
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with SimWorld(scene, camera_config=config, noise=args.noise) as world:

@@ -22,3 +22,24 @@ def test_console_script_runs():
     script = Path(sys.executable).with_name("clutter-search")
     out = subprocess.run([str(script), "--help"], capture_output=True, text=True, check=True)
     assert "usage: clutter-search" in out.stdout
+
+
+def test_quiet_and_verbose_work_after_the_subcommand_and_the_simulator_says_nothing_of_itself():
+    script = Path(sys.executable).with_name("clutter-search")
+    out = subprocess.run([str(script), "sim", "snapshot", "--scene", "fridge-default", "--size", "160x120",
+                          "--out", "/dev/null/x", "-q"], capture_output=True, text=True)
+    # -q after the subcommand: only the error (the output folder cannot be made), no pybullet banner
+    assert out.returncode == 2
+    assert "/dev/null/x: cannot create the directory" in out.stderr and "Traceback" not in out.stderr
+    assert "pybullet build time" not in out.stderr + out.stdout
+    parsed = build_parser().parse_args(["db", "list", "-vv"])
+    assert parsed.verbose == 2
+    assert build_parser().parse_args(["-q", "db", "list"]).quiet is True  # before it, as always
+
+
+def test_the_simulator_imports_without_its_banner():
+    out = subprocess.run([sys.executable, "-c", "import clutter_search.sim; import pybullet"],
+                         capture_output=True, text=True, check=True)
+    assert out.stderr == "" and out.stdout == ""
+    bare = subprocess.run([sys.executable, "-c", "import pybullet"], capture_output=True, text=True, check=True)
+    assert "pybullet build time" in bare.stderr  # what the quiet import keeps off every command

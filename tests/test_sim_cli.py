@@ -44,10 +44,15 @@ def test_snapshot_writes_images_depth_seg_calib_and_scene(tmp_path, capsys):
 
 def test_snapshot_random_scene_and_bad_scene(tmp_path, capsys):
     out = tmp_path / "r"
-    assert main(["sim", "snapshot", "--scene", "random", "--seed", "4", "--objects", "5", "--noise",
+    assert main(["sim", "snapshot", "--scene", "random", "--seed", "4", "--objects", "5", "--no-noise",
                  "--size", "256x192", "--out", str(out)]) == 0
     doc = json.loads((out / "scene.json").read_text())
     assert doc["seed"] == 4 and len(doc["objects"]) == 5
+    noisy = tmp_path / "noisy"  # noise is on by default, as in simulate: the same scene differs pixel by pixel
+    assert main(["sim", "snapshot", "--scene", "random", "--seed", "4", "--objects", "5", "--size", "256x192",
+                 "--out", str(noisy)]) == 0
+    clean, rough = (cv2.imread(str(d / "left.png")).astype(int) for d in (out, noisy))
+    assert 0.5 < np.abs(clean - rough).mean() < 5.0
     assert main(["sim", "snapshot", "--scene", "nope", "--out", str(tmp_path / "x")]) == 2
 
 

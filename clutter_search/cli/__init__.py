@@ -34,7 +34,23 @@ def build_parser() -> argparse.ArgumentParser:
         register = getattr(module, "register", None)
         if register is not None:
             register(subparsers)
+    _verbosity_everywhere(subparsers)
     return parser
+
+
+def _verbosity_everywhere(subparsers: argparse._SubParsersAction) -> None:
+    """-v / -q after any subcommand too (``clutter-search simulate -q``), as before it."""
+    for sub in subparsers.choices.values():
+        options = {o for action in sub._actions for o in action.option_strings}
+        if "-v" not in options:
+            sub.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,
+                             help="more log output (-vv for debug)")
+        if "-q" not in options:
+            sub.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                             help="only warnings and errors")
+        for action in sub._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                _verbosity_everywhere(action)
 
 
 def _configure_logging(verbose: int, quiet: bool) -> None:

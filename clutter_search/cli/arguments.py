@@ -7,6 +7,12 @@ from pathlib import Path
 from typing import Any
 
 
+#: --resolution of the simulated camera (simulate, evaluate)
+RESOLUTION_HELP = ("simulated camera: full (1024x768, default) or half (512x384: a quarter of the render time, for "
+                   "tests and sweeps of the map and planners; small objects at the back of the shelf are missed, "
+                   "e.g. fridge-default's soda can)")
+
+
 def image_size(text: str) -> tuple[int, int]:
     """``"WxH"`` -> (width, height) in pixels, both positive."""
     try:

@@ -7,7 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from clutter_search.cli.arguments import positive_int
+from clutter_search.cli.arguments import RESOLUTION_HELP, positive_int
 from clutter_search.search import SearchConfig
 
 logger = logging.getLogger(__name__)
@@ -51,9 +51,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help=f"observation frames per step (default: {SearchConfig.frames})")
     p.add_argument("--max-steps", type=positive_int, default=SearchConfig.max_steps,
                    help=f"actions before an episode gives up (default: {SearchConfig.max_steps})")
-    p.add_argument("--resolution", default="full", help="simulated camera: full (1024x768, default) or half (512x384: a quarter of the render time, "
-                        "for tests and sweeps of the map and planners; small objects at the back of the shelf are "
-                        "missed, e.g. fridge-default's soda can)")
+    p.add_argument("--resolution", default="full", help=RESOLUTION_HELP)
     p.add_argument("--db", type=Path, default=None, help="object database (default: the shipped one)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="results folder (created; resumed)")
     p.add_argument("--address", default=None, metavar="HOST:PORT",

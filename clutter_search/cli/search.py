@@ -7,7 +7,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from clutter_search.cli.arguments import add_arm_config_option, add_bumblebee2_options, arm_config, bumblebee2_config
+from clutter_search.cli.arguments import (
+    RESOLUTION_HELP,
+    add_arm_config_option,
+    add_bumblebee2_options,
+    arm_config,
+    bumblebee2_config,
+)
 from clutter_search.episode_log import EpisodeLogError, check_out_dir, read_episode
 from clutter_search.interfaces import ArmFault
 from clutter_search.search import SearchConfig
@@ -48,9 +54,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     _scene_options(p)
     _search_options(p)
     p.add_argument("--teleport", action="store_true", help="remove/push by teleporting objects (fast, no arm)")
-    p.add_argument("--resolution", default="full", help="simulated camera: full (1024x768, default) or half (512x384: a quarter of the render time, "
-                        "for tests and sweeps of the map and planners; small objects at the back of the shelf are "
-                        "missed, e.g. fridge-default's soda can)")
+    p.add_argument("--resolution", default="full", help=RESOLUTION_HELP)
     p.add_argument("--no-noise", action="store_true", help="noise-free renders")
     p.set_defaults(func=cmd_simulate)
 

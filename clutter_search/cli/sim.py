@@ -23,7 +23,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
     snap = sub.add_parser("snapshot", help="render a stereo snapshot of a scene with ground truth")
     _scene_args(snap)
-    snap.add_argument("--noise", action="store_true", help="add sensor noise to the images")
+    snap.add_argument("--no-noise", action="store_true",
+                      help="no sensor noise on the images (default: noise on, as in simulate)")
     snap.add_argument("--size", type=image_size, default=None, metavar="WxH",
                       help="image size (default 1024x768; focal length scales)")
     snap.add_argument("--out", required=True, type=Path, help="output directory (created)")
@@ -70,9 +71,13 @@ def _snapshot(args) -> int:
         what = "is a file" if not out.is_dir() else "is not empty"
         logger.error("--out %s: %s; choose a new or empty directory for the snapshot", out, what)
         return 2
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        logger.error("--out %s: cannot create the directory (%s)", out, exc.strerror)
+        return 2
     t0 = time.perf_counter()
-    with SimWorld(scene, camera_config=config, noise=args.noise) as world:
+    with SimWorld(scene, camera_config=config, noise=not args.no_noise) as world:
         t_build = time.perf_counter() - t0
         t1 = time.perf_counter()
         frame = world.camera.capture()

@@ -5,6 +5,8 @@ Entry points: :class:`SimWorld` builds a :class:`SceneSpec` (see
 camera; :func:`render_model_views` renders the object database's model views.
 """
 
+# first: pybullet imported without its banner on stdout (every sim module imports it)
+from clutter_search.sim.pybullet_quiet import pybullet  # noqa: F401  isort: skip
 from clutter_search.sim.camera import Bumblebee2Config, LightConfig, SimBumblebee2
 from clutter_search.sim.models import render_model_views
 from clutter_search.sim.objects import OBJECT_TYPES, ObjectType

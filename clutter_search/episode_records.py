@@ -15,6 +15,9 @@ import numpy as np
 
 from clutter_search.interfaces import Action, ActionKind, ActionResult, ObjectLocation, Segment
 
+#: end status of a target episode that emptied every hidden region without seeing the target
+TARGET_ABSENT = "target not on the shelf"
+
 
 def action_record(action: Action) -> dict[str, Any]:
     """``{"kind": ..., <the action's fields>}``."""

@@ -10,7 +10,7 @@ from typing import Any
 
 from clutter_search.atomic_io import atomic_write
 from clutter_search.episode_log import Episode, read_episode
-from clutter_search.episode_records import describe_action
+from clutter_search.episode_records import TARGET_ABSENT, describe_action
 from clutter_search.interfaces import ActionKind
 
 logger = logging.getLogger(__name__)
@@ -87,15 +87,20 @@ def summary_line(episode: Episode) -> str:
         note = " (last line truncated)" if episode.truncated else ""
         return f"no end record: the episode did not finish{note}; {len(episode.steps)} steps logged"
     seq = " -> ".join(end.get("removal_sequence") or []) or "none"
-    text = (f"{'SUCCESS' if end.get('success') else 'FAILURE'} ({end.get('status')}): "
+    verdict = "SUCCESS" if end.get("success") else "FAILURE"
+    if end.get("status") == TARGET_ABSENT:
+        verdict = "NOT ON THE SHELF"
+    text = (f"{verdict} ({end.get('status')}): "
             f"{end.get('steps')} steps, {end.get('removals')} removals, {end.get('pushes')} pushes, "
             + (f"{end['clears']} unknown things cleared, " if end.get("clears") else "")
             + f"{end.get('wall_time_s', 0.0):.1f} s; removal sequence: {seq}")
     if end.get("removals") and end.get("shelf_contact_free_removals") is not None:
         text += (f"; removals touching nothing on the shelf: "
                  f"{end['shelf_contact_free_removals']}/{end['removals']}")
-    if end.get("truth_missed"):
+    if end.get("truth_missed") and not end.get("target"):  # a target run does not look for the others
         text += f"; missed (ground truth): {', '.join(end['truth_missed'])}"
+    if (episode.start or {}).get("arm") == "teleport":
+        text += "; arm times are the teleport arm's constants, not simulated motion"
     return text
 
 

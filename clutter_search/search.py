@@ -29,6 +29,7 @@ import numpy as np
 
 from clutter_search.episode_log import EpisodeLog
 from clutter_search.episode_records import (
+    TARGET_ABSENT,
     action_record,
     describe_action,
     describe_result,
@@ -409,6 +410,9 @@ def _act(ep: _Episode, state: EpisodeState, step: _Step) -> None:
                 state.status = "target found"
             elif step.action.reason == "step limit":
                 state.status = "step limit"
+            elif ep.config.target is not None:
+                # Nothing hidden remains and the target was never seen: the loop's own conclusion.
+                state.status = TARGET_ABSENT
             else:
                 state.status = "done"
         case Remove():

@@ -299,9 +299,15 @@ def test_target_mode_stops_when_target_is_seen(tmp_path):
     assert "juice#0" in world.objects  # found, not removed
 
 
-def test_target_absent_runs_until_nothing_remains_and_fails(tmp_path):
-    result, _ = run(fridge(), tmp_path, target="yoghurt")
-    assert result.status == "done" and not result.success
+def test_target_absent_runs_until_nothing_remains_and_says_so(tmp_path):
+    from clutter_search.report import summary_line
+
+    result, ep = run(fridge(), tmp_path, target="yoghurt")
+    assert result.status == "target not on the shelf" and not result.success
+    assert result.removals == 5  # every hidden region emptied first
+    line = summary_line(ep)
+    assert line.startswith("NOT ON THE SHELF (target not on the shelf)")
+    assert "missed" not in line  # a target run does not look for the others
 
 
 def test_step_limit_observes_once_more_but_does_not_act(tmp_path):

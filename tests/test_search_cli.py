@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 from clutter_search.cli import main
@@ -75,3 +77,41 @@ def test_bad_cam2shelf_file(tmp_path, capsys):
     assert main(["run", "--camera", "replay:/nonexistent", "--arm", "dry-run", "--cam2shelf", str(bad),
                  "--out", str(tmp_path)]) == 2
     assert "expected 16 finite numbers (a 4x4 cam2shelf), got 3" in capsys.readouterr().err
+
+
+def test_a_target_not_on_the_shelf_has_its_own_outcome_and_exit_status(tmp_path, capsys):
+    from clutter_search.cli.search import EXIT_TARGET_ABSENT
+
+    code = main(["simulate", "--scene", "thesis-a", "--teleport", "--resolution", "half", "--frames", "1",
+                 "--target", "coffee_can", "--no-images", "--no-report", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert code == EXIT_TARGET_ABSENT == 3
+    assert "NOT ON THE SHELF (target not on the shelf)" in out
+    assert "arm times are the teleport arm's constants" in out and "missed" not in out
+
+
+def test_ctrl_c_keeps_the_log_and_writes_the_report(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from conftest import default_sigint
+
+    script = Path(sys.executable).with_name("clutter-search")
+    proc = subprocess.Popen([str(script), "simulate", "--scene", "fridge-default", "--teleport", "--resolution",
+                             "half", "--frames", "1", "--out", str(tmp_path)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=default_sigint)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        logs = list(tmp_path.glob("*/episode.jsonl"))
+        if logs and len(logs[0].read_text().splitlines()) >= 2:  # the start record and a step
+            break
+        time.sleep(0.2)
+    assert proc.poll() is None, "the episode ended before it could be interrupted"
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130
+    (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+    assert f"interrupted; log: {run_dir / 'episode.jsonl'}" in err
+    assert (run_dir / "report.html").is_file() and f"report: {run_dir / 'report.html'}" in err

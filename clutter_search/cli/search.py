@@ -15,6 +15,7 @@ from clutter_search.cli.arguments import (
     bumblebee2_config,
 )
 from clutter_search.episode_log import EpisodeLogError, check_out_dir, read_episode
+from clutter_search.episode_records import TARGET_ABSENT
 from clutter_search.interfaces import ArmFault
 from clutter_search.search import SearchConfig
 from hardware.bumblebee2 import Bumblebee2Error
@@ -50,6 +51,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "known objects are recognised, hidden regions mapped, and the simulated UR5e "
                     "removes or pushes until nothing known stays hidden (or the target is found). "
                     "Writes RUN/episode.jsonl, per-step images and RUN/report.html.",
+        epilog=EXIT_STATUS,
     )
     _scene_options(p)
     _search_options(p)
@@ -65,6 +67,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "A real arm (ur:HOST) needs --arm-config and --cam2shelf (unless the camera is sim), "
                     "the Bumblebee2 --calib and --cam2shelf; placeholder settings are refused before "
                     "anything moves (docs/hardware.md, first-run checklist).",
+        epilog=EXIT_STATUS,
     )
     p.add_argument("--camera", required=True, help="bumblebee2 | replay:DIR | sim")
     p.add_argument("--arm", required=True, help="ur:HOST | sim | dry-run")
@@ -106,6 +109,28 @@ def _scene(args: argparse.Namespace) -> Any:
     return scene_by_name(args.scene or "fridge-default")
 
 
+#: exit status of a target episode whose target is not on the shelf (every hidden region emptied)
+EXIT_TARGET_ABSENT = 3
+EXIT_STATUS = ("exit status: 0 success, 1 failure (or an arm or camera fault), 2 bad input, "
+               f"{EXIT_TARGET_ABSENT} the --target is not on the shelf, 130 interrupted (Ctrl-C)")
+
+
+def _report_interrupted(out: Path, before: set[Path], write_html: bool) -> None:
+    """After Ctrl-C: the episode's log is complete up to the interrupt; say where, and write its report."""
+    from clutter_search.report import write_report
+
+    started = sorted((p for p in out.iterdir() if p not in before and (p / "episode.jsonl").is_file()),
+                     key=lambda p: p.stat().st_mtime) if out.is_dir() else []
+    if not started:
+        return
+    run_dir = started[-1]
+    print(f"interrupted; log: {run_dir / 'episode.jsonl'}", file=sys.stderr)
+    if write_html:
+        print(f"report: {write_report(run_dir)}", file=sys.stderr)
+    else:
+        print(f"write its report with: clutter-search report {run_dir}", file=sys.stderr)
+
+
 def _finish(result: Any, run_dir: Path, write_html: bool) -> int:
     from clutter_search.report import removal_table, write_report
 
@@ -114,6 +139,8 @@ def _finish(result: Any, run_dir: Path, write_html: bool) -> int:
     print(f"log:    {run_dir / 'episode.jsonl'}")
     if write_html:
         print(f"report: {write_report(run_dir)}")
+    if result.status == TARGET_ABSENT:
+        return EXIT_TARGET_ABSENT
     return 0 if result.success else 1
 
 
@@ -152,12 +179,16 @@ def _run(args: argparse.Namespace, command: str, **devices: Any) -> int:
     from clutter_search.wiring import EpisodeSpec, run_spec
 
     try:
-        check_out_dir(args.out)
+        out = check_out_dir(args.out)
+        before = set(out.iterdir()) if out.is_dir() else set()
         spec = EpisodeSpec(planner=args.planner, config=_config(args), db_path=args.db, feature=args.feature,
                            **devices)
         if spec.needs_world:
             spec = replace(spec, scene=_scene(args))
         result, run_dir = run_spec(spec, args.out)
+    except KeyboardInterrupt:
+        _report_interrupted(out, before, not args.no_report)
+        raise
     except ValueError as exc:
         print(f"clutter-search {command}: {exc}", file=sys.stderr)
         return 2

@@ -16,7 +16,6 @@ passed to the loop as a plain function.
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import os
 from contextlib import ExitStack
@@ -107,17 +106,6 @@ def check_real_devices(spec: EpisodeSpec) -> None:
         gaps.append(readiness.NO_CAM2SHELF)
     if gaps:
         raise ValueError("refusing to run real devices with placeholder settings:\n  - " + "\n  - ".join(gaps))
-
-
-def scene_record(scene: Any) -> dict[str, Any] | None:
-    """The start record's ``scene``: name, seed and every placement."""
-    if scene is None:
-        return None
-    return {
-        "name": scene.name,
-        "seed": scene.seed,
-        "placements": [dataclasses.asdict(pl) | {"key": pl.key} for pl in scene.placements],
-    }
 
 
 def make_arm(spec: str, *, world: Any = None, config: Any = None) -> Arm:
@@ -241,6 +229,8 @@ def run_spec(
         logger.info("episode %s: scene %s, planner %s, camera %s, arm %s, log %s", run_dir.name, scene_name,
                     spec.planner, spec.camera, spec.arm, run_dir / "episode.jsonl")
         log = stack.enter_context(EpisodeLog(run_dir))
+        from clutter_search.sim.scene_file import scene_record
+
         log.start(config=spec.config, scene=scene_record(spec.scene),
                   seed=spec.scene.seed if spec.scene is not None else None, db_digest=db_digest(db),
                   planner=spec.planner, camera=spec.camera, arm=spec.arm, resolution=spec.resolution,

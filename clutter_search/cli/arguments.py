@@ -81,3 +81,31 @@ def bumblebee2_config(args: argparse.Namespace, camera_spec: str) -> Any:
 def fmt_numbers(values, digits: int = 4) -> str:
     """``[v0, v1, ...]`` with ``digits`` decimals, for printing poses and vectors."""
     return "[" + ", ".join(f"{v:.{digits}f}" for v in values) + "]"
+
+
+def add_scene_options(parser: argparse.ArgumentParser) -> None:
+    """--scene NAME | --scene-file FILE, --seed N (a random scene), --objects N."""
+    group = parser.add_mutually_exclusive_group(required=False)
+    group.add_argument("--scene", default=None,
+                       help="named scene (`clutter-search sim scenes` lists them), or random; default fridge-default")
+    group.add_argument("--scene-file", type=Path, default=None, metavar="FILE",
+                       help="your own arrangement: JSON with 'placements' (the scene.json `sim snapshot` writes; "
+                            "format in clutter_search/sim/scene_file.py)")
+    parser.add_argument("--seed", type=int, default=None, help="random scene from this seed")
+    parser.add_argument("--objects", type=positive_int, default=6, help="objects in a random scene (default: 6)")
+
+
+def scene_from_args(args: argparse.Namespace) -> Any:
+    """The SceneSpec the scene options name; ValueError (SceneFileError) for a bad name or file."""
+    from clutter_search.sim.scene_file import scene_from_file
+    from clutter_search.sim.scenes import random_scene, scene_by_name
+
+    if args.scene_file is not None:
+        if args.seed is not None:
+            raise ValueError("--seed makes a random scene; leave it out with --scene-file")
+        return scene_from_file(args.scene_file)
+    if args.seed is not None:
+        if args.scene not in (None, "random"):
+            raise ValueError(f"--seed makes a random scene; leave out --scene {args.scene}")
+        return random_scene(args.seed, args.objects)
+    return scene_by_name(args.scene or "fridge-default")

@@ -11,8 +11,10 @@ from clutter_search.cli.arguments import (
     RESOLUTION_HELP,
     add_arm_config_option,
     add_bumblebee2_options,
+    add_scene_options,
     arm_config,
     bumblebee2_config,
+    scene_from_args,
 )
 from clutter_search.episode_log import EpisodeLogError, check_out_dir, read_episode
 from clutter_search.episode_records import TARGET_ABSENT
@@ -37,13 +39,6 @@ def _search_options(parser: argparse.ArgumentParser) -> None:
                         help="recogniser feature: sift, orb, surf, ... (default: recogniser's)")
 
 
-def _scene_options(parser: argparse.ArgumentParser) -> None:
-    group = parser.add_mutually_exclusive_group(required=False)
-    group.add_argument("--scene", default=None, help="named scene (default: fridge-default)")
-    group.add_argument("--seed", type=int, default=None, help="random scene from this seed")
-    parser.add_argument("--objects", type=int, default=6, help="objects in a random scene (default: 6)")
-
-
 def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "simulate", help="run one search episode in the simulated fridge (the main job)",
@@ -53,7 +48,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "Writes RUN/episode.jsonl, per-step images and RUN/report.html.",
         epilog=EXIT_STATUS,
     )
-    _scene_options(p)
+    add_scene_options(p)
     _search_options(p)
     p.add_argument("--teleport", action="store_true", help="remove/push by teleporting objects (fast, no arm)")
     p.add_argument("--resolution", default="full", help=RESOLUTION_HELP)
@@ -80,7 +75,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--step", action="store_true",
                    help="first real runs: print each next motion (stderr) and wait for Enter; q + Enter ends "
                         "the episode")
-    _scene_options(p)
+    add_scene_options(p)
     _search_options(p)
     p.set_defaults(func=cmd_run)
 
@@ -99,14 +94,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def _config(args: argparse.Namespace) -> SearchConfig:
     return SearchConfig(frames=args.frames, max_steps=args.max_steps, target=args.target,
                         pushes_per_segment=args.pushes_per_segment, save_images=not args.no_images)
-
-
-def _scene(args: argparse.Namespace) -> Any:
-    from clutter_search.sim.scenes import random_scene, scene_by_name
-
-    if args.seed is not None:
-        return random_scene(args.seed, args.objects)
-    return scene_by_name(args.scene or "fridge-default")
 
 
 #: exit status of a target episode whose target is not on the shelf (every hidden region emptied)
@@ -184,7 +171,7 @@ def _run(args: argparse.Namespace, command: str, **devices: Any) -> int:
         spec = EpisodeSpec(planner=args.planner, config=_config(args), db_path=args.db, feature=args.feature,
                            **devices)
         if spec.needs_world:
-            spec = replace(spec, scene=_scene(args))
+            spec = replace(spec, scene=scene_from_args(args))
         result, run_dir = run_spec(spec, args.out)
     except KeyboardInterrupt:
         _report_interrupted(out, before, not args.no_report)

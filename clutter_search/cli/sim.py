@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from clutter_search.cli.arguments import image_size
+from clutter_search.cli.arguments import add_scene_options, image_size, scene_from_args
 
 logger = logging.getLogger(__name__)
 
@@ -22,7 +22,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.set_defaults(func=lambda args: (parser.print_help(), 2)[1])
 
     snap = sub.add_parser("snapshot", help="render a stereo snapshot of a scene with ground truth")
-    _scene_args(snap)
+    add_scene_options(snap)
     snap.add_argument("--no-noise", action="store_true",
                       help="no sensor noise on the images (default: noise on, as in simulate)")
     snap.add_argument("--size", type=image_size, default=None, metavar="WxH",
@@ -34,24 +34,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     scenes.set_defaults(func=_list)
 
     pic = sub.add_parser("picture", help="write the README picture: left image with a top view")
-    _scene_args(pic)
-    pic.add_argument("--out", type=Path, default=Path("docs/fridge-default.png"))
+    add_scene_options(pic)
+    pic.add_argument("--out", type=Path, default=Path("scene-picture.png"),
+                     help="default: scene-picture.png here (the README's docs/fridge-default.png only when named)")
     pic.set_defaults(func=_picture)
-
-
-def _scene_args(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--scene", default="fridge-default", help="scene name, or 'random' (with --seed)")
-    parser.add_argument("--seed", type=int, default=None, help="seed of a random scene")
-    parser.add_argument("--objects", type=int, default=6, help="object count of a random scene")
-
-
-def _scene(args):
-    from clutter_search.sim.scenes import scene_by_name
-
-    if args.seed is not None and args.scene != "random":
-        logger.info("--seed given: using a random scene")
-        args.scene = "random"
-    return scene_by_name(args.scene, seed=args.seed, n_objects=args.objects)
 
 
 def _snapshot(args) -> int:
@@ -59,7 +45,7 @@ def _snapshot(args) -> int:
     from clutter_search.sim.world import SimWorld
 
     try:
-        scene = _scene(args)
+        scene = scene_from_args(args)
     except ValueError as exc:
         logger.error("%s", exc)
         return 2
@@ -96,6 +82,7 @@ def _snapshot(args) -> int:
 def write_snapshot(out: Path, world, frame, truth) -> None:
     """Write left.png, right.png, depth.npy, seg.png, calib.yml, scene.json into ``out``."""
     from clutter_search.sim.camera import calibration_to_yaml
+    from clutter_search.sim.scene_file import scene_record
 
     cv2.imwrite(str(out / "left.png"), frame.left)
     cv2.imwrite(str(out / "right.png"), frame.right)
@@ -128,6 +115,8 @@ def write_snapshot(out: Path, world, frame, truth) -> None:
         "shelf2world": np.round(world.shelf2world, 9).tolist(),
         "shelf": {"width_m": world.shelf.width_m, "depth_m": world.shelf.depth_m, "height_m": world.shelf.height_m},
         "objects": objects,
+        # the arrangement, as `--scene-file` reads it (clutter_search/sim/scene_file.py)
+        "placements": scene_record(world.scene)["placements"],
     }
     (out / "scene.json").write_text(json.dumps(doc, indent=2) + "\n")
 
@@ -149,7 +138,7 @@ def _picture(args) -> int:
     from clutter_search.sim.picture import scene_picture
     from clutter_search.sim.world import SimWorld
 
-    scene = _scene(args)
+    scene = scene_from_args(args)
     with SimWorld(scene) as world:
         img = scene_picture(world)
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -2,7 +2,7 @@
 
 Pure functions and tables, standard library only (``fault_from_state`` imports
 ``ArmFault`` when called): both the driver
-(``hardware.ur_arm``) and its ur_rtde child (``hardware.rtde_worker``) read
+(``hardware.ur_channel``, ``hardware.ur_arm``) and its ur_rtde child (``hardware.rtde_worker``) read
 them. Bit numbers and mode codes are those of UR's RTDE guide
 (``safety_status_bits``, ``robot_mode``).
 """

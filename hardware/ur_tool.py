@@ -1,8 +1,8 @@
 """The tool's part of URArm: TCP and payload set and read back, and the suction gripper with its vacuum switch.
 
-A mixin of ``hardware.ur_arm.URArm``: it uses the driver's ``_call`` (one
-request to the ur_rtde child, watched), ``_check_state`` / ``_state`` (the
-latest controller snapshot) and ``_raise`` (latch a fault and halt).
+A mixin of ``hardware.ur_arm.URArm``: it uses ``hardware.ur_channel.CommandChannel``'s
+``_call`` (one request to the ur_rtde child, watched), ``_check_state`` / ``_state``
+(the latest controller snapshot) and ``_raise`` (latch a fault and halt).
 Frames: ``tcp_pose_flange`` and the payload's centre of gravity are in the
 flange frame (metres, axis-angle).
 """

@@ -326,6 +326,11 @@ Action = Remove | Push | Clear | Done
 Planner = Callable[[SearchState], Action]
 
 
+#: ``ActionResult.fault`` prefix (``"unreachable: <reason>"``) of an action refused before anything moved (out
+#: of reach, refused by a check): the arm stands where it was, healthy; the loop counts a failed action
+UNREACHABLE_FAULT = "unreachable"
+
+
 @dataclass
 class ActionResult:
     """What the arm reports after an action.

@@ -2,9 +2,11 @@
 
 Same plans and the same envelope checks as ``URArm`` (``check_remove``,
 ``check_push`` from ``hardware.ur_plan``), so a dry run refuses exactly what
-the real arm would refuse. A touch is assumed to find contact where it is
-expected: at the grasp pose for a remove (never ``blocked``), at the
-requested contact point for a push.
+the real arm would refuse (a refused action is a failed result,
+``unreachable: ...``, as the real arm's; only the controller's own pre-check
+is missing). A touch is assumed to find contact where it is expected: at the
+grasp pose for a remove (never ``blocked``), at the requested contact point
+for a push.
 """
 
 from __future__ import annotations
@@ -13,9 +15,9 @@ import logging
 
 import numpy as np
 
-from clutter_search.interfaces import ActionResult
+from clutter_search.interfaces import ActionResult, ArmFault
 from hardware.ur_config import URArmConfig
-from hardware.ur_plan import Step, check_push, check_remove, check_steps
+from hardware.ur_plan import Step, check_push, check_remove, check_steps, refused
 
 logger = logging.getLogger(__name__)
 
@@ -36,13 +38,19 @@ class DryRunArm:
 
     def remove(self, point_shelf: np.ndarray, name: str) -> ActionResult:
         """The remove of the object at point_shelf (3,) m, shelf frame; name as for ``URArm.remove``."""
-        plan = check_remove(point_shelf, self.config)
+        try:
+            plan = check_remove(point_shelf, self.config)
+        except ArmFault as exc:
+            return refused(exc)
         self._send(plan.reach + plan.take)
         return ActionResult(ok=True, removed_count=1)
 
     def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float) -> ActionResult:
         """The push at contact_shelf (3,) m along direction_shelf (3,), shelf frame: ``URArm.push``'s whole plan."""
-        plan = check_push(contact_shelf, direction_shelf, distance_m, self.config)
+        try:
+            plan = check_push(contact_shelf, direction_shelf, distance_m, self.config)
+        except ArmFault as exc:
+            return refused(exc)
         self._send(plan.reach + plan.push)
         return ActionResult(ok=True)
 

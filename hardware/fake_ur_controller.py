@@ -24,6 +24,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--port-offset", type=int, default=0, help="added to 29999/30001-30004")
     parser.add_argument("--admin-port", type=int, default=ADMIN_PORT)
     parser.add_argument("--contact-distance", type=float, default=0.03, help="metres of travel before contact")
+    parser.add_argument("--safety-box", type=float, nargs=6, metavar=("XMIN", "YMIN", "ZMIN", "XMAX", "YMAX", "ZMAX"),
+                        help="the controller's safety limits: the box (m, base) a pose must lie in for "
+                             "isPoseWithinSafetyLimits (default: every reachable pose)")
     parser.add_argument("--time-scale", type=float, default=1.0, help="run moves this many times faster")
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args(argv)
@@ -32,6 +35,8 @@ def main(argv: list[str] | None = None) -> int:
     controller = FakeURController(args.host, args.port_offset, args.admin_port)
     controller.robot.state.contact_distance_m = args.contact_distance
     controller.robot.state.time_scale = args.time_scale
+    if args.safety_box is not None:
+        controller.robot.state.safety_box_base = (tuple(args.safety_box[:3]), tuple(args.safety_box[3:]))
     try:
         controller.start()
     except OSError as exc:

@@ -4,7 +4,8 @@ ur_rtde's constructors hold the GIL and its calls can block for minutes on a
 dead link, so the arm driver runs them here, in a process it can kill. The
 main thread serves requests ``(method, args)`` on the command pipe:
 ``move`` (one asynchronous moveL/moveJ, watched to its end, see ``_Mover``),
-``stop``, ``close``, ``io.NAME`` (RTDEIOInterface) and any other
+``stop``, ``close``, ``check_targets`` (the controller's IK and safety-limit
+verdicts on a plan's poses and joints), ``io.NAME`` (RTDEIOInterface) and any other
 ``RTDEControlInterface`` method. A state thread sends a snapshot of the
 receive interface every ``period_s`` on the state pipe.
 
@@ -137,6 +138,19 @@ class _Mover:
             self.ctrl.stopJ(self.stop_decel)
         else:
             self.ctrl.stopL(self.stop_decel)
+
+    def check_targets(self, poses: list[list], joints: list[list], ask_ik: bool) -> dict:
+        """The controller's verdicts: ``poses`` [(has IK solution or None if not ask_ik, within safety limits)]
+        for each UR pose (6,) in base, ``joints`` [within safety limits] for each (6,) rad."""
+        verdicts = {"poses": [], "joints": []}
+        for pose in poses:
+            has_ik = bool(self.ctrl.getInverseKinematicsHasSolution(pose)) if ask_ik else None
+            verdicts["poses"].append((has_ik, bool(self.ctrl.isPoseWithinSafetyLimits(pose))))
+            self.kick()
+        for q in joints:
+            verdicts["joints"].append(bool(self.ctrl.isJointsWithinSafetyLimits(q)))
+            self.kick()
+        return verdicts
 
     def move(self, kind: str, target: list, speed: float, accel: float, contact_direction: list | None = None,
              force_direction: list | None = None, force_limit_n: float | None = None) -> dict:
@@ -272,7 +286,11 @@ def _startup_checks(dash, host: str, settings: dict) -> dict:
     reply = dash.polyscopeVersion()
     version = ur_safety.polyscope_version(reply)
     info = {"polyscope": reply, "warnings": [], "remote_checked": ur_safety.remote_query_supported(version),
+            "ik_checked": ur_safety.ik_query_supported(version),
             "rtde_frequency_hz": settings["frequency_hz"] or ur_safety.default_rtde_frequency_hz(version)}
+    if not info["ik_checked"]:
+        info["warnings"].append(f"PolyScope {reply!r} has no getInverseKinematicsHasSolution (from 5.10 / 3.15): "
+                                "poses are pre-checked with isPoseWithinSafetyLimits only")
     if info["remote_checked"]:
         info["remote"] = bool(dash.isInRemoteControl())
         if not info["remote"]:
@@ -311,6 +329,8 @@ def _serve(mover: _Mover, io, cmd_conn: Connection) -> None:
                 result = mover.move(**args[0])
             elif method == "stop":
                 result = mover.stop()
+            elif method == "check_targets":
+                result = mover.check_targets(*args)
             else:
                 target = io if method.startswith("io.") else mover.ctrl
                 result = getattr(target, method.removeprefix("io."))(*args)

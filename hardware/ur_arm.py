@@ -11,8 +11,19 @@ payload (``setPayload``), reads both back and refuses the controller
 (``tool_mismatch``) if they differ (``hardware.ur_tool``); the payload grows by
 the grasped object's mass from the grasp to the release.
 
-Every command is checked against ``config.envelope`` before it leaves the
-process; a refusal is an ``ArmFault`` with code ``envelope``.
+Every command is checked against ``config.envelope`` and followed through
+joint space (``hardware.ur_paths``) before it leaves the process, and every
+place a plan sends the arm is asked of the controller
+(getInverseKinematicsHasSolution, isPoseWithinSafetyLimits,
+isJointsWithinSafetyLimits; ``hardware.ur_targets``). A remove or push
+refused so, before anything moved, is a failed action
+(``ActionResult(ok=False, fault="unreachable: ...")``, as the simulated
+arm's): the arm is untouched and the loop goes on. A refusal once motion
+has started (the push stroke re-planned from where the touch stopped) is an
+``ArmFault`` that halts the arm. ``move_tcp`` / ``move_joints`` (slow
+checked moves, for calibration) raise the refusal as an ``ArmFault``
+(``envelope``, or ``no_ik_solution`` / ``safety_limits`` from the
+controller) before anything is sent.
 
 Removes and pushes reach the object with a touch: a moveL at
 ``touch_speed_mps`` to ``max_touch_travel_m`` with the controller's contact
@@ -35,7 +46,6 @@ import numpy as np
 from clutter_search.interfaces import ActionResult, ArmFault
 from hardware.ur_channel import CommandChannel
 from hardware.ur_config import URArmConfig
-from hardware.ur_tool import ToolControl
 from hardware.ur_plan import (
     Step,
     check_paths,
@@ -45,7 +55,11 @@ from hardware.ur_plan import (
     plan_back_out,
     plan_push,
     plan_remove,
+    refused,
 )
+from hardware.ur_safety import target_refusal
+from hardware.ur_targets import Target, plan_targets
+from hardware.ur_tool import ToolControl
 
 logger = logging.getLogger(__name__)
 
@@ -113,11 +127,16 @@ class URArm(CommandChannel, ToolControl):
         and goes home without grasping, and the result is not ok with a
         ``blocked: ...`` fault (as SimArm's). With a gripper and a vacuum switch,
         no vacuum within vacuum_timeout_s after the press is the same retreat
-        with a ``grasp_failed: ...`` fault. Real faults raise ArmFault.
+        with a ``grasp_failed: ...`` fault. A remove the checks or the
+        controller refuse before anything moves is not ok with an
+        ``unreachable: ...`` fault. Real faults raise ArmFault.
         """
         t0 = time.monotonic()
         cfg = self.config
-        plan = check_remove(point_shelf, cfg)
+        try:
+            plan = check_remove(point_shelf, cfg, self._check_targets)
+        except ArmFault as exc:
+            return self._refused(exc, t0)
         for step in plan.reach:
             self._run(step)
         depth_m = float((self.tcp_pose()[:3] - plan.touch_base[:3]) @ plan.direction_base)
@@ -136,6 +155,29 @@ class URArm(CommandChannel, ToolControl):
                 return self._retreat(plan.retreat, "grasp_failed", reason, t0)
         return ActionResult(ok=True, removed_count=1, duration_s=time.monotonic() - t0)
 
+    def _check_targets(self, targets: list[Target]) -> None:
+        """Ask the controller about every target (a ``ur_targets.TargetCheck``); ArmFault for the first it refuses.
+
+        The IK query where the controller's script has it (PolyScope 5.10 / 3.15 on), the safety limits always.
+        A refusal is not latched: nothing has moved; a fault while asking is (``_call``).
+        """
+        poses = [t for t in targets if t.kind == "pose"]
+        joints = [t for t in targets if t.kind == "joints"]
+        verdicts = self._call("check_targets", [t.value.tolist() for t in poses], [t.value.tolist() for t in joints],
+                              self.info["ik_checked"])
+        answers = {id(t): verdict for t, verdict in zip(poses, verdicts["poses"])}
+        answers.update({id(t): (None, within) for t, within in zip(joints, verdicts["joints"])})
+        for target in targets:
+            fault = target_refusal(target.kind, target.value, target.note, *answers[id(target)])
+            if fault is not None:
+                raise fault
+
+    def _refused(self, fault: ArmFault, t0: float) -> ActionResult:
+        """An action its checks refused before anything moved: a failed result; a latched fault goes on up."""
+        if self._fault is not None:
+            raise self._fault
+        return refused(fault, time.monotonic() - t0)
+
     def _retreat(self, retreat: list[Step], fault: str, reason: str, t0: float) -> ActionResult:
         """A remove that took nothing: the retreat (suction off, out of the shelf, home), then not ok."""
         logger.warning("remove %s: %s; retreating", fault, reason)
@@ -151,15 +193,23 @@ class URArm(CommandChannel, ToolControl):
         touch found contact (the TCP force watched), back out and home. A stroke
         stopped by the force limit (along the push) is a jam: the arm goes on
         with the steps after the stroke (backing out, home) and the result is
-        ``blocked``.
+        ``blocked``. A push refused before anything moves is not ok with an
+        ``unreachable: ...`` fault; the stroke planned from where the touch
+        stopped and refused then is an ArmFault (the arm is halted).
         """
         t0 = time.monotonic()
-        plan = check_push(contact_shelf, direction_shelf, distance_m, self.config)
+        try:
+            plan = check_push(contact_shelf, direction_shelf, distance_m, self.config, self._check_targets)
+        except ArmFault as exc:
+            return self._refused(exc, t0)
         for step in plan.reach:
             self._run(step)
         push = plan_push(contact_shelf, direction_shelf, distance_m, self.config, touch_base=self.tcp_pose(),
                          candidate=plan.candidate).push
-        check_steps(push, self.config)
+        try:
+            check_steps(push, self.config)
+        except ArmFault as exc:
+            self._raise(exc)  # the arm stands in the shelf at the touch: halted, the operator takes over
         for i, step in enumerate(push):
             result = self._run(step)
             if step.check_force and result["outcome"] == "force":
@@ -170,6 +220,38 @@ class URArm(CommandChannel, ToolControl):
                     self._run(later)
                 return ActionResult(ok=False, fault=f"blocked: {reason}", duration_s=time.monotonic() - t0)
         return ActionResult(ok=True, duration_s=time.monotonic() - t0)
+
+    def move_tcp(self, pose_base: np.ndarray, speed_mps: float, note: str) -> None:
+        """A slow moveL of the TCP to the UR pose pose_base (6,) in base (m, axis-angle), for calibration.
+
+        speed_mps: TCP speed, capped at the config's touch_speed_mps. Checked
+        as every planned step is (the envelope, the path through joint space
+        from the arm's joints, the controller's IK and safety limits) and
+        refused with ArmFault (nothing sent); watched and interruptible as
+        every move. note: names the move in logs and refusals.
+        """
+        pose = np.asarray(pose_base, dtype=float)
+        if pose.shape != (6,) or speed_mps <= 0:
+            raise ValueError(f"move_tcp({note}): expected a UR pose (6,) and a speed > 0 m/s, got shape "
+                             f"{pose.shape} and {speed_mps} m/s")
+        cfg = self.config
+        self._checked_move(Step("moveL", pose, min(float(speed_mps), cfg.touch_speed_mps), cfg.move_accel_mps2,
+                                note))
+
+    def move_joints(self, q: np.ndarray, note: str) -> None:
+        """A moveJ to joints q (6,) rad at the config's joint speed, checked as move_tcp is (ArmFault if refused)."""
+        q = np.asarray(q, dtype=float)
+        if q.shape != (6,):
+            raise ValueError(f"move_joints({note}): expected joints (6,) rad, got shape {q.shape}")
+        cfg = self.config
+        self._checked_move(Step("moveJ", q, cfg.joint_speed_rps, cfg.joint_accel_rps2, note))
+
+    def _checked_move(self, step: Step) -> None:
+        """Check one step as a plan's (envelope, path from the arm's joints, controller), then send it."""
+        check_steps([step], self.config)
+        check_paths([step], self.status()["q"], self.config)
+        self._check_targets(plan_targets([step]))
+        self._run(step)
 
     def home(self) -> None:
         """Go home; from inside the shelf (after a fault, or an arm left there) first back out along the tool.

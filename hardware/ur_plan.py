@@ -9,7 +9,10 @@ Like the simulated arm, the checks try turned and tilted approaches (the
 shared ``ApproachSettings.yaws_deg`` / ``pitches_deg``, in the same order)
 and, on the real arm only, the tool turned about its own axis
 (``URArmConfig.approach_rolls_deg``): the first :class:`Candidate` that
-passes every check is planned.
+passes every check is planned. ``check_remove`` / ``check_push`` take a
+``TargetCheck`` too: the real arm's asks the controller about every place a
+candidate's plan commands (``plan_targets``), so a candidate the controller
+refuses is passed over like one the envelope refuses.
 Poses are UR poses ``[x, y, z, rx, ry, rz]`` of the TCP in ``base`` (metres,
 axis-angle); points in ``shelf`` (metres).
 """
@@ -31,10 +34,11 @@ from clutter_search.approach_plan import (
     plan_push_waypoints,
     turned,
 )
-from clutter_search.interfaces import ArmFault
+from clutter_search.interfaces import UNREACHABLE_FAULT, ActionResult, ArmFault
 from clutter_search.kinematics import ik_nearest, matrix_from_pose, pose_from_matrix
 from hardware.ur_config import URArmConfig
 from hardware.ur_paths import check_plan_paths
+from hardware.ur_targets import TargetCheck, plan_targets
 
 logger = logging.getLogger(__name__)
 
@@ -81,6 +85,12 @@ def _first_passing(options: list[Candidate], check: Callable[[Candidate], _Plan]
         raise first
     raise ArmFault(f"{first.reason} (and the other {len(options) - 1} approach candidates are refused too)",
                    code=first.code)
+
+
+def refused(fault: ArmFault, duration_s: float = 0.0) -> ActionResult:
+    """The failed result of an action whose checks refused it before anything moved (``unreachable: ...``)."""
+    logger.warning("refused before any motion (%s): %s", fault.code, fault.reason)
+    return ActionResult(ok=False, fault=f"{UNREACHABLE_FAULT}: {fault.reason} ({fault.code})", duration_s=duration_s)
 
 
 def _rot_z(deg: float) -> np.ndarray:
@@ -256,7 +266,7 @@ def plan_remove(point_shelf: np.ndarray, config: URArmConfig, touch_depth_m: flo
     return RemovePlan([front, pre, *suction_on, touch], take, retreat, touch_base, d_base, candidate)
 
 
-def check_remove(point_shelf: np.ndarray, config: URArmConfig) -> RemovePlan:
+def check_remove(point_shelf: np.ndarray, config: URArmConfig, target_check: TargetCheck | None = None) -> RemovePlan:
     """The remove plan for point_shelf (3,) m, after checking every pose any touch outcome can command.
 
     The touch stops between the pre-touch pose and max_touch_travel_m past it;
@@ -265,24 +275,31 @@ def check_remove(point_shelf: np.ndarray, config: URArmConfig) -> RemovePlan:
     followed through joint space (``hardware.ur_paths``). Candidates
     (``candidates``, level: the simulated remove is never tilted) are tried in
     order and the first passing everything is returned; if none does, the
-    first one's reason is raised (ArmFault ``envelope``).
+    first one's reason is raised (ArmFault ``envelope``, or target_check's).
+    target_check: asked last, with every target of both ends' plans.
     """
-    return _first_passing(candidates(config, pitch=False), lambda c: _check_remove_candidate(point_shelf, config, c),
+    return _first_passing(candidates(config, pitch=False),
+                          lambda c: _check_remove_candidate(point_shelf, config, c, target_check),
                           f"remove at {np.round(point_shelf, 3).tolist()}")
 
 
-def _check_remove_candidate(point_shelf: np.ndarray, config: URArmConfig, candidate: Candidate) -> RemovePlan:
+def _check_remove_candidate(point_shelf: np.ndarray, config: URArmConfig, candidate: Candidate,
+                            target_check: TargetCheck | None) -> RemovePlan:
     """check_remove for one candidate."""
     env = config.envelope
     nearest, farthest = -config.remove_touch_start_m, env.max_touch_travel_m - config.remove_touch_start_m
+    steps: list[Step] = []
     for depth_m in (nearest, farthest):
         plan = plan_remove(point_shelf, config, touch_depth_m=depth_m, candidate=candidate)
         check_steps(plan.reach + plan.take + plan.retreat, config)
+        steps += plan.reach + plan.take + plan.retreat
     far = plan.touch_base.copy()
     far[:3] += plan.direction_base * farthest
     env.check_pose(far, "touch (remove, farthest point)")
     plan = plan_remove(point_shelf, config, candidate=candidate)
     _check_paths([plan.reach + plan.take, plan.reach[:2] + plan.retreat], config)
+    if target_check is not None:
+        target_check(plan_targets(steps))
     return plan
 
 
@@ -370,7 +387,7 @@ def plan_push(
 
 
 def check_push(contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float,
-               config: URArmConfig) -> PushPlan:
+               config: URArmConfig, target_check: TargetCheck | None = None) -> PushPlan:
     """The push plan (contact where expected), after checking the distance, the route and every pose it can reach.
 
     The touch stops between the pre-touch pose and max_touch_travel_m past
@@ -384,9 +401,10 @@ def check_push(contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_
     turning more than half a turn, no singular line. Candidates
     (``candidates``: the simulated arm's turns and tilts, each with every
     roll) are tried in order and the first passing everything is returned;
-    if none does, the first one's reason is raised (ArmFault ``envelope``). A
-    push whose straight approach does not point into the shelf is refused
-    at once, as the simulated arm refuses it.
+    if none does, the first one's reason is raised (ArmFault ``envelope``, or
+    target_check's). target_check: asked last, with every target of the
+    plans for both touch ends. A push whose straight approach does not point
+    into the shelf is refused at once, as the simulated arm refuses it.
     """
     config.envelope.check_push(distance_m)
     try:
@@ -394,12 +412,13 @@ def check_push(contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_
     except ValueError as exc:
         raise ArmFault(f"push: {exc}", code="envelope") from None
     return _first_passing(candidates(config, pitch=True),
-                          lambda c: _check_push_candidate(contact_shelf, direction_shelf, distance_m, config, c),
+                          lambda c: _check_push_candidate(contact_shelf, direction_shelf, distance_m, config, c,
+                                                          target_check),
                           f"push at {np.round(contact_shelf, 3).tolist()}")
 
 
 def _check_push_candidate(contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float,
-                          config: URArmConfig, candidate: Candidate) -> PushPlan:
+                          config: URArmConfig, candidate: Candidate, target_check: TargetCheck | None) -> PushPlan:
     """check_push for one candidate, the cheap checks first."""
     env = config.envelope
     plan = plan_push(contact_shelf, direction_shelf, distance_m, config, candidate=candidate)
@@ -417,9 +436,14 @@ def _check_push_candidate(contact_shelf: np.ndarray, direction_shelf: np.ndarray
     far = near.copy()
     far[:3] += plan.reach[3].direction * env.max_touch_travel_m
     env.check_pose(far, "touch (farthest point)")
+    steps = plan.reach + plan.push
     for touch_base in (near, far):
-        check_steps(plan_push(contact_shelf, direction_shelf, distance_m, config, touch_base, candidate).push, config)
+        stroke = plan_push(contact_shelf, direction_shelf, distance_m, config, touch_base, candidate).push
+        check_steps(stroke, config)
+        steps += stroke
     _check_paths([plan.reach + plan.push], config)
+    if target_check is not None:
+        target_check(plan_targets(steps))
     return plan
 
 

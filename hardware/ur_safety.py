@@ -42,6 +42,12 @@ ROBOT_MODE_RUNNING = 7
 RUNTIME_PLAYING = 2
 #: the first PolyScope (e-Series) whose dashboard answers ``is in remote control``
 REMOTE_QUERY_MIN_VERSION = (5, 6)
+#: the first PolyScope releases (e-Series, CB3) whose control script answers getInverseKinematicsHasSolution
+IK_QUERY_MIN_VERSION_ESERIES, IK_QUERY_MIN_VERSION_CB3 = (5, 10), (3, 15)
+#: ArmFault codes of a target the controller refuses before anything is sent (``target_refusal``): no joints
+#: reach the pose (getInverseKinematicsHasSolution), or it lies beyond the installation's safety planes,
+#: tool-position or joint limits (isPoseWithinSafetyLimits / isJointsWithinSafetyLimits)
+NO_IK_SOLUTION, BEYOND_SAFETY_LIMITS = "no_ik_solution", "safety_limits"
 #: ur_rtde's default RTDE frequency (frequency -1): 500 Hz on e-Series (PolyScope 5), 125 Hz on CB3 (3.x), Hz
 RTDE_DEFAULT_HZ_ESERIES, RTDE_DEFAULT_HZ_CB3 = 500.0, 125.0
 
@@ -73,6 +79,34 @@ def polyscope_version(reply: str) -> tuple[int, ...] | None:
 def remote_query_supported(version: tuple[int, ...] | None) -> bool:
     """Whether the dashboard answers ``is in remote control`` (PolyScope 5.6 and later)."""
     return version is not None and version[:2] >= REMOTE_QUERY_MIN_VERSION
+
+
+def ik_query_supported(version: tuple[int, ...] | None) -> bool:
+    """Whether ur_rtde's control script answers getInverseKinematicsHasSolution (PolyScope 5.10 / 3.15 on)."""
+    if version is None:
+        return False
+    first = IK_QUERY_MIN_VERSION_ESERIES if version[0] >= 5 else IK_QUERY_MIN_VERSION_CB3
+    return version[:2] >= first
+
+
+def target_refusal(kind: str, value, note: str, has_ik: bool | None, within_limits: bool):
+    """The ArmFault for a target the controller refuses, None if it accepts it (pure).
+
+    kind: ``pose`` (value a UR pose (6,) of the TCP in base, m and axis-angle) or ``joints`` (value (6,) rad).
+    has_ik: getInverseKinematicsHasSolution's answer for a pose (None: not asked); within_limits:
+    isPoseWithinSafetyLimits' / isJointsWithinSafetyLimits'. note: the plan step's.
+    """
+    from clutter_search.interfaces import ArmFault
+
+    shown = [round(float(v), 3) for v in value]
+    what = f"TCP pose {shown} (base, m and axis-angle)" if kind == "pose" else f"joints {shown} rad"
+    if has_ik is False:
+        return ArmFault(f"{note}: the controller finds no inverse kinematics solution for the {what}",
+                        code=NO_IK_SOLUTION)
+    if not within_limits:
+        return ArmFault(f"{note}: the controller reports the {what} beyond its safety limits (safety planes, "
+                        "tool position or joint limits of the installation)", code=BEYOND_SAFETY_LIMITS)
+    return None
 
 
 def default_rtde_frequency_hz(version: tuple[int, ...] | None) -> float:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import cv2
 import numpy as np
@@ -33,13 +34,14 @@ def test_dry_run_logs_what_urarm_would_send_and_refuses_the_same():
     pushed = [s.kind for s in arm.sent[len(planned):]]
     assert pushed == ["moveJ"] + ["moveL"] * 2 + ["touch"] + ["moveL"] * 4 + ["moveJ"]
     n = len(arm.sent)
-    with pytest.raises(ArmFault, match="push distance"):
-        arm.push(np.array([0.3, 0.1, 0.05]), np.array([0.0, 1.0, 0.0]), 0.5)
-    with pytest.raises(ArmFault, match="outside workspace"):
-        arm.remove(np.array([0.3, 3.0, 0.08]), "milk")
-    # the touch could go past the workspace, or the lift already puts the rod into the back wall
-    with pytest.raises(ArmFault, match="farthest point|outside workspace|keep-out box 'back'"):
-        arm.remove(np.array([0.3, 0.45, 0.08]), "milk")
+    # refused before anything is sent: a failed action, as URArm's
+    for result, reason in [
+        (arm.push(np.array([0.3, 0.1, 0.05]), np.array([0.0, 1.0, 0.0]), 0.5), "push distance"),
+        (arm.remove(np.array([0.3, 3.0, 0.08]), "milk"), "outside workspace"),
+        # the touch could go past the workspace, or the lift already puts the rod into the back wall
+        (arm.remove(np.array([0.3, 0.45, 0.08]), "milk"), "farthest point|outside workspace|keep-out box 'back'"),
+    ]:
+        assert not result.ok and re.match(rf"unreachable: .*({reason})", result.fault), result.fault
     assert len(arm.sent) == n
 
 
@@ -67,8 +69,8 @@ def test_dry_run_push_sends_the_push_plan_and_refuses_what_urarm_refuses():
                                matrix_from_pose(fk_pose(arm.sent[0].target, arm.config.tcp2flange())), atol=1e-9)
     # The push end is inside the box, but a touch that finds no contact could carry it out, or the wrist would
     # scrape the floor board on the way in: refused by both arms.
-    with pytest.raises(ArmFault, match=r"touch \(farthest point\)|keep-out box"):
-        arm.push(np.array([0.3, 0.42, 0.05]), np.array([0.0, 1.0, 0.0]), 0.02)
+    result = arm.push(np.array([0.3, 0.42, 0.05]), np.array([0.0, 1.0, 0.0]), 0.02)
+    assert not result.ok and re.match(r"unreachable: .*(touch \(farthest point\)|keep-out box)", result.fault)
     assert len(arm.sent) == 9
 
 

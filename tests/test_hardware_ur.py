@@ -229,9 +229,10 @@ def test_push_runs_the_shared_plan_and_ends_home(controller):
 def test_commands_outside_the_envelope_never_leave(controller, action):
     host, admin = controller
     with URArm(host) as arm:
-        with pytest.raises(ArmFault) as info:
-            action(arm)
-        assert info.value.code == "envelope"
+        # Refused before anything moved: a failed action, not a fault; the arm is untouched.
+        result = action(arm)
+        assert not result.ok and result.fault.startswith("unreachable: ") and result.fault.endswith("(envelope)")
+        assert arm._fault is None
     assert moves(admin) == []
 
 

@@ -26,7 +26,7 @@ from clutter_search.approach_plan import (
     tcp_pose,
     turned,
 )
-from clutter_search.interfaces import ArmFault
+from clutter_search.interfaces import UNREACHABLE_FAULT, ArmFault
 from clutter_search.sim.arm_motion import JOINTS, ArmMotion, is_dynamic
 
 logger = logging.getLogger(__name__)
@@ -83,7 +83,7 @@ def plan_approach(
         raise ArmFault(
             f"every approach to shelf {np.round(point, 3).tolist()} (yaws {list(yaws)}, tilts {list(pitches)} deg) "
             "hits the shelf",
-            code="unreachable",
+            code=UNREACHABLE_FAULT,
         )
     logger.debug("no collision-free approach for %s; using the first reachable one", np.round(point, 3))
     return first

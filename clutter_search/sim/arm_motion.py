@@ -16,7 +16,7 @@ import numpy as np
 import pybullet as p
 
 from clutter_search.approach_plan import tcp_pose
-from clutter_search.interfaces import ArmFault, ShelfGeometry
+from clutter_search.interfaces import UNREACHABLE_FAULT, ArmFault, ShelfGeometry
 from clutter_search.kinematics import interpolate_rotation, matrix_from_pos_quat, quat_from_matrix
 from clutter_search.sim import ur5e
 from clutter_search.sim.arm_config import SimArmConfig
@@ -138,11 +138,12 @@ class ArmMotion:
             raise ArmFault(
                 f"tcp pose at shelf ({xyz[0]:.3f}, {xyz[1]:.3f}, {xyz[2]:.3f}) m is out of reach "
                 f"(IK residual {pos_err * 1e3:.1f} mm, {math.degrees(rot_err):.2f} deg)",
-                code="unreachable",
+                code=UNREACHABLE_FAULT,
             )
         if np.any(q < ur5e.JOINT_LOWER) or np.any(q > ur5e.JOINT_UPPER):
             raise ArmFault(
-                f"tcp pose at shelf {np.round(xyz, 3).tolist()} needs joints beyond their limits", code="unreachable"
+                f"tcp pose at shelf {np.round(xyz, 3).tolist()} needs joints beyond their limits",
+                code=UNREACHABLE_FAULT,
             )
         return q
 
@@ -170,7 +171,7 @@ class ArmMotion:
             if np.max(np.abs(q - qs[-1])) > self.config.max_joint_step_rad:
                 raise ArmFault(
                     f"straight line to {np.round(goal[:3, 3], 3).tolist()} passes a singularity or flips the arm",
-                    code="unreachable",
+                    code=UNREACHABLE_FAULT,
                 )
             qs.append(q)
         return qs

@@ -5,6 +5,7 @@ module per part, as a controller has them:
 
 - ``robot``: the UR5e and its controller (state, moves, faults) and the
   ur_rtde control script's register handshake;
+- ``limits``: its answers to the IK and safety-limit queries;
 - ``rtde``: RTDE protocol 2 on 30004;
 - ``dashboard``: the dashboard server on 29999;
 - ``server``: ``FakeURController``, the sockets (one listener per port,

@@ -13,7 +13,9 @@ runs at that fraction; ``polyscope_version``: the dashboard's version reply; ``r
 these back; ``tcp_offset`` [6 values]: the TCP the installation has before any setTcp;
 ``robot_mode``: 3 power off, 5 idle, 7 running, until ``clear_faults``; the vacuum switch:
 ``vacuum_input`` (its bit of actual_digital_input_bits), ``vacuum_delay_s``, ``vacuum_fails``
-(no vacuum ever: a failed grasp), put back by ``reset``). Each
+(no vacuum ever: a failed grasp), put back by ``reset``; ``safety_box_base`` [[x, y, z], [x, y, z]] m in
+base or null: the controller's safety limits, the box a pose must lie in for isPoseWithinSafetyLimits,
+null (the default, and after ``reset``) allowing every reachable pose). Each
 reply is a JSON object with ``ok``. ``AdminClient`` is the client side
 (tests, demos).
 """
@@ -81,6 +83,10 @@ def admin_reply(controller: FakeURController, request: dict) -> dict:
             for name, kind in (("vacuum_fails", bool), ("vacuum_delay_s", float), ("vacuum_input", int)):
                 if name in request:
                     setattr(st, name, kind(request[name]))
+            if "safety_box_base" in request:
+                box = request["safety_box_base"]
+                st.safety_box_base = None if box is None else tuple(
+                    tuple(corner) for corner in np.asarray(box, dtype=float).reshape(2, 3).tolist())
             if "speed_fraction" in request:
                 st.speed_fraction = float(request["speed_fraction"])
             if "robot_mode" in request:
@@ -105,7 +111,7 @@ def admin_reply(controller: FakeURController, request: dict) -> dict:
                 "in_remote": st.in_remote, "stream_stopped": st.stream_stopped,
                 "moving": st.motion is not None, "ports_open": controller.ports_open,
                 "digital_out": st.digital_out, "digital_in": st.digital_in, "speed_fraction": st.speed_fraction,
-                "rtde_output_hz": st.rtde_output_hz,
+                "rtde_output_hz": st.rtde_output_hz, "safety_box_base": st.safety_box_base,
             }
     raise ValueError(f"unknown op {op!r}")
 

@@ -6,7 +6,9 @@ holds the command, ``output_int_register_0`` answers 1 = ready, 2 = done) for
 moveJ, moveJ_IK, moveL, moveL_FK (each also asynchronous, with the script's
 async progress register, ``output_int_register_2``), moveUntilContact,
 start/stop/readContactDetection, stopL, stopJ, setTcp, getTCPOffset,
-setPayload, zeroFtSensor, setWatchdog, protective stop and stop-script;
+setPayload, zeroFtSensor, setWatchdog, getInverseKinematicsHasSolution,
+isPoseWithinSafetyLimits, isJointsWithinSafetyLimits (answered from
+``hardware.ur_emulator.limits``), protective stop and stop-script;
 other commands are acknowledged and recorded. How the arm moves is
 ``hardware.ur_emulator.motion``'s.
 
@@ -28,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from clutter_search.kinematics import UR5E_HOME_Q, fk_pose, matrix_from_pose
+from hardware.ur_emulator.limits import ik_has_solution, joints_within_limits, pose_within_limits
 from hardware.ur_emulator.motion import Motion, ik_step, plan_motion, step_motion, tcp_pose
 
 logger = logging.getLogger(__name__)
@@ -49,7 +52,9 @@ CMD_NAMES = {
     8: "zeroFtSensor", 13: "setStandardDigitalOut", 9: "speedJ", 10: "speedL", 11: "servoJ", 12: "servoC",
     15: "speedStop", 16: "servoStop", 17: "setPayload", 24: "servoL", 25: "toolContact", 26: "getStepTime",
     29: "setTcp", 31: "triggerProtectiveStop", 33: "stopL", 34: "stopJ", 35: "setWatchdog",
-    40: "getTCPOffset", 51: "moveUntilContact", 62: "startContactDetection", 63: "stopContactDetection",
+    36: "isPoseWithinSafetyLimits", 37: "isJointsWithinSafetyLimits", 40: "getTCPOffset",
+    51: "moveUntilContact", 60: "getInverseKinematicsHasSolution", 61: "getInverseKinematicsHasSolution",
+    62: "startContactDetection", 63: "stopContactDetection",
     64: "readContactDetection", 254: "contactDetected", 255: "stopScript",
 }
 #: records that are not control-script commands: the emulator's own events
@@ -84,6 +89,8 @@ class ControllerState:
     #: the installation's TCP (6,) UR pose in the flange frame: what a freshly started control program uses
     installation_tcp: np.ndarray = field(default_factory=lambda: np.zeros(6))
     tcp_speed: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    #: the safety planes / tool-position limits: (lo, hi) corners (3,) m in base the TCP may be in; None: anywhere
+    safety_box_base: tuple | None = None
     tcp_force: np.ndarray = field(default_factory=lambda: np.zeros(6))
     robot_mode: int = ROBOT_MODE_RUNNING
     #: the speed slider (RTDE target_speed_fraction): every motion runs at this fraction of its speed
@@ -141,7 +148,8 @@ class ControllerState:
 #: what ``reset`` puts back: the knobs tests turn through the admin channel
 _ADMIN_DEFAULTS = {"push_lateral_n": 0.0, "jam_stiffness_n_per_m": 0.0, "freeze_tool": False,
                    "installation_tcp": np.zeros(6), "speed_fraction": 1.0, "polyscope_version": POLYSCOPE_VERSION,
-                   "vacuum_fails": False, "vacuum_delay_s": 0.1, "vacuum_input": 0, "digital_out": 0}
+                   "vacuum_fails": False, "vacuum_delay_s": 0.1, "vacuum_input": 0, "digital_out": 0,
+                   "safety_box_base": None}
 
 
 class RobotModel:
@@ -323,6 +331,8 @@ class RobotModel:
             self._contact_detection(cmd, d[:6])
         elif cmd in (8, 17, 29, 35, 40):
             self._tool_command(cmd, d)
+        elif cmd in (36, 37, 60, 61):
+            self._limits_query(cmd, d[:6])
         elif cmd == 31:
             self.record(cmd)
             self.inject("protective_stop")
@@ -347,6 +357,19 @@ class RobotModel:
             st.contact_detect = None
         self.record(cmd, contact=st.contact_step_back > 0)
         st.out_int[st.reg_offset + 1] = st.contact_step_back
+
+    def _limits_query(self, cmd: int, target: np.ndarray) -> None:
+        """isPoseWithinSafetyLimits (36), isJointsWithinSafetyLimits (37), getInverseKinematicsHasSolution (60,
+        61; qnear and the tolerances of 61 are ignored): the answer, 1 or 0, in output_int_register_1."""
+        st = self.state
+        if cmd == 37:
+            answer = joints_within_limits(st, target)
+        elif cmd == 36:
+            answer = pose_within_limits(st, target)
+        else:
+            answer = ik_has_solution(st, target)
+        self.record(cmd, target=target, answer=answer)
+        st.out_int[st.reg_offset + 1] = int(answer)
 
     def _tool_command(self, cmd: int, d: np.ndarray) -> None:
         """zeroFtSensor (8), setPayload (17), setTcp (29), setWatchdog (35), getTCPOffset (40)."""

@@ -248,6 +248,8 @@ class URArm(CommandChannel, ToolControl):
 
     def _checked_move(self, step: Step) -> None:
         """Check one step as a plan's (envelope, path from the arm's joints, controller), then send it."""
+        if self._fault is not None:
+            raise self._fault
         check_steps([step], self.config)
         check_paths([step], self.status()["q"], self.config)
         self._check_targets(plan_targets([step]))

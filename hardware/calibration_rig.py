@@ -2,7 +2,8 @@
 
 ``record_hand_eye`` moves the arm (a ``URArm``, its checked ``move_tcp``)
 through ``hand_eye.hand_eye_poses`` around where the TCP stands, takes a
-left frame at each, and writes a recording directory: ``left_NNN.png`` and
+left frame at each (saying whether the board is in it), and writes a
+recording directory: ``left_NNN.png`` and
 ``hand_eye.json`` (the board, the TCP pose the controller read at each
 frame, the pose commanded), rewritten atomically after every pose so an
 interrupted session keeps what it took. ``solve_recording`` finds the board
@@ -26,47 +27,70 @@ import cv2
 import numpy as np
 
 from clutter_search.atomic_io import atomic_path, atomic_write
-from clutter_search.interfaces import CalibrationError, StereoCalibration, StereoCamera
-from clutter_search.kinematics import pose_from_matrix
-from hardware.hand_eye import CharucoSpec, HandEyeResult, HandEyeSample, collect_samples, find_board, solve_hand_eye
+from clutter_search.interfaces import ArmFault, CalibrationError, StereoCalibration, StereoCamera
+from hardware.hand_eye import CharucoSpec, HandEyeResult, HandEyeSample, find_board, solve_hand_eye
 from hardware.marker_check import VISIT_SPEED_MPS, MarkerSighting, MarkerVisit, locate_marker, plan_marker_visit
+from hardware.ur_safety import BEYOND_SAFETY_LIMITS, NO_IK_SOLUTION
 
 logger = logging.getLogger(__name__)
 
 RECORDING_FILE = "hand_eye.json"
 
 
-def record_hand_eye(arm, camera: StereoCamera, spec: CharucoSpec, poses: list[np.ndarray], out_dir: Path, *,
-                    speed_mps: float, progress: Callable[[str], None] = logger.info) -> Path:
-    """Visit poses (UR poses (6,) in base) with arm.move_tcp at speed_mps, a left frame at each, into out_dir.
+#: ArmFault codes of a move refused before anything was sent: the arm stands where it stood, unharmed
+REFUSED_BEFORE_MOTION = ("envelope", NO_IK_SOLUTION, BEYOND_SAFETY_LIMITS)
 
-    The arm ends where it started. Returns the recording file. ArmFault
-    from any move goes on up (the arm halted, the poses so far recorded).
+
+def record_hand_eye(arm, camera: StereoCamera, calib: StereoCalibration, spec: CharucoSpec,
+                    poses: list[np.ndarray], out_dir: Path, *, speed_mps: float,
+                    progress: Callable[[str], None] = logger.info) -> Path:
+    """Visit poses (UR poses (6,) in base, the first the centre) at speed_mps, a left frame at each, into out_dir.
+
+    Each pose is visited from the centre and the arm returns there before
+    the next (a star, so no move is longer than one pose's tilt and shift;
+    a moveL between two tilted poses may pass near a wrist singularity).
+    A pose whose move is refused before anything is sent (the envelope,
+    the whole-path check, the controller's IK or safety limits) is skipped
+    and said so; the board is looked for in each frame as it is taken, so
+    the operator sees at once where it is lost. The arm ends where it
+    started. Returns the recording file. Any other ArmFault goes on up (the
+    arm halted; the poses so far are recorded).
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     start = np.asarray(arm.tcp_pose(), dtype=float)
     entries: list[dict] = []
-    rectified = {"value": False}
     recording = out_dir / RECORDING_FILE
 
-    def capture() -> np.ndarray:
+    def visit(k: int, pose: np.ndarray) -> None:
         frame = camera.capture()
-        rectified["value"] = frame.rectified
-        return frame.left
-
-    def saved(k: int, image: np.ndarray, sample: HandEyeSample) -> None:
+        tcp_pose = np.asarray(arm.tcp_pose(), dtype=float)
+        sighting = find_board(frame.left, spec, calib, rectified=frame.rectified)
         name = f"left_{k:03d}.png"
         with atomic_path(out_dir / name) as tmp:
-            if not cv2.imwrite(str(tmp), image):
+            if not cv2.imwrite(str(tmp), frame.left):
                 raise OSError(f"{out_dir / name}: could not write the image")
-        entries.append({"image": name, "tcp_pose_base": pose_from_matrix(sample.tcp2base).tolist(),
-                        "commanded_pose_base": np.asarray(poses[k], dtype=float).tolist()})
-        atomic_write(recording, json.dumps({"board": asdict(spec), "rectified": rectified["value"],
+        entries.append({"image": name, "tcp_pose_base": tcp_pose.tolist(),
+                        "commanded_pose_base": np.asarray(pose, dtype=float).tolist()})
+        atomic_write(recording, json.dumps({"board": asdict(spec), "rectified": frame.rectified,
                                             "poses": entries}, indent=1))
-        progress(f"pose {k + 1}/{len(poses)}: {name}")
+        seen = (f"board found, {len(sighting.object_points)} corners, {sighting.rms_px:.2f} px RMS"
+                if sighting is not None else "board NOT found (out of view, blurred or too oblique)")
+        progress(f"pose {k + 1}/{len(poses)}: {seen}")
 
-    collect_samples(poses, lambda pose: arm.move_tcp(pose, speed_mps, "hand-eye pose"), arm.tcp_pose, capture,
-                    lambda image: None, on_pose=saved)
+    centre = np.asarray(poses[0], dtype=float)
+    arm.move_tcp(centre, speed_mps, "hand-eye centre pose")
+    for k, pose in enumerate(poses):
+        if k > 0:
+            try:
+                arm.move_tcp(pose, speed_mps, f"hand-eye pose {k + 1}")
+            except ArmFault as exc:
+                if exc.code not in REFUSED_BEFORE_MOTION:
+                    raise
+                progress(f"pose {k + 1}/{len(poses)}: skipped, refused before moving ({exc.code}): {exc.reason}")
+                continue
+        visit(k, pose)
+        if k > 0:
+            arm.move_tcp(centre, speed_mps, "back to the hand-eye centre pose")
     arm.move_tcp(start, speed_mps, "back to where the hand-eye session started")
     return recording
 
@@ -153,18 +177,14 @@ def visit_marker(arm, camera: StereoCamera, calib: StereoCalibration, cam2shelf:
                    f"move the tool to {above} mm (shelf), {height_m * 1000:.0f} mm above it, the last part at "
                    f"{VISIT_SPEED_MPS * 1000:.0f} mm/s?"):
         return None
-    arm.move_joints(visit.front_q, "in front of the shelf, before the marker")
+    arm.move_joints(visit.entry_q, "above the front waypoint, before the marker")
+    arm.move_tcp(visit.front_pose, arm.config.move_speed_mps, "down to the front waypoint")
     arm.move_tcp(visit.above_pose, VISIT_SPEED_MPS, "above the marker")
     reached = np.asarray(arm.tcp_pose(), dtype=float)
-    wait(f"the tool tip should stand {height_m * 1000:.0f} mm above the marker's centre; measure the gap and the "
+    wait(f"the underside of the tool tip should stand {height_m * 1000:.0f} mm above the marker's centre "
+         f"(its axis {(visit.above_shelf[2] - sighting.centre_shelf[2]) * 1000:.0f} mm); measure the gap and the "
          "sideways offset, then press Enter to back out")
     arm.move_tcp(visit.front_pose, arm.config.move_speed_mps, "back out in front of the shelf")
+    arm.move_tcp(visit.entry_pose, arm.config.move_speed_mps, "up from the front waypoint")
     arm.home()
     return VisitReport(sighting, visit, reached)
-
-
-def cam2base_entry(result: HandEyeResult) -> dict:
-    """The printable summary of a solution: camera and board poses as UR poses, residuals."""
-    return {"cam2base_pose": pose_from_matrix(result.cam2base).tolist(),
-            "board2tcp_pose": pose_from_matrix(result.board2tcp).tolist(),
-            "rms_px": result.rms_px, "max_residual_mm": float(result.residual_mm.max()), "poses_used": result.used}

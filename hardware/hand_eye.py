@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -286,28 +285,3 @@ def hand_eye_poses(centre_pose: np.ndarray, count: int = 12, *, tilt_deg: float 
         t[:3, 3] = centre[:3, 3] + direction * shift_m
         poses.append(pose_from_matrix(t))
     return poses
-
-
-def collect_samples(poses: list[np.ndarray], move_to: Callable[[np.ndarray], None],
-                    read_tcp: Callable[[], np.ndarray], capture_left: Callable[[], np.ndarray],
-                    find: Callable[[np.ndarray], BoardSighting | None],
-                    on_pose: Callable[[int, np.ndarray, HandEyeSample], None] | None = None,
-                    ) -> list[HandEyeSample]:
-    """Visit each pose (move_to), read the TCP as the controller has it, take a left image, find the board.
-
-    The TCP pose is the controller's reading after the move, not the
-    commanded pose. on_pose(k, image, sample) is told of each pose (to
-    save the image, print progress).
-    """
-    samples = []
-    for k, pose in enumerate(poses):
-        move_to(pose)
-        tcp2base = matrix_from_pose(np.asarray(read_tcp(), dtype=float))
-        image = capture_left()
-        sighting = find(image)
-        if sighting is None:
-            logger.warning("pose %d: board not found", k)
-        samples.append(HandEyeSample(tcp2base, sighting))
-        if on_pose is not None:
-            on_pose(k, image, samples[-1])
-    return samples

@@ -7,7 +7,8 @@ goes, slowly, to ``height_m`` above it with the tool held as for a remove,
 through the same front waypoint. The operator measures the gap between the
 tool tip and the marker: what differs from ``height_m`` (and the sideways
 offset) is the error of the whole chain camera -> shelf -> base -> TCP at
-that point, the error a remove meets.
+that point, the error a remove meets. The gap is measured below the tool
+(the tool's axis stands its radius higher).
 
 Frames: ``cam`` (rectified left camera), ``shelf``, ``base``; metres.
 """
@@ -22,6 +23,7 @@ import numpy as np
 
 from clutter_search.interfaces import CalibrationError, StereoCalibration
 from hardware.ur_config import URArmConfig
+from hardware.ur_paths import PathLimits
 from hardware.ur_plan import joint_move_to, pose_in_base
 
 logger = logging.getLogger(__name__)
@@ -100,27 +102,39 @@ def locate_marker(left: np.ndarray, right: np.ndarray, calib: StereoCalibration,
     return sighting
 
 
+#: how far above the front waypoint the arm arrives from home, m: a joint move straight to the front
+#: waypoint of a point near the floor may swing the TCP below the workspace box on its way
+ENTRY_RISE_M = 0.08
+
+
 @dataclass(frozen=True)
 class MarkerVisit:
-    """The motions of a visit: front_q (6,) rad in front of the shelf; above_pose, front_pose (6,) UR poses."""
+    """The motions of a visit, in order: a moveJ to entry_q (6,) rad (entry_pose, ENTRY_RISE_M above the front
+    waypoint), moveL down to front_pose, slowly in to above_pose; back the same way. Poses (6,) UR, base."""
 
-    front_q: np.ndarray
+    entry_q: np.ndarray
+    entry_pose: np.ndarray
     front_pose: np.ndarray
     above_pose: np.ndarray
     above_shelf: np.ndarray
 
 
 def plan_marker_visit(point_shelf: np.ndarray, config: URArmConfig, *, height_m: float = 0.02) -> MarkerVisit:
-    """The tool, held as for a straight remove, at height_m above point_shelf (3,) m, through the front waypoint.
+    """The tool, held as for a straight remove, height_m above point_shelf (3,) m, through the front waypoint.
 
-    The front waypoint is a remove's (``approach_clearance_m`` in front of
-    the opening, on the line into the shelf through the point above the
-    marker). ArmFault ``envelope`` when the point is out of reach.
+    height_m is the gap below the tool: the TCP (the tool tip's axis) stands
+    ``PathLimits.tool_radius_m`` higher, the tool's radius as the path
+    checks model it, so a gap of 2 cm keeps the tool as clear of the floor
+    as the checks demand. The front waypoint is a remove's
+    (``approach_clearance_m`` in front of the opening, on the line into the
+    shelf through the point above the marker). ArmFault ``envelope`` when
+    the entry is out of reach.
     """
-    above = np.asarray(point_shelf, dtype=float) + [0.0, 0.0, height_m]
+    above = np.asarray(point_shelf, dtype=float) + [0.0, 0.0, height_m + PathLimits().tool_radius_m]
     front = above.copy()
     front[1] = -config.approach_clearance_m
     rotation = np.asarray(config.tool2shelf)
-    front_pose = pose_in_base(front, rotation, config)
-    front_step = joint_move_to(front_pose, config, "in front of the shelf, before the marker")
-    return MarkerVisit(np.asarray(front_step.target), front_pose, pose_in_base(above, rotation, config), above)
+    entry_pose = pose_in_base(front + [0.0, 0.0, ENTRY_RISE_M], rotation, config)
+    entry = joint_move_to(entry_pose, config, "above the front waypoint, before the marker")
+    return MarkerVisit(np.asarray(entry.target), entry_pose, pose_in_base(front, rotation, config),
+                       pose_in_base(above, rotation, config), above)

@@ -447,6 +447,10 @@ def _check_push_candidate(contact_shelf: np.ndarray, direction_shelf: np.ndarray
     return plan
 
 
+#: how near a front waypoint (shelf y = -approach_clearance_m) a TCP still counts as standing at it, m
+FRONT_WAYPOINT_TOLERANCE_M = 0.005
+
+
 def plan_back_out(tcp_pose_base: np.ndarray, config: URArmConfig) -> Step | None:
     """The slow moveL that takes a TCP at tcp_pose_base (6,) out of the shelf along the tool's axis; None outside.
 
@@ -463,7 +467,8 @@ def plan_back_out(tcp_pose_base: np.ndarray, config: URArmConfig) -> Step | None
     tcp2shelf = np.linalg.inv(shelf2base) @ matrix_from_pose(np.asarray(tcp_pose_base, dtype=float))
     x, y, z = tcp2shelf[:3, 3]
     clearance, shelf = config.approach_clearance_m, config.shelf
-    inside = (y > -clearance and -clearance < x < shelf.width_m + clearance
+    # a TCP standing at a front waypoint (the controller ends a move within millimetres of it) is outside
+    inside = (y > -clearance + FRONT_WAYPOINT_TOLERANCE_M and -clearance < x < shelf.width_m + clearance
               and -clearance < z < shelf.height_m + clearance)
     if not inside:
         return None

@@ -218,15 +218,20 @@ def test_a_marker_on_the_floor_is_localised_in_the_shelf_frame():
 
 
 def test_the_marker_visit_stands_the_tool_above_the_marker_through_the_front_waypoint():
+    from clutter_search.kinematics import fk_pose
+    from hardware.marker_check import ENTRY_RISE_M
+    from hardware.ur_paths import PathLimits
+
     config = URArmConfig()
     point = np.array([0.25, 0.18, 0.0])
     visit = plan_marker_visit(point, config, height_m=0.02)
     shelf2base = np.asarray(config.shelf2base)
-    assert np.allclose(visit.above_pose[:3], shelf2base[:3, :3] @ (point + [0, 0, 0.02]) + shelf2base[:3, 3])
+    axis_m = 0.02 + PathLimits().tool_radius_m  # the gap is below the tool; its axis stands its radius higher
+    assert np.allclose(visit.above_pose[:3], shelf2base[:3, :3] @ (point + [0, 0, axis_m]) + shelf2base[:3, 3])
     front_shelf = _inv(shelf2base) @ np.append(visit.front_pose[:3], 1.0)
     assert front_shelf[1] == pytest.approx(-config.approach_clearance_m)
-    assert np.allclose(front_shelf[[0, 2]], [0.25, 0.02])
-    # the front joints reach the front pose with the configured tool
-    from clutter_search.kinematics import fk_pose
-
-    assert np.allclose(fk_pose(visit.front_q, config.tcp2flange())[:3], visit.front_pose[:3], atol=1e-6)
+    assert np.allclose(front_shelf[[0, 2]], [0.25, axis_m])
+    entry_shelf = _inv(shelf2base) @ np.append(visit.entry_pose[:3], 1.0)
+    assert np.allclose(entry_shelf[:3], front_shelf[:3] + [0, 0, ENTRY_RISE_M])
+    # the entry joints reach the entry pose with the configured tool
+    assert np.allclose(fk_pose(visit.entry_q, config.tcp2flange())[:3], visit.entry_pose[:3], atol=1e-6)

@@ -153,7 +153,8 @@ def _hand_eye(args: argparse.Namespace) -> int:
                 if not (args.yes or _ask(f"visit {len(poses)} poses within {args.shift_mm:.0f} mm and "
                                          f"{args.tilt_deg:.0f} deg of the TCP at {args.speed_mps} m/s?")):
                     return _fail("not moved (answer was not yes)")
-                record_hand_eye(arm, camera, spec, poses, args.record, speed_mps=args.speed_mps, progress=print)
+                record_hand_eye(arm, camera, calib, spec, poses, args.record, speed_mps=args.speed_mps,
+                                progress=print)
             finally:
                 _close(arm, camera)
             directory = args.record

@@ -71,7 +71,8 @@ def test_run_with_a_complete_ur_config_uses_it(emulator, tmp_path, capsys):
     # the arm stands at the measured home, the rod already the installation's TCP
     emulator.admin.request("set", tcp_offset=list(URArmConfig().tcp_pose_flange), q=HOME_Q)
     config = _write_config(tmp_path / "arm.json", shelf2base=MEASURED_SHELF2BASE, gripper_output="standard:2",
-                           gripper_settle_s=0.05, drop_q=DROP_Q, home_q=HOME_Q, stream_timeout_s=3.0)
+                           gripper_settle_s=0.05, drop_q=DROP_Q, home_q=HOME_Q, stream_timeout_s=3.0,
+                           watchdog_min_frequency_hz=2.0)  # patient on a loaded machine, as conftest's
     code = _run(emulator.host, tmp_path / "runs", "--arm-config", str(config), "--max-steps", "1")
     assert code in (0, 1), capsys.readouterr().err  # 1: the step limit, not a refusal (2)
     (run_dir,) = (tmp_path / "runs").iterdir()

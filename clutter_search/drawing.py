@@ -1,5 +1,6 @@
-"""Pictures for people: detections drawn on the image they were found in (the episode's step pictures and
-``perception detect --show``), and the arm's next motion drawn on the top view (``run --step``)."""
+"""Detections drawn on the image they were found in: the episode's step pictures and ``perception detect --show``.
+
+The top view's picture (map, objects, the next motion) is ``clutter_search.top_view``."""
 
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ def draw_detections(image: np.ndarray, items: Sequence[ObjectLocation | Detectio
     """
     out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
     scale = max(out.shape[1] / 1024.0, 0.35)
+    labels = []
     for item in items:
         located = isinstance(item, ObjectLocation)
         det = item.detection if located else item
@@ -37,32 +39,34 @@ def draw_detections(image: np.ndarray, items: Sequence[ObjectLocation | Detectio
             cv2.polylines(out, [np.round(quad).astype(np.int32)], True, colour, max(1, round(2 * scale)))
         u, v = (int(round(c)) for c in det.centroid_px)
         cv2.circle(out, (u, v), max(2, round(4 * scale)), colour, -1)
-        label = f"{det.object_name}#{det.instance} {det.view_angle_deg:.0f}deg" + (" BLOCKED" if blocked else "")
-        cv2.putText(out, label, (u + 6, v - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * scale * 1.4,
-                    colour, max(1, round(scale * 1.5)), cv2.LINE_AA)
+        text = f"{det.object_name}#{det.instance} {det.view_angle_deg:.0f}deg" + (" BLOCKED" if blocked else "")
+        labels.append((text, (u, v), colour))
+    draw_labels(out, labels, font_scale=0.5 * scale * 1.4)
     return out
 
 
-#: BGR colour of a planned motion on the top view
-_MAGENTA = (200, 40, 220)
+def draw_labels(out: np.ndarray, labels: Sequence[tuple[str, tuple[float, float], tuple[int, int, int]]], *,
+                font_scale: float = 0.45) -> None:
+    """Each (text, (u, v) pixel, BGR colour) in a boxed label just above its point, in place.
 
-
-def draw_motion(top_view: np.ndarray, path_px: np.ndarray, label: str, *, upscale: int = 2) -> np.ndarray:
-    """A copy of the top view, upscale times larger, with a motion's path drawn as arrows and labelled.
-
-    top_view: HxWx3 uint8 BGR grid picture (open front at the bottom).
-    path_px: Nx2 (u, v) pixels of the path's points in top_view, in order
-    (e.g. in front of the shelf, the touch, the end of a push). The last
-    point is ringed; the label goes along the top. Returns
-    (H * upscale)x(W * upscale)x3 uint8 BGR with a band for the label.
+    A label that would overlap one already drawn moves up until it does not
+    (the points nearest the image's bottom, the front of a shelf, first), with
+    a line back to its point. Text is dark on white, the box edged in the colour.
     """
-    out = cv2.resize(top_view, None, fx=upscale, fy=upscale, interpolation=cv2.INTER_NEAREST)
-    band = np.full((28, out.shape[1], 3), 255, np.uint8)
-    out = np.vstack([band, out])
-    points = np.round(np.asarray(path_px, dtype=np.float64) * upscale + [0, band.shape[0]]).astype(np.int32)
-    for a, b in zip(points[:-1], points[1:]):
-        cv2.arrowedLine(out, tuple(int(v) for v in a), tuple(int(v) for v in b), _MAGENTA, 2, cv2.LINE_AA,
-                        tipLength=min(0.3, 12.0 / max(1.0, float(np.linalg.norm(b - a)))))
-    cv2.circle(out, tuple(int(v) for v in points[-1]), 7, _MAGENTA, 2, cv2.LINE_AA)
-    cv2.putText(out, label, (6, 19), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (40, 40, 40), 1, cv2.LINE_AA)
-    return out
+    thickness = max(1, round(font_scale * 2))
+    placed: list[tuple[int, int, int, int]] = []
+    for text, (u, v), colour in sorted(labels, key=lambda item: -item[1][1]):
+        u, v = int(round(u)), int(round(v))
+        (tw, th), _ = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, font_scale, thickness)
+        x0, y1 = int(np.clip(u - tw // 2, 0, max(0, out.shape[1] - tw - 6))), v - 9
+        while any(x0 < b[2] and b[0] < x0 + tw + 6 and y1 - th - 6 < b[3] and b[1] < y1 for b in placed):
+            y1 -= th + 8
+        y1 = max(y1, th + 6)
+        box = (x0, y1 - th - 6, x0 + tw + 6, y1)
+        placed.append(box)
+        if y1 < v - 9:
+            cv2.line(out, (u, v - 5), (u, y1), colour, 1, cv2.LINE_AA)
+        cv2.rectangle(out, box[:2], box[2:], (255, 255, 255), -1)
+        cv2.rectangle(out, box[:2], box[2:], colour, thickness)
+        cv2.putText(out, text, (x0 + 3, y1 - 4), cv2.FONT_HERSHEY_SIMPLEX, font_scale, (30, 30, 30), thickness,
+                    cv2.LINE_AA)

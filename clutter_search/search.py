@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from clutter_search.episode_log import EpisodeLog
+from clutter_search.top_view import describe, motion_path
 from clutter_search.episode_records import (
     TARGET_ABSENT,
     action_record,
@@ -504,7 +505,10 @@ def _save_images(ep: _Episode, step: _Step) -> None:
     images = step.record["images"] = {}
     if ep.draw is not None and image is not None:
         images["left"] = ep.log.save_image(step.number, "left", ep.draw(image, step.locations), "png")
-    grid = ep.mapper.image()
+    motion = motion_path(step.action, step.locations, step.state.segments if step.state else (),
+                         push_distance_m=ep.config.push_distance_m,
+                         clear_point=lambda seg: clear_point(seg, ep.config.clear_height_m))
+    grid = ep.mapper.picture(f"step {step.number}: {describe(step.action)}", step.locations, motion)
     if grid is not None:
         images["grid"] = ep.log.save_image(step.number, "grid", grid, "png")
 

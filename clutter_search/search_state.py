@@ -334,3 +334,16 @@ class GridMapper:
     def image_px(self, xy_shelf: np.ndarray) -> np.ndarray:
         """(..., 2) float64 (u, v) pixels in :meth:`image` of shelf x-y points (..., 2), metres."""
         return self.map.pixel_of(xy_shelf, self.IMAGE_SCALE)
+
+    def picture(self, title: str, locations: Sequence[ObjectLocation], motion_shelf: np.ndarray | None
+                ) -> np.ndarray | None:
+        """The map for a person (``top_view.annotate_top_view``): legend, scale, objects, the next motion."""
+        from clutter_search.top_view import annotate_top_view
+
+        image = self.image()
+        if image is None:
+            return None
+        camera = self.map.camera_xy
+        return annotate_top_view(image, self.image_px, title=title, locations=locations, motion_shelf=motion_shelf,
+                                 px_per_m=self.IMAGE_SCALE / self.map.cell_m,
+                                 camera_x_m=None if camera is None else float(camera[0]))

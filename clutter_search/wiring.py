@@ -156,16 +156,15 @@ def _confirming(arm: Arm, confirm: Callable[[str], bool], mapper: GridMapper, lo
     import cv2
 
     from clutter_search.confirming_arm import ConfirmingArm
-    from clutter_search.drawing import draw_motion
 
     def picture(number: int, label: str, path_shelf: np.ndarray) -> str | None:
-        top_view = mapper.image()
-        if top_view is None:
+        drawn = mapper.picture(f"motion {label}", [], path_shelf)
+        if drawn is None:
             return None
         folder = log.run_dir / "images"
         folder.mkdir(exist_ok=True)
         path = folder / f"motion{number:03d}.png"
-        if not cv2.imwrite(str(path), draw_motion(top_view, mapper.image_px(path_shelf[:, :2]), label)):
+        if not cv2.imwrite(str(path), drawn):
             raise OSError(f"{path}: could not write image")
         return str(path)
 

@@ -169,6 +169,7 @@ def test_step_shows_each_motion_and_a_refusal_ends_the_episode(tmp_path, capsys,
     from clutter_search.sim import SimWorld
     from clutter_search.sim.scenes import ObjectPlacement, SceneSpec
     from clutter_search.search_state import GridMapper
+    from clutter_search.top_view import MOTION_BGR
     from hardware.replay import record
 
     scene = SceneSpec("one-box", (ObjectPlacement("cereal_box", 0, 0.30, 0.09),))
@@ -191,12 +192,14 @@ def test_step_shows_each_motion_and_a_refusal_ends_the_episode(tmp_path, capsys,
     assert "next motion 1: move home\n" in err  # no path to draw for home
     assert f"top view: {run_dir / 'images' / 'motion002.png'}" in err
     picture = cv2.imread(str(run_dir / "images" / "motion002.png"))
-    magenta = np.argwhere(np.all(np.abs(picture.astype(int) - [200, 40, 220]) < 30, axis=2))  # (v, u) pixels
-    x_m, y_m = float(found.group(1)), float(found.group(2))
-    # 5 mm cells (GridMap's default), IMAGE_SCALE px per cell, drawn 2x larger (draw_motion), the front at the bottom
+    # 5 mm cells (GridMap's default), IMAGE_SCALE px per cell, drawn 2x larger; a 30 px title band on top
     px_per_m = GridMapper.IMAGE_SCALE * 2 / 0.005
-    u_face, v_face = x_m * px_per_m, picture.shape[0] - y_m * px_per_m
+    map_w, map_h, top = int(0.6 * px_per_m), int(0.4 * px_per_m), 30
+    magenta = np.argwhere(np.all(np.abs(picture.astype(int) - MOTION_BGR) < 30, axis=2))  # (v, u) pixels
+    magenta = magenta[magenta[:, 1] < map_w]  # on the map, not the legend's sample arrow
+    x_m, y_m = float(found.group(1)), float(found.group(2))
+    u_face, v_face = x_m * px_per_m, top + map_h - y_m * px_per_m
     assert abs(np.median(magenta[:, 1]) - u_face) < 3  # the approach runs straight into the shelf at the face's x
-    assert magenta[:, 0].max() >= picture.shape[0] - 3 and abs(magenta[:, 0].min() - v_face) < 10
+    assert magenta[:, 0].max() >= top + map_h - 3 and abs(magenta[:, 0].min() - v_face) < 12
     ep = read_episode(run_dir)
     assert ep.end["status"] == "interrupted" and ep.end["removals"] == 0

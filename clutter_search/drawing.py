@@ -46,8 +46,9 @@ def draw_detections(image: np.ndarray, items: Sequence[ObjectLocation | Detectio
 
 
 def draw_labels(out: np.ndarray, labels: Sequence[tuple[str, tuple[float, float], tuple[int, int, int]]], *,
-                font_scale: float = 0.45) -> None:
-    """Each (text, (u, v) pixel, BGR colour) in a boxed label just above its point, in place.
+                font_scale: float = 0.45) -> list[tuple[int, int, int, int]]:
+    """Each (text, (u, v) pixel, BGR colour) in a boxed label just above its point, in place; the boxes
+    (x0, y0, x1, y1) pixels, in the order drawn.
 
     A label that would overlap one already drawn moves up until it does not
     (the points nearest the image's bottom, the front of a shelf, first), with
@@ -70,3 +71,4 @@ def draw_labels(out: np.ndarray, labels: Sequence[tuple[str, tuple[float, float]
         cv2.rectangle(out, box[:2], box[2:], colour, thickness)
         cv2.putText(out, text, (x0 + 3, y1 - 4), cv2.FONT_HERSHEY_SIMPLEX, font_scale, (30, 30, 30), thickness,
                     cv2.LINE_AA)
+    return placed

@@ -17,6 +17,7 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 
 from clutter_search.model_features import ModelImage
+from clutter_search.objectdb.database import FITTED_SHAPES
 
 #: Grey levels by which an object pixel differs from a model view's plain background (its corner pixel).
 _BACKGROUND_TOLERANCE = 24
@@ -102,7 +103,7 @@ class ModelGeometry:
         shape = self.object_shapes.get(name)
         size = self.object_sizes_m.get(name)
         cols = self._silhouette(view)
-        if shape not in ("box", "cylinder") or size is None or cols is None:
+        if shape not in FITTED_SHAPES or size is None or cols is None:
             return None
         return shape, size, cols
 

@@ -190,7 +190,7 @@ def test_save_is_atomic_leaves_no_temp_files_and_keeps_mode(db_path):
 def test_save_refuses_invalid_db_and_writes_nothing(db_path):
     db = load_db(db_path)
     before = snapshot(db_path.parent)
-    bad = ObjectDB(db_path, db.objects + (ObjectEntry("jam", "jar", None, (ModelView(0.0, "models/jam/x.png"),)),))
+    bad = ObjectDB(db_path, db.objects + (ObjectEntry("jam", "cylinder", None, (ModelView(0.0, "models/jam/x.png"),)),))
     with pytest.raises(ObjectDBError, match=r"jam\.views\[0\]\.image: expected an existing image file"):
         save_db(bad)
     with pytest.raises(ObjectDBError, match="objects: expected a name"):
@@ -199,14 +199,14 @@ def test_save_refuses_invalid_db_and_writes_nothing(db_path):
 
 
 def _tricky_db(folder: Path) -> ObjectDB:
-    """One object whose strings need quoting, an unknown size and fractional angles."""
+    """One object whose image names need quoting and escaping, an unknown size and fractional angles."""
     (folder / "models" / "jam").mkdir(parents=True)
     rng = np.random.default_rng(5)
     views = []
-    for angle, name in [(12.5, "1st view.png"), (300.25, "second.png")]:
+    for angle, name in [(12.5, "1st view & lid.png"), (300.25, "second.png")]:
         cv2.imwrite(str(folder / "models" / "jam" / name), rng.integers(0, 256, (8, 8, 3), dtype=np.uint8))
         views.append(ModelView(angle, f"models/jam/{name}"))
-    return ObjectDB(folder / "object_db.xml", (ObjectEntry("jam", "glass jar & lid", None, views, 0.8),))
+    return ObjectDB(folder / "object_db.xml", (ObjectEntry("jam", "cylinder", None, views, 0.8),))
 
 
 @pytest.mark.parametrize("case", ["fixture", "single", "empty", "tricky"])
@@ -481,6 +481,8 @@ ENTRY_PROBLEMS = [
     ({"size_m": (0.1, -0.05, 0.2)}, "0.1 0.05 0.2", "0.1 -0.05 0.2"),
     ({"distance_m": 0.0}, "  <views>", "  <distance_m>0.</distance_m>\n  <views>"),
     ({"shape": ""}, "<shape>box", '<shape>""'),
+    # any shape but box or cylinder turns the yaw fit off, so a typo is refused rather than taken as unknown
+    ({"shape": "bx"}, "<shape>box", "<shape>bx"),
     ({"angles": [0.0, 0.0]}, "</_></views>",
      "</_>\n    <_><angle_deg>0.</angle_deg><image>models/tea/view_120.png</image></_></views>"),
 ]

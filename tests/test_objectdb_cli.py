@@ -69,7 +69,9 @@ def test_validate_ok_and_broken(db_path, capsys):
     code, out, err = run(capsys, "db", "--db", str(db_path), "validate")
     assert code == 1
     lines = err.splitlines()
-    assert lines[0].startswith(f"{db_path}:16: tea.views[0].image: expected an existing image file")
+    assert lines[0].startswith(f"{db_path}: 1 model image(s) missing. Image paths are relative to the database's "
+                               f"folder, {db_path.parent}")
+    assert lines[1] == "  tea.views[0].image (line 16): models/tea/view_000.png"
     assert lines[-1] == f"{db_path}: 1 problem(s)"
 
 
@@ -86,7 +88,7 @@ def test_add_and_remove(db_path, capsys):
     assert "added jam (2 views)" in out
     jam = load_db(db_path)["jam"]
     assert jam.size_m == (0.075, 0.075, 0.1) and [v.angle_deg for v in jam.views] == [0.0, 180.0]
-    code, out, _ = run(capsys, "db", "--db", str(db_path), "remove", "jam")
+    code, out, _ = run(capsys, "db", "--db", str(db_path), "remove", "jam", "--yes")
     assert code == 0 and "removed jam" in out
     assert load_db(db_path).names == ("tea", "soda_can")
     assert not (db_path.parent / "models" / "jam").exists()
@@ -181,3 +183,151 @@ def test_build_sim_resolution_option(tmp_path, capsys, fake_sim):
             main(["db", "build-sim", "--out", str(out_path), "--resolution", bad])
         assert exc.value.code == 2
         assert message in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------
+# db new: an empty database every reader accepts
+# --------------------------------------------------------------------------
+
+
+def test_new_writes_an_empty_database_that_cv2_lxml_and_load_db_read(tmp_path, capsys):
+    import cv2
+    from lxml import etree
+
+    path = tmp_path / "mine" / "object_db.xml"
+    code, out, err = run(capsys, "db", "new", str(path))
+    assert code == 0, err
+    assert f"wrote {path}" in out
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    assert fs.isOpened() and fs.getNode("obj_count").real() == 0 and fs.getNode("objects").size() == 0
+    fs.release()
+    root = etree.parse(str(path)).getroot()
+    assert root.tag == "opencv_storage" and root.findtext("obj_count") == "0"
+    assert len(load_db(path)) == 0 and validate_db(path) == []
+    code, out, _ = run(capsys, "db", "validate", str(path))
+    assert code == 0 and out.strip() == f"{path}: ok (0 objects, 0 model images)"
+    assert [p.name for p in path.parent.iterdir()] == ["object_db.xml"]  # no temporary file left behind
+
+
+def test_new_then_add_then_load_finds_the_object(tmp_path, capsys):
+    path = tmp_path / "object_db.xml"
+    assert run(capsys, "db", "new", str(path))[0] == 0
+    code, _, err = run(capsys, "db", "--db", str(path), "add", "tea", "--shape", "box",
+                       "--size", "0.1", "0.05", "0.2", "--images", str(DATA / "models" / "tea" / "view_000.png"),
+                       "--angles", "0")
+    assert code == 0, err
+    db = load_db(path)
+    assert db.names == ("tea",) and db["tea"].shape == "box"
+    assert db.image_path(db["tea"].views[0]) == tmp_path / "models" / "tea" / "view_000.png"
+    assert run(capsys, "db", "validate", str(path))[0] == 0
+
+
+def test_new_refuses_an_existing_file_unless_forced(db_path, capsys):
+    before = db_path.read_bytes()
+    code, _, err = run(capsys, "db", "new", str(db_path))
+    assert code == 1 and err.count("\n") == 1
+    assert "expected a path with no file yet (--force replaces one), got an existing file" in err
+    assert db_path.read_bytes() == before
+    assert run(capsys, "db", "new", str(db_path), "--force")[0] == 0
+    assert len(load_db(db_path)) == 0
+
+
+def test_hand_written_empty_database_with_a_lone_zero_count_loads(tmp_path):
+    path = tmp_path / "object_db.xml"
+    path.write_text('<?xml version="1.0"?>\n<opencv_storage>\n<obj_count>0</obj_count>\n<objects></objects>\n'
+                    "<model_count>0</model_count>\n</opencv_storage>\n")
+    assert validate_db(path) == [] and len(load_db(path)) == 0
+
+
+def test_add_to_a_missing_file_says_how_to_start_one(tmp_path, capsys):
+    code, _, err = run(capsys, "db", "--db", str(tmp_path / "none.xml"), "add", "tea",
+                       "--images", str(DATA / "models" / "tea" / "view_000.png"), "--angles", "0")
+    assert code == 1 and err.count("\n") == 1 and "clutter-search db new PATH" in err
+    assert not (tmp_path / "none.xml").exists()
+
+
+# --------------------------------------------------------------------------
+# db validate, shapes, db remove: as a new user meets them
+# --------------------------------------------------------------------------
+
+
+def test_validate_of_a_copy_without_models_says_once_where_images_are_looked_for(tmp_path, capsys):
+    shipped = Path(__file__).resolve().parent.parent / "object_db.xml"
+    copy = tmp_path / "copy.xml"
+    shutil.copyfile(shipped, copy)
+    code, _, err = run(capsys, "db", "validate", str(copy))
+    assert code == 1
+    lines = err.splitlines()
+    assert len(lines) <= 8, err
+    assert lines[0] == (f"{copy}: 168 model image(s) missing. Image paths are relative to the database's folder, "
+                        f"{tmp_path}: a database copied elsewhere needs its models/ folder beside it.")
+    assert lines[1].startswith("  tea_box.views[0].image (line ") and lines[1].endswith(": models/tea_box/view_000.png")
+    assert lines[-2] == "  ... and 163 more" and lines[-1] == f"{copy}: 168 problem(s)"
+
+
+def test_validate_refuses_a_shape_without_yaw_fit_and_lists_the_valid_ones(db_path, capsys):
+    db_path.write_text(db_path.read_text().replace("<shape>box</shape>", "<shape>bx</shape>", 1))
+    code, _, err = run(capsys, "db", "validate", str(db_path))
+    assert code == 1
+    assert "tea.shape: expected one of box, cylinder, unknown (unknown: no yaw fit), got 'bx'" in err
+
+
+def test_add_refuses_an_unknown_shape(db_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["db", "--db", str(db_path), "add", "jam", "--shape", "bx",
+              "--images", str(DATA / "extra" / "jam_0.png"), "--angles", "0"])
+    assert exc.value.code == 2 and "choose from 'box', 'cylinder', 'unknown'" in capsys.readouterr().err
+    assert "jam" not in load_db(db_path)
+
+
+def _files(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_remove_that_deletes_images_needs_yes_when_not_at_a_terminal(db_path, capsys):
+    before = _files(db_path.parent)
+    code, out, err = run(capsys, "db", "--db", str(db_path), "remove", "tea")
+    assert code == 1 and out == ""
+    assert "nothing removed: to remove tea from" in err and "delete its 3 model image file(s), pass --yes" in err
+    assert _files(db_path.parent) == before
+    code, _, err = run(capsys, "db", "--db", str(db_path), "remove", "tea", "--keep-images")
+    assert code == 0, err
+    assert "tea" not in load_db(db_path) and (db_path.parent / "models" / "tea" / "view_000.png").is_file()
+
+
+def test_remove_asks_at_a_terminal(db_path, capsys, monkeypatch):
+    class Terminal:
+        def __init__(self, answer: str) -> None:
+            self.answer = answer
+
+        def isatty(self) -> bool:
+            return True
+
+        def readline(self) -> str:
+            return self.answer
+
+    monkeypatch.setattr("sys.stdin", Terminal("n\n"))
+    code, _, err = run(capsys, "db", "--db", str(db_path), "remove", "tea")
+    assert code == 1 and "delete its 3 model image file(s)? [y/N]" in err and "tea" in load_db(db_path)
+    monkeypatch.setattr("sys.stdin", Terminal("y\n"))
+    assert run(capsys, "db", "--db", str(db_path), "remove", "tea")[0] == 0
+    assert "tea" not in load_db(db_path) and not (db_path.parent / "models" / "tea").exists()
+
+
+def test_remove_from_the_shipped_database_needs_yes_even_keeping_images(db_path, capsys, monkeypatch):
+    # the checkout's own object_db.xml is never touched here: a copy stands in for it
+    monkeypatch.setattr("clutter_search.cli.db.is_shipped_db", lambda path: Path(path) == db_path)
+    before = _files(db_path.parent)
+    code, _, err = run(capsys, "db", "--db", str(db_path), "remove", "tea", "--keep-images")
+    assert code == 1 and f"remove tea from the shipped database {db_path}, pass --yes" in err
+    assert _files(db_path.parent) == before
+    assert run(capsys, "db", "--db", str(db_path), "remove", "tea", "--keep-images", "--yes")[0] == 0
+
+
+def test_shipped_database_is_recognised(db_path, monkeypatch):
+    from clutter_search.objectdb import default_db_path, is_shipped_db
+
+    monkeypatch.delenv(DB_ENV_VAR, raising=False)
+    shipped = Path(__file__).resolve().parent.parent / "object_db.xml"
+    assert default_db_path() == shipped
+    assert is_shipped_db(shipped) and not is_shipped_db(db_path)

@@ -12,12 +12,16 @@ from clutter_search.cli.arguments import image_size, positive_int
 from clutter_search.objectdb import (
     DB_ENV_VAR,
     MODELS_DIR,
+    SHAPES,
+    MissingImageError,
     ModelView,
     ObjectDB,
     ObjectDBError,
     ObjectEntry,
     add_object,
+    create_db,
     default_db_path,
+    is_shipped_db,
     load_db,
     remove_object,
     save_db,
@@ -32,10 +36,13 @@ MODEL_DISTANCE_M = 1.0
 #: Image size (width, height) the model views are rendered at, pixels: twice the camera's 1024x768, so that
 #: fine label texture survives for SURF (docs/decisions.md); the object still stands at 1.0 m.
 MODEL_RESOLUTION = (2048, 1536)
+#: Missing images `db validate` lists by name; the rest are counted.
+MISSING_LISTED = 5
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    db_help = f"object database file (default: ${DB_ENV_VAR}, else the checkout's object_db.xml)"
+    db_help = (f"object database file (default: ${DB_ENV_VAR}, else the shipped object_db.xml: the checkout's, "
+               "or the installed package's copy)")
     parser = subparsers.add_parser(
         "db", help="list, show, validate and edit the object database (object_db.xml)",
         description="Inspect and edit the object database (OpenCV FileStorage XML, thesis 4.0.6).",
@@ -58,18 +65,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("path", nargs="?", type=Path, help="file to check (default: --db)")
     p.set_defaults(func=_guard(_cmd_validate))
 
+    p = actions.add_parser("new", parents=[common], help="write an empty database (no objects) to start from")
+    p.add_argument("path", type=Path, help="database file to write; its folder is created")
+    p.add_argument("--force", action="store_true", help="replace an existing file (its model images stay)")
+    p.set_defaults(func=_guard(_cmd_new))
+
     p = actions.add_parser("add", parents=[common], help="add an object from its model images")
     p.add_argument("name", help="object name: letters, digits, '_' or '-', starting with a letter")
     p.add_argument("--images", nargs="+", required=True, type=Path, help="one image per view")
     p.add_argument("--angles", nargs="+", required=True, type=float, help="view angle of each image, degrees")
-    p.add_argument("--shape", default="unknown", help="box, cylinder, ... (default: unknown)")
+    p.add_argument("--shape", default="unknown", choices=SHAPES,
+                   help="box or cylinder: localisation fits the object's yaw to that outline; unknown: no yaw fit "
+                   "(default: unknown)")
     p.add_argument("--size", nargs=3, type=float, metavar=("W", "D", "H"), help="width depth height, metres")
     p.add_argument("--distance", type=float, default=MODEL_DISTANCE_M, help="camera distance of the views, metres")
     p.set_defaults(func=_guard(_cmd_add))
 
-    p = actions.add_parser("remove", parents=[common], help="remove an object and its model images")
+    p = actions.add_parser("remove", parents=[common], help="remove an object and its model images",
+                           description="Remove an object from the database and delete its model images. Asks "
+                           "first (or needs --yes when not at a terminal) if image files would be deleted or the "
+                           "database is the shipped one.")
     p.add_argument("name")
     p.add_argument("--keep-images", action="store_true", help="leave the image files in place")
+    p.add_argument("--yes", action="store_true", help="do not ask for confirmation")
     p.set_defaults(func=_guard(_cmd_remove))
 
     p = actions.add_parser("build-sim", parents=[common],
@@ -148,8 +166,12 @@ def _cmd_show(args: argparse.Namespace) -> int:
 def _cmd_validate(args: argparse.Namespace) -> int:
     path = args.path if args.path is not None else _db_path(args)
     problems = validate_db(path)
+    missing = [p for p in problems if isinstance(p, MissingImageError)]
     for problem in problems:
-        print(problem, file=sys.stderr)
+        if not isinstance(problem, MissingImageError):
+            print(problem, file=sys.stderr)
+    if missing:
+        _print_missing(path, missing)
     if problems:
         print(f"{path}: {len(problems)} problem(s)", file=sys.stderr)
         return 1
@@ -158,8 +180,30 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _print_missing(path: Path, missing: list[MissingImageError]) -> None:
+    """Missing model images said once, with where their paths point, rather than one line each."""
+    print(f"{path}: {len(missing)} model image(s) missing. Image paths are relative to the database's folder, "
+          f"{missing[0].folder.absolute()}: a database copied elsewhere needs its {MODELS_DIR}/ folder beside it.",
+          file=sys.stderr)
+    for problem in missing[:MISSING_LISTED]:
+        where = f" (line {problem.line})" if problem.line is not None else ""
+        print(f"  {problem.field}{where}: {problem.image}", file=sys.stderr)
+    if len(missing) > MISSING_LISTED:
+        print(f"  ... and {len(missing) - MISSING_LISTED} more", file=sys.stderr)
+
+
+def _cmd_new(args: argparse.Namespace) -> int:
+    create_db(args.path, force=args.force)
+    print(f"wrote {args.path}: an empty database; add objects with "
+          f"`clutter-search db --db {args.path} add NAME --images ... --angles ...`")
+    return 0
+
+
 def _cmd_add(args: argparse.Namespace) -> int:
     path = _db_path(args)
+    if not os.path.lexists(path):
+        raise ObjectDBError(path, "file", "an existing database (start one with `clutter-search db new PATH`)",
+                            got="no such file")
     db = add_object(path, args.name, args.images, args.angles, shape=args.shape, size_m=args.size,
                     distance_m=args.distance)
     print(f"added {args.name} ({len(args.images)} views) to {path}; {len(db)} objects")
@@ -168,9 +212,28 @@ def _cmd_add(args: argparse.Namespace) -> int:
 
 def _cmd_remove(args: argparse.Namespace) -> int:
     path = _db_path(args)
+    entry = load_db(path, check_images=False).get(args.name)
+    shipped = is_shipped_db(path)
+    deletes = entry is not None and bool(entry.views) and not args.keep_images
+    if (shipped or deletes) and entry is not None and not args.yes:
+        action = f"remove {args.name} from {'the shipped database ' if shipped else ''}{path}"
+        if deletes:
+            action += f" and delete its {len(entry.views)} model image file(s)"
+        if not _confirm(action):
+            print(f"clutter-search db: nothing removed: to {action}, pass --yes (or answer y at a terminal)",
+                  file=sys.stderr)
+            return 1
     db = remove_object(path, args.name, delete_images=not args.keep_images)
     print(f"removed {args.name} from {path}; {len(db)} objects")
     return 0
+
+
+def _confirm(action: str) -> bool:
+    """Ask on the terminal whether to ``action``; False when stdin is not a terminal (a script passes --yes)."""
+    if not sys.stdin.isatty():
+        return False
+    print(f"{action}? [y/N] ", end="", file=sys.stderr, flush=True)
+    return sys.stdin.readline().strip().lower() in ("y", "yes")
 
 
 def _cmd_build_sim(args: argparse.Namespace) -> int:

@@ -37,30 +37,40 @@ was expected. Writes are atomic (:mod:`clutter_search.atomic_io`).
 Modules: ``database`` (the types and the error), ``validation`` (the rules
 for names, entries and image paths, one check for read and added entries),
 ``reader`` (the XML parser), ``writer`` (the XML serializer and
-:func:`save_db`), ``editing`` (:func:`add_object`, :func:`remove_object`).
+:func:`save_db`), ``editing`` (:func:`create_db`, :func:`add_object`,
+:func:`remove_object`).
 """
 
 from clutter_search.objectdb.database import (
     DB_ENV_VAR,
+    FITTED_SHAPES,
     MODELS_DIR,
     RESERVED_KEYS,
+    SHAPES,
+    SHIPPED_DB_DIR,
+    MissingImageError,
     ModelView,
     ObjectDB,
     ObjectDBError,
     ObjectEntry,
     default_db_path,
+    is_shipped_db,
     relative_image_path,
 )
-from clutter_search.objectdb.editing import add_object, db_digest, remove_object, view_filename
+from clutter_search.objectdb.editing import add_object, create_db, db_digest, remove_object, view_filename
 from clutter_search.objectdb.reader import MAX_DB_BYTES, load_db, validate_db
 from clutter_search.objectdb.validation import check_entry, check_image_path, check_name
 from clutter_search.objectdb.writer import save_db, serialize_db
 
 __all__ = [
     "DB_ENV_VAR",
+    "FITTED_SHAPES",
     "MAX_DB_BYTES",
     "MODELS_DIR",
     "RESERVED_KEYS",
+    "SHAPES",
+    "SHIPPED_DB_DIR",
+    "MissingImageError",
     "ModelView",
     "ObjectDB",
     "ObjectDBError",
@@ -69,8 +79,10 @@ __all__ = [
     "check_entry",
     "check_image_path",
     "check_name",
+    "create_db",
     "db_digest",
     "default_db_path",
+    "is_shipped_db",
     "load_db",
     "relative_image_path",
     "remove_object",

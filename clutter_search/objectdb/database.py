@@ -13,6 +13,12 @@ DB_ENV_VAR = "CLUTTER_SEARCH_DB"
 RESERVED_KEYS = ("obj_count", "objects", "model_count")
 #: Folder, inside the database's folder, that holds ``<name>/view_XXX.png`` of each object.
 MODELS_DIR = "models"
+#: Shapes whose outline localisation fits the yaw to (``model_geometry``); any other object gets no yaw fit.
+FITTED_SHAPES = ("box", "cylinder")
+#: Every shape an entry may have: a fitted one, or "unknown" (the default of ``db add``).
+SHAPES = (*FITTED_SHAPES, "unknown")
+#: Folder, inside the installed package, of the shipped database's copy in a wheel (setup.py writes it).
+SHIPPED_DB_DIR = "shipped_db"
 
 
 class ObjectDBError(ValueError):
@@ -36,6 +42,19 @@ class ObjectDBError(ValueError):
         super().__init__(message)
 
 
+class MissingImageError(ObjectDBError):
+    """A view's image file is absent (a database copied without its ``models/`` folder, a deleted file)."""
+
+    def __init__(self, path: str | os.PathLike[str], field: str, image: str, folder: Path, *,
+                 line: int | None = None) -> None:
+        #: The image path as the XML has it, relative to ``folder``.
+        self.image = image
+        #: The folder image paths are relative to: the database file's.
+        self.folder = folder
+        super().__init__(path, field, "an existing image file (paths are relative to the database's folder)",
+                         line=line, got=f"{image!r} is missing")
+
+
 @dataclass(frozen=True)
 class ModelView:
     """One model image of an object."""
@@ -57,7 +76,7 @@ class ObjectEntry:
 
     #: FileStorage node name: a letter, then letters, digits, '_' or '-' (see :func:`check_name`).
     name: str
-    #: box, cylinder, ... or unknown.
+    #: One of :data:`SHAPES`: box, cylinder or unknown.
     shape: str
     #: (width, depth, height) in metres, or None if unknown.
     size_m: tuple[float, float, float] | None
@@ -142,12 +161,24 @@ def relative_image_path(folder: Path, image_path: str | os.PathLike[str]) -> str
 def default_db_path() -> Path:
     """The database to use when none is given.
 
-    ``$CLUTTER_SEARCH_DB`` if set, else the top-level ``object_db.xml`` of the
-    checkout this package is imported from (the editable install that
-    ``make demo`` / ``make test`` create).
+    ``$CLUTTER_SEARCH_DB`` if set; else the top-level ``object_db.xml`` of the
+    checkout this package is imported from (an editable install, as ``make
+    demo`` / ``make test`` create); else the copy of it that a wheel carries
+    in the package (``clutter_search/shipped_db/``, see setup.py).
     """
     env = os.environ.get(DB_ENV_VAR, "").strip()
     if env:
         return Path(env).expanduser()
-    # this file is <checkout>/clutter_search/objectdb/database.py
-    return Path(__file__).resolve().parents[2] / "object_db.xml"
+    package = Path(__file__).resolve().parents[1]
+    # in a checkout this file is <checkout>/clutter_search/objectdb/database.py
+    checkout_db = package.parent / "object_db.xml"
+    if checkout_db.is_file():
+        return checkout_db
+    return package / SHIPPED_DB_DIR / "object_db.xml"
+
+
+def is_shipped_db(path: str | os.PathLike[str]) -> bool:
+    """True if ``path`` is the database that comes with the package (the checkout's or the wheel's copy)."""
+    package = Path(__file__).resolve().parents[1]
+    shipped = (package.parent / "object_db.xml", package / SHIPPED_DB_DIR / "object_db.xml")
+    return Path(path).resolve() in {p.resolve() for p in shipped}

@@ -1,4 +1,5 @@
-"""Editing the object database: adding an object from its images, removing one, and its digest."""
+"""Editing the object database: creating an empty one, adding an object from its images, removing one, and its
+digest."""
 
 from __future__ import annotations
 
@@ -25,6 +26,24 @@ def view_filename(angle_deg: float) -> str:
     if float(angle_deg).is_integer():
         return f"view_{int(angle_deg):03d}.png"
     return "view_" + f"{angle_deg:07.3f}".rstrip("0").replace(".", "_") + ".png"
+
+
+def create_db(path: str | os.PathLike[str], *, force: bool = False) -> ObjectDB:
+    """Write an empty database (obj_count 0) to ``path``, creating its folder; returns it.
+
+    An existing file is refused unless ``force``; then only the file is
+    replaced (model images already in the folder stay, unlisted).
+    """
+    path = Path(path)
+    if os.path.lexists(path) and not force:
+        raise ObjectDBError(path, "file", "a path with no file yet (--force replaces one)",
+                            got="an existing file")
+    if path.is_dir():
+        raise ObjectDBError(path, "file", "a file name for the database", got="a folder")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    db = ObjectDB(path)
+    save_db(db)
+    return db
 
 
 def add_object(db_path: str | os.PathLike[str], name: str, images: Sequence[str | os.PathLike[str]],

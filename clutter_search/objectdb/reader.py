@@ -209,6 +209,9 @@ def _parse_root(path: Path, root: etree._Element, *, check_images: bool) -> tupl
     names = _tokens(path, objects_elem, "objects")
     mc_elem = nodes["model_count"]
     model_counts = [_as_int(path, mc_elem, "model_count", t) for t in _tokens(path, mc_elem, "model_count")]
+    if not names and model_counts == [0]:
+        # an empty database written by hand: a lone 0 reads as "no models", as an empty sequence does
+        model_counts = []
 
     if obj_count != len(names):
         problems.append(ObjectDBError(path, "obj_count", f"the number of names in <objects> ({len(names)})",

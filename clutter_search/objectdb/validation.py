@@ -14,7 +14,7 @@ from pathlib import Path, PurePosixPath
 
 import cv2
 
-from clutter_search.objectdb.database import RESERVED_KEYS, ObjectDBError, ObjectEntry
+from clutter_search.objectdb.database import RESERVED_KEYS, SHAPES, MissingImageError, ObjectDBError, ObjectEntry
 
 # FileStorage node names: a letter, then letters, digits, '_' or '-'
 # (OpenCV's XML writer refuses anything else; '_' alone marks an unnamed node).
@@ -35,7 +35,7 @@ def check_entry(entry: ObjectEntry, *, path: str | os.PathLike[str],
                 lines: Mapping[str, int | None] | None = None) -> None:
     """Raise ObjectDBError at the first of an entry's values that breaks a rule.
 
-    The rules, in the order checked: a non-empty shape name; size_m, if known,
+    The rules, in the order checked: a shape of :data:`SHAPES`; size_m, if known,
     three positive finite sizes in metres; distance_m a positive finite
     distance in metres; each view's angle_deg in [0, 360) and different from
     every earlier view's. The name is checked by :func:`check_name`, image
@@ -50,8 +50,9 @@ def check_entry(entry: ObjectEntry, *, path: str | os.PathLike[str],
         raise ObjectDBError(path, field, expected, line=lines.get(field), got=got)
 
     name = entry.name
-    if not isinstance(entry.shape, str) or not entry.shape.strip() or '"' in entry.shape:
-        refuse(f"{name}.shape", "a non-empty shape name", repr(entry.shape))
+    if entry.shape not in SHAPES:
+        # refused, not warned about: any other word (a typo like 'bx') silently turns the yaw fit off
+        refuse(f"{name}.shape", f"one of {', '.join(SHAPES)} (unknown: no yaw fit)", repr(entry.shape))
     if entry.size_m is not None and (len(entry.size_m) != 3
                                      or not all(math.isfinite(v) and v > 0 for v in entry.size_m)):
         refuse(f"{name}.size_m", "three positive sizes in metres (width depth height)",
@@ -81,7 +82,7 @@ def check_image_path(folder: Path, image: str, *, path: str | os.PathLike[str], 
         raise ObjectDBError(path, field, f"a path that stays inside {folder_real}", line=line,
                             got=f"{image!r} -> {full}")
     if must_exist and not full.is_file():
-        raise ObjectDBError(path, field, "an existing image file", line=line, got=f"{image!r} is missing")
+        raise MissingImageError(path, field, image, folder, line=line)
     return full
 
 

@@ -43,7 +43,13 @@ def installed(tmp_path_factory) -> dict[str, Path]:
     _run([sys.executable, "-m", "pip", "wheel", tmp / "src", "--no-deps", "-q", "-w", tmp / "wheels"],
          timeout=BUILD_TIMEOUT_S)
     (wheel,) = (tmp / "wheels").glob("clutter_search-*.whl")
-    venv = tmp / "venv"
+    # the environment sits in some other project's git repository, as a .venv often does
+    project = tmp / "project"
+    project.mkdir()
+    git = ["git", "-C", project, "-c", "user.name=t", "-c", "user.email=t@example.org"]
+    _run([*git, "init", "-q"])
+    _run([*git, "commit", "-q", "--allow-empty", "-m", "another project"])
+    venv = project / ".venv"
     _run([sys.executable, "-m", "venv", "--without-pip", venv], timeout=BUILD_TIMEOUT_S)
     python = venv / "bin" / "python"
     _run([sys.executable, "-m", "pip", "--python", python, "install", "--no-deps", "--no-index", "-q", wheel],
@@ -81,13 +87,19 @@ def test_the_wheel_carries_the_shipped_database(installed):
 def test_the_wheel_is_what_gets_imported(installed, tmp_path):
     code = ("import clutter_search, planners, hardware\n"
             "from clutter_search.objectdb import default_db_path\n"
-            "print(clutter_search.__file__, planners.__file__, hardware.__file__, default_db_path(), sep='\\n')")
+            "from clutter_search.evaluation.episode import code_version\n"
+            "print(clutter_search.__file__, planners.__file__, hardware.__file__, default_db_path(), sep='\\n')\n"
+            "print(code_version(), clutter_search.__version__)")
     out = _run([installed["venv"] / "bin" / "python", "-c", code], cwd=tmp_path, env=_user_env(tmp_path)).stdout
-    package, planners, hardware, db = map(Path, out.split())
+    *paths, versions = out.splitlines()
+    package, planners, hardware, db = map(Path, paths)
     site = installed["site"]
     assert package == site / "clutter_search" / "__init__.py"
     assert planners.is_relative_to(site) and hardware.is_relative_to(site)
     assert db == site / "clutter_search" / "shipped_db" / "object_db.xml"
+    # not the surrounding repository's commit: the sweep's rows would name the wrong code
+    code_version, version = versions.split()
+    assert code_version == version
 
 
 def test_validate_and_an_episode_run_from_an_empty_folder(installed, tmp_path):

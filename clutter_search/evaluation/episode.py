@@ -47,9 +47,13 @@ def code_version() -> str:
     """``<package version>+<git describe>`` in a checkout, else the package version."""
     from clutter_search import __version__
 
+    checkout = Path(__file__).resolve().parents[2]
+    if not (checkout / "pyproject.toml").is_file():
+        # an installed wheel: a git repository around the environment is some other project's
+        return __version__
     try:
         described = subprocess.run(
-            ["git", "-C", str(Path(__file__).resolve().parent), "describe", "--always", "--dirty", "--tags"],
+            ["git", "-C", str(checkout), "describe", "--always", "--dirty", "--tags"],
             capture_output=True, text=True, timeout=10, check=True).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return __version__

@@ -11,6 +11,8 @@ import pytest
 from clutter_search.cli import main
 from clutter_search.objectdb import DB_ENV_VAR, load_db, validate_db
 
+from test_objectdb import snapshot
+
 DATA = Path(__file__).parent / "data" / "objectdb"
 
 
@@ -280,16 +282,12 @@ def test_add_refuses_an_unknown_shape(db_path, capsys):
     assert "jam" not in load_db(db_path)
 
 
-def _files(folder: Path) -> dict[str, bytes]:
-    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
-
-
 def test_remove_that_deletes_images_needs_yes_when_not_at_a_terminal(db_path, capsys):
-    before = _files(db_path.parent)
+    before = snapshot(db_path.parent)
     code, out, err = run(capsys, "db", "--db", str(db_path), "remove", "tea")
     assert code == 1 and out == ""
     assert "nothing removed: to remove tea from" in err and "delete its 3 model image file(s), pass --yes" in err
-    assert _files(db_path.parent) == before
+    assert snapshot(db_path.parent) == before
     code, _, err = run(capsys, "db", "--db", str(db_path), "remove", "tea", "--keep-images")
     assert code == 0, err
     assert "tea" not in load_db(db_path) and (db_path.parent / "models" / "tea" / "view_000.png").is_file()
@@ -317,10 +315,10 @@ def test_remove_asks_at_a_terminal(db_path, capsys, monkeypatch):
 def test_remove_from_the_shipped_database_needs_yes_even_keeping_images(db_path, capsys, monkeypatch):
     # the checkout's own object_db.xml is never touched here: a copy stands in for it
     monkeypatch.setattr("clutter_search.cli.db.is_shipped_db", lambda path: Path(path) == db_path)
-    before = _files(db_path.parent)
+    before = snapshot(db_path.parent)
     code, _, err = run(capsys, "db", "--db", str(db_path), "remove", "tea", "--keep-images")
     assert code == 1 and f"remove tea from the shipped database {db_path}, pass --yes" in err
-    assert _files(db_path.parent) == before
+    assert snapshot(db_path.parent) == before
     assert run(capsys, "db", "--db", str(db_path), "remove", "tea", "--keep-images", "--yes")[0] == 0
 
 

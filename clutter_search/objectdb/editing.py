@@ -35,11 +35,11 @@ def create_db(path: str | os.PathLike[str], *, force: bool = False) -> ObjectDB:
     replaced (model images already in the folder stay, unlisted).
     """
     path = Path(path)
+    if path.is_dir():
+        raise ObjectDBError(path, "file", "a file name for the database", got="a folder")
     if os.path.lexists(path) and not force:
         raise ObjectDBError(path, "file", "a path with no file yet (--force replaces one)",
                             got="an existing file")
-    if path.is_dir():
-        raise ObjectDBError(path, "file", "a file name for the database", got="a folder")
     path.parent.mkdir(parents=True, exist_ok=True)
     db = ObjectDB(path)
     save_db(db)

@@ -198,8 +198,14 @@ class Recognizer:
         self.views: tuple[ModelImage, ...] = tuple(models)
         self.geometry = ModelGeometry(self.views, object_sizes_m, object_shapes)
         view_obj, descs, owner, points, sizes = [], [], [], [], []
+        logger.info("preparing the recogniser: %d objects, %d model views (%s features, cached in %s)",
+                    len(names), len(models), self.config.feature, self.cache.directory or "memory only")
         for vi, m in enumerate(models):
+            misses = self.cache.misses
             vf = self.cache.get(m.image, model_feature, self.config.model_params)
+            if self.cache.misses > misses and self.cache.misses % 20 == 1:
+                logger.info("model features: computing view %d of %d (%s at %g deg)", vi + 1, len(models),
+                            m.object_name, m.angle_deg)
             view_obj.append(names.index(m.object_name))
             if len(vf.points):
                 descs.append(vf.descriptors)

@@ -259,3 +259,18 @@ def test_boxes_grouping_on_the_sim_snapshot(sim_truth, tmp_path):
                              ModelFeatureCache(tmp_path))
     dets = rec.detect(cv2.imread(str(FIXTURE / "left.png")))
     assert sorted(f"{d.object_name}#{d.instance}" for d in dets) == ["juice_carton#0", "milk_carton#0", "milk_carton#1"]
+
+
+def test_preparing_the_recogniser_says_what_it_does(textures, tmp_path, caplog):
+    import logging
+
+    models = [ModelImage("astronaut", 0.0, textures["astronaut"]), ModelImage("coffee", 0.0, textures["coffee"])]
+    with caplog.at_level(logging.INFO, logger="clutter_search.recognition"):
+        Recognizer(models, SIFT, cache=ModelFeatureCache(tmp_path))
+    said = caplog.text
+    assert "preparing the recogniser: 2 objects, 2 model views (sift features, cached in" in said
+    assert "model features: computing view 1 of 2 (astronaut at 0 deg)" in said
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="clutter_search.recognition"):
+        Recognizer(models, SIFT, cache=ModelFeatureCache(tmp_path))  # all cached now: nothing to compute
+    assert "computing view" not in caplog.text and "cache 2 hits, 0 computed" in caplog.text

@@ -46,6 +46,8 @@ import numpy as np
 from numba import njit
 
 logger = logging.getLogger(__name__)
+#: whether this process said that the kernels are being loaded (``NativeSURF._run``)
+_KERNELS_ANNOUNCED = False
 
 # Constants of surf.cpp (SURFInvoker and fastHessianDetector).
 ORI_RADIUS = 6
@@ -991,6 +993,12 @@ class SURF:
 
     def _run(self, image, mask, keypoints, want_desc):
         """Validate, detect (unless keypoints are given), orient and describe."""
+        global _KERNELS_ANNOUNCED
+        if not _KERNELS_ANNOUNCED:
+            # the first call in a process loads (after an install: compiles) the numba kernels
+            logger.info("native SURF: loading its numba kernels (the first run after an install compiles "
+                        "them: about a minute)")
+            _KERNELS_ANNOUNCED = True
         gray = _gray_from_image(image)
         mask = _check_mask(mask, gray.shape)
         sum_img = _integral(gray)

@@ -13,7 +13,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "at the Bumblebee2's 1024x768 and print where the log and the report are.",
     )
     p.add_argument("--out", type=Path, default=Path("runs"), help="where the run directory goes (default: runs)")
-    p.add_argument("--planner", default="closest-first", help="removal planner (default: closest-first)")
+    p.add_argument("--planner", default="closest-first",
+                   help="removal planner: closest-first, utility, optimal (default: closest-first)")
     p.set_defaults(func=cmd_demo)
 
 

@@ -24,11 +24,18 @@ from hardware.bumblebee2 import Bumblebee2Error
 
 
 def _search_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--planner", default="closest-first", help="removal planner (default: closest-first)")
-    parser.add_argument("--target", default=None, help="find only this object (target mode)")
+    from clutter_search.features import FEATURES
+    from planners import PLANNERS
+
+    parser.add_argument("--planner", default="closest-first",
+                        help=f"removal planner: {', '.join(PLANNERS)} (default: closest-first)")
+    parser.add_argument("--target", default=None,
+                        help="find only this object type (target mode); `clutter-search db list` names them")
     parser.add_argument("--out", type=Path, default=Path("runs"), help="where run directories go (default: runs)")
-    parser.add_argument("--max-steps", type=int, default=SearchConfig.max_steps, help="actions before giving up")
-    parser.add_argument("--frames", type=int, default=SearchConfig.frames, help="observation frames per step")
+    parser.add_argument("--max-steps", type=int, default=SearchConfig.max_steps,
+                        help=f"actions before giving up (default: {SearchConfig.max_steps})")
+    parser.add_argument("--frames", type=int, default=SearchConfig.frames,
+                        help=f"observation frames per step (default: {SearchConfig.frames})")
     parser.add_argument("--pushes-per-segment", type=int, default=SearchConfig.pushes_per_segment,
                         help=f"pushes of an unknown segment before it counts as pushed without result "
                         f"(default: {SearchConfig.pushes_per_segment}; the thesis pushed once)")
@@ -36,7 +43,7 @@ def _search_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-report", action="store_true", help="do not write report.html at the end")
     parser.add_argument("--db", type=Path, default=None, help="object database (default: the shipped one)")
     parser.add_argument("--feature", default=None,
-                        help="recogniser feature: sift, orb, surf, ... (default: recogniser's)")
+                        help=f"recogniser feature: {', '.join(FEATURES)} (default: surf, the native SURF)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -155,6 +155,10 @@ class ToyMapper:
     def image(self):
         return np.zeros((20, 30, 3), np.uint8)
 
+    def picture(self, title, locations, motion_shelf):
+        self.pictures = [*getattr(self, "pictures", []), (title, [loc.key for loc in locations], motion_shelf)]
+        return self.image()
+
 
 class ToyArm:
     def __init__(self, world: ToyWorld, fault_on: str | None = None):
@@ -390,10 +394,21 @@ def test_merge_frames_keeps_the_best_detection_per_object():
 
 def test_images_are_written_per_step(tmp_path):
     world = fridge()
-    result, ep = run(world, tmp_path, save_images=True, max_steps=1)
+    mapper = ToyMapper(world)
+    config = SearchConfig(frames=2, save_images=True, max_steps=1)
+    with EpisodeLog(tmp_path / "run") as log:
+        run_episode(ToyCamera(world), ToyArm(world), make_perceive(world), closest_first, config, log,
+                    mapper=mapper, truth=world.truth)
+    ep = read_episode(tmp_path / "run")
     images = ep.steps[0]["images"]
     assert (ep.run_dir / images["left"]).is_file()
     assert (ep.run_dir / images["grid"]).is_file()
+    # the top view is titled with the step's action and shows the removal from the open front to the face
+    title, keys, motion = mapper.pictures[0]
+    removed = ep.steps[0]["action"]["key"]
+    assert title == f"step 1: next: remove {removed}" and removed in keys
+    assert motion[0][1] == 0.0 and np.allclose(motion[1], next(
+        d["point_shelf"] for d in ep.steps[0]["detections"] if d["key"] == removed))
 
 
 def test_object_the_arm_cannot_remove_is_given_up_after_two_attempts(tmp_path):

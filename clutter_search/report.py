@@ -109,7 +109,8 @@ def _esc(value: Any) -> str:
 
 
 def write_report(run: str | os.PathLike[str]) -> Path:
-    """Write ``RUN/report.html``: summary, removal table, per-step images and detections."""
+    """Write ``RUN/report.html``: summary, the episode's picture (``RUN/episode.png``), removal table, per-step
+    images and detections."""
     episode = read_episode(run)
     run_dir = episode.run_dir
     start = episode.start or {}
@@ -124,6 +125,12 @@ def write_report(run: str | os.PathLike[str]) -> Path:
         f"<h1>Episode {_esc(run_dir.name)}</h1>",
         f"<p class='{'ok' if (episode.end or {}).get('success') else 'bad'}'>{_esc(summary_line(episode))}</p>",
     ]
+    if episode.steps:
+        from clutter_search.episode_picture import write_episode_picture
+
+        picture = write_episode_picture(episode, run_dir / "episode.png")
+        parts.append(f"<p><img src='{_esc(picture.name)}' alt='the whole episode from above: every action where "
+                     "and in which order' style='max-width:70%'></p>")
     config = start.get("config") or {}
     scene = start.get("scene")
     scene_name = scene.get("name") if isinstance(scene, dict) else scene

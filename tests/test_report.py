@@ -83,3 +83,31 @@ def test_report_html_has_images_table_and_escapes(tmp_path):
     assert "milk#0 &lt;b&gt;" in text
     assert "<h2 id='step2'>Step 2: push segment 3</h2>" in text
     assert "SUCCESS" in text
+
+
+def test_the_report_opens_with_a_picture_of_the_whole_episode(tmp_path):
+    import cv2
+
+    from clutter_search.episode_picture import episode_actions
+
+    _write_log(tmp_path)
+    text = write_report(tmp_path).read_text()
+    assert "<img src='episode.png' alt='the whole episode from above" in text
+    picture = cv2.imread(str(tmp_path / "episode.png"))
+    assert picture is not None and picture.shape[0] > 400 and picture.shape[1] > 600
+    # the removal at its face, in view at step 1; the push is left out (its segment is not in the log)
+    actions = episode_actions(read_episode(tmp_path))
+    assert actions == [{"step": 1, "kind": "remove", "label": "tea#0", "xy": [0.1, 0.2], "ok": True,
+                        "was_hidden": False}]
+
+
+def test_a_push_is_drawn_at_its_segments_contact_point(tmp_path):
+    from clutter_search.episode_picture import episode_actions
+
+    with EpisodeLog(tmp_path) as log:
+        log.start(config={}, scene=None, seed=None, planner="closest-first")
+        log.step({"step": 1, "action": {"kind": "push", "segment_id": 2}, "detections": [],
+                  "segments": [{"segment_id": 2, "contact_shelf": [0.3, 0.1, 0.04], "push_dir_shelf": [0, 1, 0]}],
+                  "result": {"ok": True}})
+    (push,) = episode_actions(read_episode(tmp_path))
+    assert push["kind"] == "push" and push["xy"] == [0.3, 0.1] and push["dir"] == [0, 1]

@@ -104,6 +104,24 @@ def summary_line(episode: Episode) -> str:
     return text
 
 
+def plan_lines(episode: Episode) -> list[str]:
+    """Each step's planner reasoning (the step record's ``plan``, ``planners.explain``) as text lines."""
+    lines = []
+    for rec in episode.steps:
+        plan = rec.get("plan")
+        if not plan:
+            continue
+        order = " -> ".join(plan.get("order") or []) or "nothing to remove"
+        lines.append(f"step {rec.get('step')}: {describe_action(rec.get('action', {}))}; would remove {order} "
+                     f"(expected time {plan.get('expected_time_s', 0.0):.1f} s)")
+        unit = plan.get("revealed_unit", "")
+        for c in plan.get("candidates") or []:
+            per_s = c.get("revealed_per_s")
+            lines.append(f"    {c['key']:<20} remove {c['remove_time_s']:5.1f} s  reveals {c['revealed']:.4f} {unit}"
+                         f"  per s {'-' if per_s is None else f'{per_s:.5f}'}  at {c['distance_m']:.2f} m")
+    return lines or ["no planner reasoning in this log (logged since clutter-search 2026-12)"]
+
+
 def _esc(value: Any) -> str:
     return html.escape("" if value is None else str(value))
 

@@ -242,6 +242,7 @@ class _Episode:
     score: TruthScore | None
     draw: Draw | None
     t_start: float
+    explain: Callable[[SearchState], dict[str, Any]] | None = None
 
 
 @dataclass
@@ -277,6 +278,7 @@ def run_episode(
     known_names: Sequence[str] | None = None,
     truth: TruthFn | None = None,
     draw: Draw | None = None,
+    explain: Callable[[SearchState], dict[str, Any]] | None = None,
 ) -> EpisodeResult:
     """Run one search episode; log every step; return its summary.
 
@@ -287,7 +289,9 @@ def run_episode(
     ``config.scope_margin_m`` outside it are logged and ignored (None: no such
     filter). known_names: the names the database knows (scoring; None: every
     truth instance). truth: in simulation, returns the InstanceTruth list
-    (logged and scored, never used to decide). draw: image, locations ->
+    (logged and scored, never used to decide). explain: SearchState -> the
+    planner's reasoning, logged as each step's ``plan`` (``planners.explain``;
+    None: not logged). draw: image, locations ->
     annotated image for the per-step pictures (default: drawing.draw_detections).
 
     A KeyboardInterrupt or any exception stops the arm, writes an ``end``
@@ -301,7 +305,7 @@ def run_episode(
         draw = draw_detections
     score = None if truth is None else TruthScore(truth, known_names, config.truth_radius_m,
                                                   config.visible_fraction_min)
-    ep = _Episode(camera, arm, perceive, mapper, planner, config, log, shelf, score, draw, time.monotonic())
+    ep = _Episode(camera, arm, perceive, mapper, planner, config, log, shelf, score, draw, time.monotonic(), explain)
     state = EpisodeState(ObjectTracker(config.track_radius_m))
     try:
         arm.home()
@@ -397,6 +401,10 @@ def _plan(ep: _Episode, state: EpisodeState, step: _Step) -> None:
             # Only observe after the last allowed action, never act again.
             step.action = Done(reason="step limit")
     step.timings["plan_s"] = time.monotonic() - t0
+    if ep.explain is not None and not state.target_seen:
+        t0 = time.monotonic()
+        step.record["plan"] = ep.explain(step.state)
+        step.timings["explain_s"] = time.monotonic() - t0
     step.record["action"] = action_record(step.action)
     if config.save_images:
         _save_images(ep, step)

@@ -16,6 +16,7 @@ passed to the loop as a plain function.
 
 from __future__ import annotations
 
+import functools
 import logging
 import os
 from contextlib import ExitStack
@@ -198,6 +199,7 @@ def run_spec(
     placeholder settings of real devices (:func:`check_real_devices`).
     """
     from planners import PLANNERS
+    from planners.explain import explain
 
     check_real_devices(spec)
     check_choice("planner", spec.planner, sorted(PLANNERS))
@@ -244,5 +246,6 @@ def run_spec(
         if spec.confirm is not None:
             arm = _confirming(arm, spec.confirm, mapper, log)
         result = run_episode(camera, arm, perceive, PLANNERS[spec.planner], spec.config, log, mapper=mapper,
-                             shelf=shelf, known_names=tuple(db.names), truth=truth)
+                             shelf=shelf, known_names=tuple(db.names), truth=truth,
+                             explain=functools.partial(explain, PLANNERS[spec.planner]))
     return result, run_dir

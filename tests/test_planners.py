@@ -220,3 +220,23 @@ def test_target_mode_pushes_before_useless_removals():
     )
     for plan in PLANNERS.values():
         assert plan(state) == Push(1)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_planners_explanation_is_its_own_order_and_the_optimal_one_is_never_slower(seed):
+    from planners.expected_time import accessible_keys, rollout
+    from planners.explain import explain
+
+    state = random_search_state(np.random.default_rng(seed), 6, target="obj2" if seed % 2 else None)
+    explained = {name: explain(planner, state) for name, planner in PLANNERS.items()}
+    for name, planner in PLANNERS.items():
+        assert explained[name]["order"] == list(rollout(planner, state))
+        assert [c["key"] for c in explained[name]["candidates"]] == accessible_keys(state)
+        assert explained[name]["revealed_unit"] == ("m^2" if seed % 2 == 0 else "target capacity")
+    best = explained["optimal"]["expected_time_s"]
+    assert all(best <= e["expected_time_s"] + 1e-3 for e in explained.values())
+    # the utility planner's first removal is the candidate with the most revealed per second
+    first = explained["utility"]["order"][:1]
+    top = max(explained["utility"]["candidates"], key=lambda c: c["revealed_per_s"])
+    if first and top["revealed_per_s"] > 0:
+        assert first == [top["key"]]

@@ -462,3 +462,25 @@ def test_detections_outside_the_compartment_are_ignored(tmp_path):
     assert "jam#0" not in result.found
     assert ep.steps[-1]["ignored_detections"][0]["object"] == "jam"
     assert result.status == "done" and result.removals == 5
+
+
+def test_each_step_logs_the_planners_reasoning_and_replay_shows_it(tmp_path, capsys):
+    from clutter_search.cli import main
+    from planners.explain import explain
+
+    world = fridge()
+    with EpisodeLog(tmp_path / "run") as log:
+        run_episode(ToyCamera(world), ToyArm(world), make_perceive(world), closest_first,
+                    SearchConfig(frames=2, save_images=False), log, mapper=ToyMapper(world), truth=world.truth,
+                    explain=lambda state: explain(closest_first, state))
+    ep = read_episode(tmp_path / "run")
+    removals = [s for s in ep.steps if s["action"]["kind"] == "remove"]
+    for step in removals:
+        plan = step["plan"]
+        assert plan["order"][0] == step["action"]["key"]  # the planner's choice heads the order it would follow
+        assert step["action"]["key"] in [c["key"] for c in plan["candidates"]]
+        assert "explain_s" in step["timings_s"]
+    assert main(["replay", "--plans", str(tmp_path / "run")]) == 0
+    out = capsys.readouterr().out
+    first = removals[0]
+    assert f"step 1: remove {first['action']['key']}; would remove {' -> '.join(first['plan']['order'])}" in out

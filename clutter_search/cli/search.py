@@ -90,6 +90,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                               description="Print the removal sequence of RUN (a run directory or its "
                                           "episode.jsonl); accepts logs of interrupted episodes.")
     p.add_argument("run", type=Path)
+    p.add_argument("--plans", action="store_true",
+                   help="after the table, each step's planner reasoning: the order it would follow, its expected "
+                        "time, and what each reachable object is worth")
     p.set_defaults(func=cmd_replay)
 
     p = subparsers.add_parser("report", help="write RUN/report.html with the step images",
@@ -204,6 +207,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
         print(f"clutter-search replay: {exc}", file=sys.stderr)
         return 2
     print(removal_table(episode))
+    if args.plans:
+        from clutter_search.report import plan_lines
+
+        print("\n".join(plan_lines(episode)))
     return 0
 
 

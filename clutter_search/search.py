@@ -172,6 +172,26 @@ class StepFrames:
     perception_timings_s: dict[str, float]
 
 
+@dataclass(frozen=True)
+class StepView:
+    """What a live viewer is shown of a step, before the arm acts (``run_episode(viewer=...)``).
+
+    left: HxWx3 uint8 BGR rectified left image with the detections drawn;
+    depth_m: HxW float32 depth in the rectified left camera, metres, NaN
+    invalid; top_view: the map for a person (``Mapper.picture``); tcp_shelf:
+    (3,) metres, where the arm's TCP stands in the shelf frame, when the arm
+    says (``tcp2shelf``); None where a part is missing.
+    """
+
+    number: int
+    title: str
+    left: np.ndarray | None
+    depth_m: np.ndarray | None
+    top_view: np.ndarray | None
+    locations: list[ObjectLocation]
+    tcp_shelf: np.ndarray | None
+
+
 def observe(camera: StereoCamera, perceive: Perceive, mapper: Mapper, frames: int) -> StepFrames:
     """Capture and perceive ``frames`` frames into a freshly reset map (the evidence accumulates)."""
     mapper.reset()
@@ -243,6 +263,7 @@ class _Episode:
     draw: Draw | None
     t_start: float
     explain: Callable[[SearchState], dict[str, Any]] | None = None
+    viewer: Callable[[StepView], None] | None = None
 
 
 @dataclass
@@ -279,6 +300,7 @@ def run_episode(
     truth: TruthFn | None = None,
     draw: Draw | None = None,
     explain: Callable[[SearchState], dict[str, Any]] | None = None,
+    viewer: Callable[[StepView], None] | None = None,
 ) -> EpisodeResult:
     """Run one search episode; log every step; return its summary.
 
@@ -291,7 +313,8 @@ def run_episode(
     truth instance). truth: in simulation, returns the InstanceTruth list
     (logged and scored, never used to decide). explain: SearchState -> the
     planner's reasoning, logged as each step's ``plan`` (``planners.explain``;
-    None: not logged). draw: image, locations ->
+    None: not logged). viewer: shown each step's StepView before the arm acts
+    (a live view; ``clutter_search.viewer``). draw: image, locations ->
     annotated image for the per-step pictures (default: drawing.draw_detections).
 
     A KeyboardInterrupt or any exception stops the arm, writes an ``end``
@@ -299,13 +322,14 @@ def run_episode(
     """
     if not log.started:
         log.start(config=config)
-    if draw is None and config.save_images:
+    if draw is None and (config.save_images or viewer is not None):
         from clutter_search.drawing import draw_detections
 
         draw = draw_detections
     score = None if truth is None else TruthScore(truth, known_names, config.truth_radius_m,
                                                   config.visible_fraction_min)
-    ep = _Episode(camera, arm, perceive, mapper, planner, config, log, shelf, score, draw, time.monotonic(), explain)
+    ep = _Episode(camera, arm, perceive, mapper, planner, config, log, shelf, score, draw, time.monotonic(), explain,
+                  viewer)
     state = EpisodeState(ObjectTracker(config.track_radius_m))
     try:
         arm.home()
@@ -406,8 +430,8 @@ def _plan(ep: _Episode, state: EpisodeState, step: _Step) -> None:
         step.record["plan"] = ep.explain(step.state)
         step.timings["explain_s"] = time.monotonic() - t0
     step.record["action"] = action_record(step.action)
-    if config.save_images:
-        _save_images(ep, step)
+    if config.save_images or ep.viewer is not None:
+        _pictures(ep, step)
 
 
 def _act(ep: _Episode, state: EpisodeState, step: _Step) -> None:
@@ -507,18 +531,27 @@ def clear_point(seg: Segment, height_m: float) -> np.ndarray:
     return np.array([face[0], face[1], height_m])
 
 
-def _save_images(ep: _Episode, step: _Step) -> None:
-    """The step's left image with its detections drawn, and the grid map."""
+def _pictures(ep: _Episode, step: _Step) -> None:
+    """The step's left image with its detections drawn and its top view: saved (``save_images``), and shown
+    to the viewer."""
     image = step.frames.last.image if step.frames.last.image is not None else step.frames.last_frame.left
-    images = step.record["images"] = {}
-    if ep.draw is not None and image is not None:
-        images["left"] = ep.log.save_image(step.number, "left", ep.draw(image, step.locations), "png")
+    left = ep.draw(image, step.locations) if ep.draw is not None and image is not None else None
     motion = motion_path(step.action, step.locations, step.state.segments if step.state else (),
                          push_distance_m=ep.config.push_distance_m,
                          clear_point=lambda seg: clear_point(seg, ep.config.clear_height_m))
-    grid = ep.mapper.picture(f"step {step.number}: {describe(step.action)}", step.locations, motion)
-    if grid is not None:
-        images["grid"] = ep.log.save_image(step.number, "grid", grid, "png")
+    title = f"step {step.number}: {describe(step.action)}"
+    grid = ep.mapper.picture(title, step.locations, motion)
+    if ep.config.save_images:
+        images = step.record["images"] = {}
+        if left is not None:
+            images["left"] = ep.log.save_image(step.number, "left", left, "png")
+        if grid is not None:
+            images["grid"] = ep.log.save_image(step.number, "grid", grid, "png")
+    if ep.viewer is not None:
+        depth = step.frames.last.depth
+        tcp2shelf = getattr(ep.arm, "tcp2shelf", None)
+        ep.viewer(StepView(step.number, title, left, None if depth is None else depth.z_m, grid, step.locations,
+                           None if tcp2shelf is None else np.asarray(tcp2shelf())[:3, 3]))
 
 
 def _log_step(ep: _Episode, state: EpisodeState, step: _Step) -> None:

@@ -78,6 +78,8 @@ class EpisodeSpec:
     camera_config: Any = None
     #: ``--step``: called with a description of each next motion; False ends the episode (ConfirmingArm).
     confirm: Callable[[str], bool] | None = None
+    #: ``--viewer``: ``rerun`` (spawn the viewer) or ``rerun:FILE.rrd`` (``clutter_search.viewer``); None: no view.
+    viewer: str | None = None
 
     @property
     def needs_world(self) -> bool:
@@ -202,6 +204,10 @@ def run_spec(
     from planners.explain import explain
 
     check_real_devices(spec)
+    if spec.viewer is not None:
+        from clutter_search.viewer import check_viewer_spec
+
+        check_viewer_spec(spec.viewer)
     check_choice("planner", spec.planner, sorted(PLANNERS))
     check_choice("resolution", spec.resolution, list(RESOLUTIONS))
     if db is None:
@@ -230,6 +236,12 @@ def run_spec(
         logger.info("episode %s: scene %s, planner %s, camera %s, arm %s, log %s", run_dir.name, scene_name,
                     spec.planner, spec.camera, spec.arm, run_dir / "episode.jsonl")
         log = stack.enter_context(EpisodeLog(run_dir))
+        viewer = None
+        if spec.viewer is not None:
+            from clutter_search.viewer import RerunViewer
+
+            viewer = RerunViewer(spec.viewer, run_dir.name)
+            stack.callback(viewer.close)
         from clutter_search.sim.scene_file import scene_record
 
         log.start(config=spec.config, scene=scene_record(spec.scene),
@@ -247,5 +259,5 @@ def run_spec(
             arm = _confirming(arm, spec.confirm, mapper, log)
         result = run_episode(camera, arm, perceive, PLANNERS[spec.planner], spec.config, log, mapper=mapper,
                              shelf=shelf, known_names=tuple(db.names), truth=truth,
-                             explain=functools.partial(explain, PLANNERS[spec.planner]))
+                             explain=functools.partial(explain, PLANNERS[spec.planner]), viewer=viewer)
     return result, run_dir

@@ -44,6 +44,9 @@ def _search_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--db", type=Path, default=None, help="object database (default: the shipped one)")
     parser.add_argument("--feature", default=None,
                         help=f"recogniser feature: {', '.join(FEATURES)} (default: surf, the native SURF)")
+    parser.add_argument("--viewer", default=None, metavar="rerun[:FILE.rrd]",
+                        help="live view in the Rerun viewer (left image, depth, top view, objects, TCP per step), "
+                             "or a .rrd recording of it; needs pip install 'clutter-search[viewer]'")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -179,7 +182,7 @@ def _run(args: argparse.Namespace, command: str, **devices: Any) -> int:
         out = check_out_dir(args.out)
         before = set(out.iterdir()) if out.is_dir() else set()
         spec = EpisodeSpec(planner=args.planner, config=_config(args), db_path=args.db, feature=args.feature,
-                           **devices)
+                           viewer=args.viewer, **devices)
         if spec.needs_world:
             spec = replace(spec, scene=scene_from_args(args))
         result, run_dir = run_spec(spec, args.out)

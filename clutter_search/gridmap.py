@@ -87,6 +87,14 @@ STATE_COLOURS_BGR = {
 }
 
 
+def _view_edges_xy(depth: DepthImage, cam2shelf: np.ndarray) -> np.ndarray:
+    """(2, 2) unit x-y directions, shelf frame, of the rays through the image's left and right edges."""
+    K, width = depth.K, depth.z_m.shape[1]
+    rays = np.linalg.inv(K) @ np.array([[0.0, width - 1.0], [K[1, 2], K[1, 2]], [1.0, 1.0]])
+    xy = (cam2shelf[:3, :3] @ rays)[:2].T
+    return xy / np.linalg.norm(xy, axis=1, keepdims=True)
+
+
 def fit_floor_plane(
     points_shelf: np.ndarray,
     *,
@@ -214,6 +222,8 @@ class GridMap:
         self.shape = (int(np.ceil(shelf.depth_m / cell_m - 1e-9)), int(np.ceil(shelf.width_m / cell_m - 1e-9)))
         self.evidence = np.zeros(self.shape + (3,), dtype=np.float32)
         self.camera_xy: np.ndarray | None = None
+        #: (2, 2) unit shelf x-y directions of the left and right image edges from the camera (pictures)
+        self.camera_view_xy: np.ndarray | None = None
         self.frames = 0
         self._work: dict[str, np.ndarray] = {}
 
@@ -367,6 +377,7 @@ class GridMap:
         if self.floor == "ransac":
             cam2shelf = self.floor_corrected_pose(depth, cam2shelf)
         self.camera_xy = cam2shelf[:2, 3].copy()
+        self.camera_view_xy = _view_edges_xy(depth, cam2shelf)
         surfaces = self.surface_points(depth, cam2shelf)
         self.add_surfaces(surfaces)
 
@@ -435,12 +446,6 @@ class GridMap:
         if scale > 1:
             image = np.repeat(np.repeat(image, scale, axis=0), scale, axis=1)
         return np.ascontiguousarray(image)
-
-    def pixel_of(self, xy: np.ndarray, scale: int = 1) -> np.ndarray:
-        """(..., 2) float64 (u, v) pixels in :meth:`to_image` (scale) of shelf x-y points (..., 2) metres."""
-        xy = np.asarray(xy, dtype=np.float64)
-        return np.stack([xy[..., 0] / self.cell_m * scale, self.shape[0] * scale - xy[..., 1] / self.cell_m * scale],
-                        axis=-1)
 
     def to_png(self, path: str | Path, scale: int = 2) -> Path:
         """Write :meth:`to_image` as a PNG; returns the path."""

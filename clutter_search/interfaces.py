@@ -388,7 +388,7 @@ class Mapper(Protocol):
     def image(self) -> np.ndarray | None:
         """HxWx3 uint8 BGR picture of the map, or None."""
 
-    def picture(self, title: str, locations: Sequence[ObjectLocation], motion_shelf: np.ndarray | None
-                ) -> np.ndarray | None:
-        """HxWx3 uint8 BGR picture for a person: the map titled, the objects labelled, the next motion (Nx3
-        shelf metres) drawn; None when there is no map."""
+    def picture(self, title: str, locations: Sequence[ObjectLocation], motion_shelf: np.ndarray | None,
+                segments: Sequence[Segment] = (), order: Sequence[str] = ()) -> np.ndarray | None:
+        """HxWx3 uint8 BGR picture for a person: the map titled, the objects' footprints labelled (numbered
+        by ``order``), the segments outlined, the next motion (Nx3 shelf metres) drawn; None without a map."""

@@ -540,7 +540,9 @@ def _pictures(ep: _Episode, step: _Step) -> None:
                          push_distance_m=ep.config.push_distance_m,
                          clear_point=lambda seg: clear_point(seg, ep.config.clear_height_m))
     title = f"step {step.number}: {describe(step.action)}"
-    grid = ep.mapper.picture(title, step.locations, motion)
+    plan = step.record.get("plan") or {}
+    order = plan.get("order") or ([step.action.key] if isinstance(step.action, Remove) else [])
+    grid = ep.mapper.picture(title, step.locations, motion, step.state.segments if step.state else (), order)
     if ep.config.save_images:
         images = step.record["images"] = {}
         if left is not None:

@@ -325,25 +325,19 @@ class GridMapper:
     def stats(self) -> dict[str, Any]:
         return self.map.stats()
 
-    #: pixels per grid cell in :meth:`image`
-    IMAGE_SCALE = 4
-
     def image(self) -> np.ndarray | None:
-        return self.map.to_image(scale=self.IMAGE_SCALE) if self.map.frames else None
+        return self.map.to_image(scale=4) if self.map.frames else None
 
-    def image_px(self, xy_shelf: np.ndarray) -> np.ndarray:
-        """(..., 2) float64 (u, v) pixels in :meth:`image` of shelf x-y points (..., 2), metres."""
-        return self.map.pixel_of(xy_shelf, self.IMAGE_SCALE)
+    def picture(self, title: str, locations: Sequence[ObjectLocation], motion_shelf: np.ndarray | None,
+                segments: Sequence[Segment] = (), order: Sequence[str] = ()) -> np.ndarray | None:
+        """The map for a person (``top_view.draw_top_view``): legend, objects, segments, the next motion."""
+        from clutter_search.top_view import MapPicture, draw_top_view
 
-    def picture(self, title: str, locations: Sequence[ObjectLocation], motion_shelf: np.ndarray | None
-                ) -> np.ndarray | None:
-        """The map for a person (``top_view.annotate_top_view``): legend, scale, objects, the next motion."""
-        from clutter_search.top_view import annotate_top_view
-
-        image = self.image()
-        if image is None:
+        if not self.map.frames:
             return None
-        camera = self.map.camera_xy
-        return annotate_top_view(image, self.image_px, title=title, locations=locations, motion_shelf=motion_shelf,
-                                 px_per_m=self.IMAGE_SCALE / self.map.cell_m,
-                                 camera_x_m=None if camera is None else float(camera[0]))
+        gmap = self.map
+        scene = MapPicture(gmap.states(), gmap.cell_m, gmap.shelf.width_m, gmap.shelf.depth_m, gmap.camera_xy,
+                           gmap.camera_view_xy)
+        return draw_top_view(scene, title=title, locations=locations, sizes=self.sizes,
+                             yaw_of=lambda loc: shelf_yaw_rad(loc, gmap.camera_xy), segments=segments,
+                             motion_shelf=motion_shelf, order=order)

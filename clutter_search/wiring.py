@@ -161,7 +161,7 @@ def _confirming(arm: Arm, confirm: Callable[[str], bool], mapper: GridMapper, lo
     from clutter_search.confirming_arm import ConfirmingArm
 
     def picture(number: int, label: str, path_shelf: np.ndarray) -> str | None:
-        drawn = mapper.picture(f"motion {label}", [], path_shelf)
+        drawn = mapper.picture(f"motion {label}", [], path_shelf)  # the map of the step the motion belongs to
         if drawn is None:
             return None
         folder = log.run_dir / "images"

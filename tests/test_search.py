@@ -155,8 +155,9 @@ class ToyMapper:
     def image(self):
         return np.zeros((20, 30, 3), np.uint8)
 
-    def picture(self, title, locations, motion_shelf):
+    def picture(self, title, locations, motion_shelf, segments=(), order=()):
         self.pictures = [*getattr(self, "pictures", []), (title, [loc.key for loc in locations], motion_shelf)]
+        self.orders = [*getattr(self, "orders", []), list(order)]
         return self.image()
 
 
@@ -409,6 +410,7 @@ def test_images_are_written_per_step(tmp_path):
     assert title == f"step 1: next: remove {removed}" and removed in keys
     assert motion[0][1] == 0.0 and np.allclose(motion[1], next(
         d["point_shelf"] for d in ep.steps[0]["detections"] if d["key"] == removed))
+    assert mapper.orders[0][:1] == [removed]  # without a logged plan the order is the chosen removal
 
 
 def test_object_the_arm_cannot_remove_is_given_up_after_two_attempts(tmp_path):

@@ -7,26 +7,11 @@ import numpy as np
 from clutter_search.drawing import draw_labels
 from clutter_search.gridmap import STATE_COLOURS_BGR, CellState
 from clutter_search.interfaces import Detection, Done, ObjectLocation, Push, Remove, Segment
-from clutter_search.top_view import LEGEND, MOTION_BGR, annotate_top_view, describe, motion_path
-
-PX_PER_M = 400.0  # 2.5 mm per pixel: a 0.6 x 0.4 m shelf is 240 x 160 px
-
+from clutter_search.top_view import LEGEND, describe, motion_path
 
 def _loc(name: str, x: float, y: float) -> ObjectLocation:
     det = Detection(name, 0, 0.0, 20, np.zeros((4, 2)), (0.0, 0.0))
     return ObjectLocation(det, np.zeros(3), np.array([x, y, 0.1]), False)
-
-
-def _px(xy: np.ndarray) -> np.ndarray:
-    xy = np.asarray(xy, dtype=float)
-    return np.stack([xy[..., 0] * PX_PER_M, 160 - xy[..., 1] * PX_PER_M], axis=-1)
-
-
-def _map() -> np.ndarray:
-    image = np.zeros((160, 240, 3), np.uint8)
-    image[:] = STATE_COLOURS_BGR[CellState.OBSERVED]
-    image[:80] = STATE_COLOURS_BGR[CellState.HIDDEN]
-    return image
 
 
 def test_the_next_removal_runs_from_the_open_front_to_the_face_and_pushes_go_on_along_their_direction():
@@ -41,27 +26,46 @@ def test_the_next_removal_runs_from_the_open_front_to_the_face_and_pushes_go_on_
     assert describe(Remove("tea_box#0")) == "next: remove tea_box#0" and describe(Done()).startswith("done:")
 
 
-def test_the_top_view_has_the_legend_the_scale_the_motion_and_keeps_the_map():
-    locs = [_loc("tea_box", 0.2, 0.1), _loc("milk_carton", 0.22, 0.1)]  # 2 cm apart: labels would collide
+def _count(image: np.ndarray, rgb: tuple[float, float, float], tol: int = 30) -> int:
+    bgr = np.array([rgb[2], rgb[1], rgb[0]]) * 255
+    return int(np.count_nonzero(np.all(np.abs(image.astype(float) - bgr) < tol, axis=2)))
+
+
+def test_the_top_view_shows_the_cells_footprints_segments_and_the_next_motion():
+    from matplotlib.colors import to_rgb
+
+    from clutter_search.top_view import FOOTPRINT_COLOUR, MOTION_COLOUR, MapPicture, draw_top_view
+
+    states = np.full((80, 120), CellState.OBSERVED, np.uint8)
+    states[40:] = CellState.HIDDEN
+    states[38:40, 30:60] = CellState.OBSTACLE
+    scene = MapPicture(states, 0.005, 0.6, 0.4, np.array([0.3, -0.62]), np.array([[-0.5, 0.866], [0.5, 0.866]]))
+    locs = [_loc("tea_box", 0.2, 0.19)]
+    seg_cells = np.array([[r, c] for r in range(50, 60) for c in range(90, 100)])
+    seg = Segment(1, seg_cells, np.array([0.475, 0.25, 0.04]), np.array([0.0, 1.0, 0.0]), 0.0025)
     path = motion_path(Remove("tea_box#0"), locs, (), push_distance_m=0.02, clear_point=None)
-    out = annotate_top_view(_map(), _px, title="step 1: next: remove tea_box#0", locations=locs,
-                            motion_shelf=path, px_per_m=PX_PER_M, camera_x_m=0.3)
-    top = 30
-    grid = out[top:top + 320, :480]  # the map, drawn 2x
-    # the map's colours are kept where nothing is drawn over them
-    assert np.all(grid[10, 200] == STATE_COLOURS_BGR[CellState.HIDDEN])
-    assert np.all(grid[300, 40] == STATE_COLOURS_BGR[CellState.OBSERVED])
-    # the motion: magenta from the front edge up to the face, at the face's x (0.2 m -> 160 px drawn 2x)
-    magenta = np.argwhere(np.all(np.abs(grid.astype(int) - MOTION_BGR) < 30, axis=2))
-    assert abs(np.median(magenta[:, 1]) - 0.2 * PX_PER_M * 2) < 3
-    assert magenta[:, 0].max() >= 317 and abs(magenta[:, 0].min() - (320 - 0.1 * PX_PER_M * 2)) < 12
-    # the legend on the right shows every cell colour, and the 10 cm scale bar is 80 px long
-    panel = out[:, 480:]
-    for state, _ in LEGEND:
-        colour = STATE_COLOURS_BGR[state]
-        assert np.any(np.all(panel == colour, axis=2)), state
-    dark_rows = [r for r in range(panel.shape[0]) if np.count_nonzero(np.all(panel[r] < 60, axis=1)) >= 80]
-    assert dark_rows  # the scale bar (10 cm at 800 px/m drawn)
+    bare = draw_top_view(scene, title="step 1")
+    full = draw_top_view(scene, title="step 1: next: remove tea_box#0", locations=locs,
+                         sizes={"tea_box": (0.125, 0.065, 0.078)}, yaw_of=lambda loc: 0.3, segments=[seg],
+                         motion_shelf=path, order=["tea_box#0"])
+    assert full.shape == bare.shape and full.dtype == np.uint8 and full.shape[2] == 3
+    for state, _ in LEGEND:  # every cell colour in the map or its legend
+        b, g, r = STATE_COLOURS_BGR[state]
+        assert _count(full, (r / 255, g / 255, b / 255), tol=8) > 20, state
+    # what the overlays add: the footprint, the segment's outline, the motion's arrow
+    assert _count(full, to_rgb(FOOTPRINT_COLOUR)) > _count(bare, to_rgb(FOOTPRINT_COLOUR)) + 100
+    assert _count(full, to_rgb("orange")) > _count(bare, to_rgb("orange")) + 50
+    assert _count(full, to_rgb(MOTION_COLOUR)) > _count(bare, to_rgb(MOTION_COLOUR)) + 50
+
+
+def test_a_footprint_lies_behind_the_face_turned_by_its_yaw():
+    from clutter_search.top_view import footprint_corners
+
+    corners = footprint_corners(np.array([0.2, 0.1, 0.05]), (0.12, 0.06, 0.08), 0.0)
+    assert np.allclose(sorted(corners[:, 0]), [0.14, 0.14, 0.26, 0.26])
+    assert np.allclose(sorted(corners[:, 1]), [0.1, 0.1, 0.16, 0.16])  # the face is the front edge
+    turned = footprint_corners(np.array([0.2, 0.1, 0.05]), (0.12, 0.06, 0.08), np.pi / 2)
+    assert np.allclose(turned.mean(axis=0), [0.2 - 0.03, 0.1])  # the centre half the depth behind the face
 
 
 def test_labels_placed_near_each_other_do_not_overlap():

@@ -1,4 +1,5 @@
-"""One picture of a whole episode, from its log: the shelf seen from above, every action where and in which order.
+"""Pictures of a whole episode, from its log: the shelf from above with every action where and in which order,
+and the hidden area and the objects found step by step.
 
 Drawn with matplotlib (headless Agg) from ``episode.jsonl`` alone, so a
 replayed or copied run gets it too (``report.write_report`` puts it at the
@@ -97,6 +98,43 @@ def write_episode_picture(episode: Episode, path: str | Path) -> Path:
     ax.set_xlabel("shelf x (m), from the left wall")
     ax.set_ylabel("shelf y (m), into the shelf")
     ax.set_title("\n".join(textwrap.wrap(summary_line(episode), 110)[:3]), fontsize=9, loc="left")
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, bbox_inches="tight")
+    plt.close(fig)
+    return path
+
+
+def progress_series(episode: Episode) -> tuple[list[int], list[float], list[int]]:
+    """(step numbers, hidden area in cm^2 (NaN where not logged), objects found so far) of every step."""
+    steps = [rec for rec in episode.steps if isinstance(rec.get("step"), int)]
+    return ([rec["step"] for rec in steps],
+            [(rec.get("map") or {}).get("hidden_m2", float("nan")) * 1e4 for rec in steps],
+            [len(rec.get("found_so_far") or []) for rec in steps])
+
+
+def write_progress_plot(episode: Episode, path: str | Path) -> Path | None:
+    """Write the hidden area (m^2) and the objects found, per step, as a PNG; None for a log without steps."""
+    numbers, hidden, found = progress_series(episode)
+    if not numbers:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, left = plt.subplots(figsize=(7, 3.2), dpi=100)
+    left.plot(numbers, hidden, "o-", color="tab:blue")
+    left.set_xlabel("step")
+    left.set_ylabel("hidden area (cm²)", color="tab:blue")
+    left.set_ylim(bottom=0)
+    right = left.twinx()
+    right.step(numbers, found, where="post", color="tab:green")
+    right.plot(numbers, found, "s", color="tab:green")
+    right.set_ylabel("objects found so far", color="tab:green")
+    right.set_ylim(bottom=0, top=max(found + [1]) + 1)
+    left.set_xticks(numbers)
+    left.set_title("what stays hidden, what is found", loc="left", fontsize=10)
     path = Path(path)
     with atomic_path(path) as tmp:
         fig.savefig(tmp, bbox_inches="tight")

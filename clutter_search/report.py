@@ -139,16 +139,23 @@ def write_report(run: str | os.PathLike[str]) -> Path:
         "<style>body{font-family:sans-serif;margin:1.5em}table{border-collapse:collapse}"
         "td,th{border:1px solid #bbb;padding:2px 6px;text-align:left}"
         ".imgs img{max-width:48%;margin-right:1%;vertical-align:top}"
-        ".ok{color:#070}.bad{color:#a00}</style></head><body>",
+        ".ok{color:#070}.bad{color:#a00}.strip{white-space:nowrap;overflow-x:auto}"
+        ".strip a{display:inline-block;margin-right:8px;text-align:center;font-size:small}"
+        ".strip img{height:80px;margin:1px}</style></head><body>",
         f"<h1>Episode {_esc(run_dir.name)}</h1>",
         f"<p class='{'ok' if (episode.end or {}).get('success') else 'bad'}'>{_esc(summary_line(episode))}</p>",
     ]
+    parts.append("<p>log: <a href='episode.jsonl'>episode.jsonl</a> (one JSON record per line: start, steps, "
+                 "end); replay it with <code>clutter-search replay --plans</code></p>")
     if episode.steps:
-        from clutter_search.episode_picture import write_episode_picture
+        from clutter_search.episode_picture import write_episode_picture, write_progress_plot
 
         picture = write_episode_picture(episode, run_dir / "episode.png")
+        progress = write_progress_plot(episode, run_dir / "progress.png")
         parts.append(f"<p><img src='{_esc(picture.name)}' alt='the whole episode from above: every action where "
-                     "and in which order' style='max-width:70%'></p>")
+                     f"and in which order' style='max-width:60%'> <img src='{_esc(progress.name)}' "
+                     "alt='hidden area and objects found per step' style='max-width:38%'></p>")
+        parts.append(_strip(episode))
     config = start.get("config") or {}
     scene = start.get("scene")
     scene_name = scene.get("name") if isinstance(scene, dict) else scene
@@ -200,6 +207,19 @@ def write_report(run: str | os.PathLike[str]) -> Path:
     out = atomic_write(run_dir / "report.html", "\n".join(parts))
     logger.info("wrote %s", out)
     return out
+
+
+def _strip(episode: Episode) -> str:
+    """One thumbnail pair (left image, top view) per step, each a link to the step's section."""
+    cells = []
+    for rec in episode.steps:
+        images = rec.get("images") or {}
+        thumbs = "".join(f"<img src='{_esc(images[k])}' alt='{k}, step {_esc(rec.get('step'))}'>"
+                         for k in ("left", "grid") if k in images and (episode.run_dir / images[k]).is_file())
+        if thumbs:
+            cells.append(f"<a href='#step{_esc(rec.get('step'))}'>{thumbs}<br>step {_esc(rec.get('step'))}: "
+                         f"{_esc(describe_action(rec.get('action', {})))}</a>")
+    return f"<div class='strip'>{''.join(cells)}</div>" if cells else ""
 
 
 def _segment_text(segment: dict[str, Any]) -> str:

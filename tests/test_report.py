@@ -93,6 +93,12 @@ def test_the_report_opens_with_a_picture_of_the_whole_episode(tmp_path):
     _write_log(tmp_path)
     text = write_report(tmp_path).read_text()
     assert "<img src='episode.png' alt='the whole episode from above" in text
+    # the strip: step 1's thumbnail pair links to its section; step 2 has no images, so no thumbnails
+    assert ("<a href='#step1'><img src='images/step001_left.jpg' alt='left, step 1'><img "
+            "src='images/step001_grid.png' alt='grid, step 1'><br>step 1: remove tea#0</a>") in text
+    assert "href='#step2'" not in text.split("<div class='strip'>")[1].split("</div>")[0]
+    assert "<a href='episode.jsonl'>episode.jsonl</a>" in text
+    assert cv2.imread(str(tmp_path / "progress.png")) is not None
     picture = cv2.imread(str(tmp_path / "episode.png"))
     assert picture is not None and picture.shape[0] > 400 and picture.shape[1] > 600
     # the removal at its face, in view at step 1; the push is left out (its segment is not in the log)
@@ -111,3 +117,25 @@ def test_a_push_is_drawn_at_its_segments_contact_point(tmp_path):
                   "result": {"ok": True}})
     (push,) = episode_actions(read_episode(tmp_path))
     assert push["kind"] == "push" and push["xy"] == [0.3, 0.1] and push["dir"] == [0, 1]
+
+
+def test_the_progress_plot_follows_the_hidden_area_and_the_objects_found(tmp_path):
+    from clutter_search.episode_picture import write_progress_plot
+
+    with EpisodeLog(tmp_path) as log:
+        log.start(config={}, scene=None, seed=None, planner="closest-first")
+        for n, (hidden, found) in enumerate([(0.17, 3), (0.09, 4), (0.0, 6)], start=1):
+            log.step({"step": n, "action": {"kind": "remove", "key": f"k{n}#0"}, "map": {"hidden_m2": hidden},
+                      "found_so_far": [f"o{i}" for i in range(found)]})
+    from clutter_search.episode_picture import progress_series
+
+    steps, hidden, found = progress_series(read_episode(tmp_path))
+    assert steps == [1, 2, 3] and np.allclose(hidden, [1700, 900, 0]) and found == [3, 4, 6]
+    path = write_progress_plot(read_episode(tmp_path), tmp_path / "progress.png")
+    import cv2
+
+    image = cv2.imread(str(path))
+    assert image is not None and image.shape[1] > image.shape[0] > 200
+    with EpisodeLog(tmp_path / "empty") as log:
+        log.start(config={}, scene=None, seed=None, planner="closest-first")
+    assert write_progress_plot(read_episode(tmp_path / "empty"), tmp_path / "none.png") is None

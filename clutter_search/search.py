@@ -264,6 +264,7 @@ class _Episode:
     t_start: float
     explain: Callable[[SearchState], dict[str, Any]] | None = None
     viewer: Callable[[StepView], None] | None = None
+    progress: Callable[[str], None] | None = None
 
 
 @dataclass
@@ -301,6 +302,7 @@ def run_episode(
     draw: Draw | None = None,
     explain: Callable[[SearchState], dict[str, Any]] | None = None,
     viewer: Callable[[StepView], None] | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> EpisodeResult:
     """Run one search episode; log every step; return its summary.
 
@@ -314,7 +316,9 @@ def run_episode(
     (logged and scored, never used to decide). explain: SearchState -> the
     planner's reasoning, logged as each step's ``plan`` (``planners.explain``;
     None: not logged). viewer: shown each step's StepView before the arm acts
-    (a live view; ``clutter_search.viewer``). draw: image, locations ->
+    (a live view; ``clutter_search.viewer``). progress: told one line after
+    each step (step, action, result, found so far of the known objects with
+    ground truth, elapsed). draw: image, locations ->
     annotated image for the per-step pictures (default: drawing.draw_detections).
 
     A KeyboardInterrupt or any exception stops the arm, writes an ``end``
@@ -329,7 +333,7 @@ def run_episode(
     score = None if truth is None else TruthScore(truth, known_names, config.truth_radius_m,
                                                   config.visible_fraction_min)
     ep = _Episode(camera, arm, perceive, mapper, planner, config, log, shelf, score, draw, time.monotonic(), explain,
-                  viewer)
+                  viewer, progress)
     state = EpisodeState(ObjectTracker(config.track_radius_m))
     try:
         arm.home()
@@ -563,6 +567,11 @@ def _log_step(ep: _Episode, state: EpisodeState, step: _Step) -> None:
     ep.log.step(step.record)
     logger.info("step %d: %s -> %s; found %d so far: %s", step.number, describe_action(step.record["action"]),
                 describe_result(step.result, state.fault), len(state.found), ", ".join(sorted(state.found)) or "none")
+    if ep.progress is not None:
+        of = f" of {len(ep.score.known)}" if ep.score is not None else ""
+        ep.progress(f"step {step.number}: {describe_action(step.record['action'])} -> "
+                    f"{describe_result(step.result, state.fault)} | found {len(state.found)}{of} | "
+                    f"{time.monotonic() - ep.t_start:.0f} s")
 
 
 def _summary(ep: _Episode, state: EpisodeState) -> EpisodeResult:

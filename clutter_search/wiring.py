@@ -80,6 +80,8 @@ class EpisodeSpec:
     confirm: Callable[[str], bool] | None = None
     #: ``--viewer``: ``rerun`` (spawn the viewer) or ``rerun:FILE.rrd`` (``clutter_search.viewer``); None: no view.
     viewer: str | None = None
+    #: told one line after each step (the CLI's live progress line on a terminal); None: quiet.
+    progress: Callable[[str], None] | None = None
 
     @property
     def needs_world(self) -> bool:
@@ -259,5 +261,6 @@ def run_spec(
             arm = _confirming(arm, spec.confirm, mapper, log)
         result = run_episode(camera, arm, perceive, PLANNERS[spec.planner], spec.config, log, mapper=mapper,
                              shelf=shelf, known_names=tuple(db.names), truth=truth,
-                             explain=functools.partial(explain, PLANNERS[spec.planner]), viewer=viewer)
+                             explain=functools.partial(explain, PLANNERS[spec.planner]), viewer=viewer,
+                             progress=spec.progress)
     return result, run_dir

@@ -486,3 +486,16 @@ def test_each_step_logs_the_planners_reasoning_and_replay_shows_it(tmp_path, cap
     out = capsys.readouterr().out
     first = removals[0]
     assert f"step 1: remove {first['action']['key']}; would remove {' -> '.join(first['plan']['order'])}" in out
+
+
+def test_the_loop_reports_progress_after_each_step(tmp_path):
+    world = fridge()
+    lines: list[str] = []
+    with EpisodeLog(tmp_path / "run") as log:
+        run_episode(ToyCamera(world), ToyArm(world), make_perceive(world), closest_first,
+                    SearchConfig(frames=2, save_images=False), log, mapper=ToyMapper(world), truth=world.truth,
+                    progress=lines.append)
+    ep = read_episode(tmp_path / "run")
+    assert len(lines) == len(ep.steps)
+    assert lines[0].startswith(f"step 1: remove {ep.steps[0]['action']['key']} -> ok")
+    assert " of 5 | " in lines[0] and lines[-1].startswith(f"step {len(ep.steps)}: done")

@@ -115,3 +115,32 @@ def test_ctrl_c_keeps_the_log_and_writes_the_report(tmp_path):
     (run_dir,) = [p for p in tmp_path.iterdir() if p.is_dir()]
     assert f"interrupted; log: {run_dir / 'episode.jsonl'}" in err
     assert (run_dir / "report.html").is_file() and f"report: {run_dir / 'report.html'}" in err
+
+
+def test_the_progress_line_is_rewritten_and_log_lines_print_above_it(monkeypatch):
+    import io
+    import logging
+    import sys
+
+    from clutter_search.cli.search import _ProgressLine
+
+    stream = io.StringIO()
+    monkeypatch.setattr(sys, "stderr", stream)
+    handler = logging.StreamHandler(stream)
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    root = logging.getLogger()
+    root.addHandler(handler)
+    try:
+        progress = _ProgressLine()
+        progress("step 1: remove tea#0 -> ok | found 3 of 5 | 4 s")
+        logging.getLogger("clutter_search.test").warning("a log line")
+        progress("step 2: done -> - | found 5 of 5 | 9 s")
+        progress.close()
+        logging.getLogger("clutter_search.test").warning("after")
+    finally:
+        root.removeHandler(handler)
+    text = stream.getvalue()
+    clear = "\r\033[K"
+    assert text == (f"{clear}step 1: remove tea#0 -> ok | found 3 of 5 | 4 s"
+                    f"{clear}a log line\nstep 1: remove tea#0 -> ok | found 3 of 5 | 4 s"
+                    f"{clear}step 2: done -> - | found 5 of 5 | 9 s\nafter\n")

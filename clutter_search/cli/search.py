@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
 from typing import Any
@@ -115,6 +116,40 @@ EXIT_STATUS = ("exit status: 0 success, 1 failure (or an arm or camera fault), 2
                f"{EXIT_TARGET_ABSENT} the --target is not on the shelf, 130 interrupted (Ctrl-C)")
 
 
+class _ProgressLine:
+    """One live line on stderr, rewritten after each step; log lines print above it (a terminal only)."""
+
+    def __init__(self) -> None:
+        self.line = ""
+        self._wrapped = [h for h in logging.getLogger().handlers
+                         if isinstance(h, logging.StreamHandler) and h.stream is sys.stderr]
+        for handler in self._wrapped:
+            handler.emit = self._around(handler.emit)
+
+    def _around(self, emit):
+        def emit_above(record: logging.LogRecord) -> None:
+            sys.stderr.write("\r\033[K")
+            emit(record)
+            sys.stderr.write(self.line)
+            sys.stderr.flush()
+
+        return emit_above
+
+    def __call__(self, line: str) -> None:
+        self.line = line
+        sys.stderr.write("\r\033[K" + line)
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        """End the line and give the log handlers their own emit back."""
+        if self.line:
+            sys.stderr.write("\n")
+            self.line = ""
+        for handler in self._wrapped:
+            del handler.emit  # the instance attribute set above; the class's emit shows through again
+        self._wrapped = []
+
+
 def _report_interrupted(out: Path, before: set[Path], write_html: bool) -> None:
     """After Ctrl-C: the episode's log is complete up to the interrupt; say where, and write its report."""
     from clutter_search.report import write_report
@@ -181,11 +216,16 @@ def _run(args: argparse.Namespace, command: str, **devices: Any) -> int:
     try:
         out = check_out_dir(args.out)
         before = set(out.iterdir()) if out.is_dir() else set()
+        progress = _ProgressLine() if sys.stderr.isatty() else None
         spec = EpisodeSpec(planner=args.planner, config=_config(args), db_path=args.db, feature=args.feature,
-                           viewer=args.viewer, **devices)
+                           viewer=args.viewer, progress=progress, **devices)
         if spec.needs_world:
             spec = replace(spec, scene=scene_from_args(args))
-        result, run_dir = run_spec(spec, args.out)
+        try:
+            result, run_dir = run_spec(spec, args.out)
+        finally:
+            if progress is not None:
+                progress.close()
     except KeyboardInterrupt:
         _report_interrupted(out, before, not args.no_report)
         raise

@@ -103,10 +103,10 @@ class RecognitionConfig:
     interpolate_angle: bool = True
     #: Seed of the randomised kd-trees (set into OpenCV's RNG of the calling thread when the index is built).
     seed: int = 0
-    #: A scene image narrower than this (px) is doubled (bilinear), as often as it takes, before its
+    #: A scene image narrower than this (px) is doubled (bicubic), as often as it takes, before its
     #: features are extracted; keypoints are mapped back to its own pixels. SURF's smallest filter
     #: (9 px) misses the detail of objects half a 1024 px image's size (SIFT doubles its input for the
-    #: same reason). 0: never.
+    #: same reason; bilinear doubling lost fridge-default's soda can at 512x384, bicubic keeps it). 0: never.
     upsample_below_width_px: int = 800
 
     def __post_init__(self) -> None:
@@ -308,7 +308,7 @@ class Recognizer:
         while grey.shape[1] * factor < self.config.upsample_below_width_px:
             factor *= 2
         if factor > 1:
-            grey = cv2.resize(grey, None, fx=factor, fy=factor, interpolation=cv2.INTER_LINEAR)
+            grey = cv2.resize(grey, None, fx=factor, fy=factor, interpolation=cv2.INTER_CUBIC)
             if mask is not None:
                 mask = cv2.resize(mask, (grey.shape[1], grey.shape[0]), interpolation=cv2.INTER_NEAREST)
         kps, desc = self.feature.extractor.detectAndCompute(grey, mask)

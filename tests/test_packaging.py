@@ -113,8 +113,7 @@ def test_validate_and_an_episode_run_from_an_empty_folder(installed, tmp_path):
 
     # target mode on an object in plain view: the shortest episode that succeeds (exit 0) and still runs
     # the whole perception on the shipped views; sift is OpenCV's, so it does not wait for the native SURF's
-    # numba compile (a minute here). `demo` and `detect` with the default SURF were run by hand from an
-    # installed wheel (decisions, 2026-12-17).
+    # numba compile (a minute here); `demo`, with the default SURF, has its own test below.
     _run([cli, "simulate", "--scene", "fridge-default", "--teleport", "--frames", "1", "--target", "cereal_box",
           "--feature", "sift", "--out", "runs"], cwd=work, env=env, timeout=RUN_TIMEOUT_S)
     (run,) = (work / "runs").iterdir()
@@ -124,3 +123,16 @@ def test_validate_and_an_episode_run_from_an_empty_folder(installed, tmp_path):
     assert end["type"] == "end" and end["success"] and end["status"] == "target found"
     assert "cereal_box#0" in end["found"] and end["false_detections"] == 0
     assert (run / "report.html").is_file() and (run / "images" / "step001_grid.png").is_file()
+
+
+def test_demo_succeeds_from_an_empty_folder(installed, tmp_path):
+    """The issue's goal as a user meets it: the installed wheel's `demo` (native SURF, compiled on this first run;
+    the simulated UR5e) in an empty folder, with nothing from the checkout."""
+    env = _user_env(tmp_path)
+    work = tmp_path / "empty"
+    work.mkdir()
+    result = _run([installed["venv"] / "bin" / "clutter-search", "demo", "--out", "runs"], cwd=work, env=env,
+                  timeout=RUN_TIMEOUT_S)
+    assert "SUCCESS (done)" in result.stdout, result.stdout
+    (run,) = (work / "runs").iterdir()
+    assert (run / "report.html").is_file() and (run / "episode.png").is_file()

@@ -43,3 +43,21 @@ def test_the_simulator_imports_without_its_banner():
     assert out.stderr == "" and out.stdout == ""
     bare = subprocess.run([sys.executable, "-c", "import pybullet"], capture_output=True, text=True, check=True)
     assert "pybullet build time" in bare.stderr  # what the quiet import keeps off every command
+
+
+def test_every_option_with_a_default_shows_it_in_its_help():
+    import argparse
+
+    def walk(parser, where):
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                for name, sub in action.choices.items():
+                    yield from walk(sub, f"{where} {name}")
+            elif (action.option_strings and action.help not in (None, argparse.SUPPRESS)
+                  and action.default not in (None, False, argparse.SUPPRESS) and not isinstance(action.default, bool)):
+                yield where, action
+
+    missing = [f"{where} {action.option_strings[0]}" for where, action in walk(build_parser(), "clutter-search")
+               if "default" not in action.help]
+    assert not missing, missing
+    assert build_parser().parse_args(["simulate"]).planner == "closest-first"  # defaults themselves unchanged

@@ -38,9 +38,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _default_shown(parser: argparse.ArgumentParser) -> None:
+    """Every option's default in its help: appended where the help does not already say it."""
+    for action in parser._actions:
+        default = action.default
+        if (action.help in (None, argparse.SUPPRESS) or default in (None, False, argparse.SUPPRESS)
+                or not action.option_strings or "default" in action.help or isinstance(default, bool)):
+            continue
+        action.help = f"{action.help} (default: {default})".replace("%", "%%").replace("%%(", "%(")
+
+
 def _verbosity_everywhere(subparsers: argparse._SubParsersAction) -> None:
-    """-v / -q after any subcommand too (``clutter-search simulate -q``), as before it."""
+    """-v / -q after any subcommand too (``clutter-search simulate -q``), as before it; every default shown."""
     for sub in subparsers.choices.values():
+        _default_shown(sub)
         options = {o for action in sub._actions for o in action.option_strings}
         if "-v" not in options:
             sub.add_argument("-v", "--verbose", action="count", default=argparse.SUPPRESS,

@@ -32,6 +32,22 @@ class ArmFault(RuntimeError):
         self.code = code
 
 
+class CameraError(RuntimeError):
+    """The camera gave no usable frame; the loop ends the episode cleanly (status from ``code``)."""
+
+    def __init__(self, reason: str, *, code: str = "camera_fault") -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.code = code
+
+
+class CameraTimeout(CameraError):
+    """No frame arrived within the camera's timeout; the loop retries the capture (``SearchConfig.camera_retries``)."""
+
+    def __init__(self, reason: str) -> None:
+        super().__init__(reason, code="timeout")
+
+
 @dataclass(frozen=True)
 class ShelfGeometry:
     """Inner size of one shelf compartment, metres, in the shelf frame.

@@ -5,8 +5,10 @@ obstacle check), accumulate them in a fresh grid map, build the planner's
 SearchState, ask the planner, command the arm, log the step. The loop ends
 when the planner says Done (no known object remains and every unknown segment
 was pushed ``pushes_per_segment`` times without revealing a known object),
-when the target is seen (target mode), when the step limit is hit, or on an
-arm fault.
+when the target is seen (target mode), when the step limit is hit, on an
+arm fault, or when the camera gives no usable frame (``frame_check``: each
+frame is checked, timeouts and refused frames are retaken
+``camera_retries`` times).
 
 Decisions come only from perception. Ground truth, when given, is only
 logged and scored (``scoring``). Everything is injected: the camera and arm
@@ -28,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from clutter_search.episode_log import EpisodeLog
+from clutter_search.frame_check import FrameCheck, capture_checked
 from clutter_search.top_view import describe, motion_path
 from clutter_search.episode_records import (
     TARGET_ABSENT,
@@ -45,6 +48,7 @@ from clutter_search.interfaces import (
     ActionResult,
     Arm,
     ArmFault,
+    CameraError,
     Clear,
     Done,
     Mapper,
@@ -109,6 +113,9 @@ class SearchConfig:
     scope_margin_m: float = 0.05
     #: Height above the floor at which the arm takes hold of an unknown thing it clears, metres.
     clear_height_m: float = 0.03
+    #: Retakes of a frame after a camera timeout or a refused frame before the episode ends (status
+    #: ``camera timeout`` or ``bad frames``).
+    camera_retries: int = 2
 
     def __post_init__(self) -> None:
         if self.frames < 1:
@@ -117,6 +124,8 @@ class SearchConfig:
             raise ValueError(f"max_steps must be at least 1, got {self.max_steps}")
         if self.pushes_per_segment < 1:
             raise ValueError(f"pushes_per_segment must be at least 1, got {self.pushes_per_segment}")
+        if self.camera_retries < 0:
+            raise ValueError(f"camera_retries must be at least 0, got {self.camera_retries}")
 
     @property
     def segment_match(self) -> SegmentMatch:
@@ -130,7 +139,9 @@ class EpisodeResult:
     """Summary of one episode (also the ``end`` record).
 
     status: why it ended (done, target found, step limit, arm fault,
-    camera ended, interrupted, error: ...). steps: actions executed (removals,
+    camera timeout, bad frames, camera fault, camera ended, interrupted,
+    error: ...); fault, fault_code: ``"<code>: <reason>"`` and the code of
+    the arm or camera fault that ended it. steps: actions executed (removals,
     pushes and clears, failed ones included). clears: unknown things taken
     out of the way (planners.common, rule 4). found: tracked keys of every object recognised.
     contact_free_removals: removals whose result lists no contact;
@@ -159,29 +170,43 @@ class EpisodeResult:
     truth_missed: list[str] | None = None
     false_detections: int | None = None
     fault: str | None = None
+    fault_code: str | None = None
+
+
+#: End status of an episode whose camera gave up, by CameraError code.
+CAMERA_STATUS = {"timeout": "camera timeout", "bad_frame": "bad frames"}
 
 
 @dataclass
 class StepFrames:
-    """A step's k frames: per-frame locations, the last frame and its observation, timings (s)."""
+    """A step's k frames: per-frame locations, the last frame and its observation, timings (s).
+
+    camera_events: the step's retaken captures (``frame_check.capture_checked``).
+    """
 
     per_frame: list[list[ObjectLocation]]
     last: Observation
     last_frame: StereoFrame
     timings_s: dict[str, float]
     perception_timings_s: dict[str, float]
+    camera_events: list[dict[str, Any]] = field(default_factory=list)
 
 
-def observe(camera: StereoCamera, perceive: Perceive, mapper: Mapper, frames: int) -> StepFrames:
-    """Capture and perceive ``frames`` frames into a freshly reset map (the evidence accumulates)."""
+def observe(camera: StereoCamera, perceive: Perceive, mapper: Mapper, frames: int, *,
+            check: FrameCheck | None = None, retries: int = 0) -> StepFrames:
+    """Capture and perceive ``frames`` frames into a freshly reset map (the evidence accumulates).
+
+    check, retries: each frame is checked and retaken (``frame_check.capture_checked``).
+    """
     mapper.reset()
     per_frame: list[list[ObjectLocation]] = []
     timings = {"capture_s": 0.0, "perceive_s": 0.0, "map_s": 0.0}
     perception_timings: dict[str, float] = {}
+    events: list[dict[str, Any]] = []
     obs = frame = None
     for _ in range(frames):
         t = time.monotonic()
-        frame = camera.capture()
+        frame = capture_checked(camera, check, retries, events)
         timings["capture_s"] += time.monotonic() - t
         t = time.monotonic()
         obs = perceive(frame)
@@ -194,7 +219,7 @@ def observe(camera: StereoCamera, perceive: Perceive, mapper: Mapper, frames: in
         per_frame.append(list(obs.locations))
     if obs is None or frame is None:
         raise ValueError(f"frames must be at least 1, got {frames}")
-    return StepFrames(per_frame, obs, frame, timings, perception_timings)
+    return StepFrames(per_frame, obs, frame, timings, perception_timings, events)
 
 
 # --------------------------------------------------------------------------
@@ -225,6 +250,7 @@ class EpisodeState:
     target_seen: bool = False
     status: str = "step limit"
     fault: str | None = None
+    fault_code: str | None = None
 
 
 @dataclass
@@ -243,6 +269,7 @@ class _Episode:
     draw: Draw | None
     t_start: float
     explain: Callable[[SearchState], dict[str, Any]] | None = None
+    check_frame: FrameCheck | None = None
 
 
 @dataclass
@@ -279,6 +306,7 @@ def run_episode(
     truth: TruthFn | None = None,
     draw: Draw | None = None,
     explain: Callable[[SearchState], dict[str, Any]] | None = None,
+    check_frame: FrameCheck | None = None,
 ) -> EpisodeResult:
     """Run one search episode; log every step; return its summary.
 
@@ -293,9 +321,13 @@ def run_episode(
     planner's reasoning, logged as each step's ``plan`` (``planners.explain``;
     None: not logged). draw: image, locations ->
     annotated image for the per-step pictures (default: drawing.draw_detections).
+    check_frame: frame -> what makes it unusable, or None (``frame_check``;
+    None: every frame is used).
 
-    A KeyboardInterrupt or any exception stops the arm, writes an ``end``
-    record with the status, and is re-raised; every written step stays intact.
+    An arm fault or a camera that gives up stops the arm and ends the episode
+    with its status. A KeyboardInterrupt or any other exception stops the arm,
+    writes an ``end`` record with the status, and is re-raised; every written
+    step stays intact.
     """
     if not log.started:
         log.start(config=config)
@@ -305,7 +337,8 @@ def run_episode(
         draw = draw_detections
     score = None if truth is None else TruthScore(truth, known_names, config.truth_radius_m,
                                                   config.visible_fraction_min)
-    ep = _Episode(camera, arm, perceive, mapper, planner, config, log, shelf, score, draw, time.monotonic(), explain)
+    ep = _Episode(camera, arm, perceive, mapper, planner, config, log, shelf, score, draw, time.monotonic(), explain,
+                  check_frame)
     state = EpisodeState(ObjectTracker(config.track_radius_m))
     try:
         arm.home()
@@ -316,21 +349,23 @@ def run_episode(
             _log_step(ep, state, step)
             if state.fault is not None:
                 state.status = "arm fault"
-                arm.stop()
+                _stop(arm, state.status)
                 break
             if isinstance(step.action, Done):
                 break
     except EOFError as exc:
         # A replayed recording ran out of frames: a normal end of the episode.
         logger.warning("camera has no more frames (%s); ending the episode", exc)
-        arm.stop()
+        _stop(arm, "camera ended")
         state.status = "camera ended"
+    except CameraError as exc:
+        state.status = CAMERA_STATUS.get(exc.code, "camera fault")
+        state.fault, state.fault_code = f"{exc.code}: {exc.reason}", exc.code
+        logger.warning("camera: %s; ending the episode", exc.reason)
+        _stop(arm, state.status)
     except BaseException as exc:
         state.status = "interrupted" if isinstance(exc, KeyboardInterrupt) else f"error: {type(exc).__name__}: {exc}"
-        try:
-            arm.stop()
-        except Exception:  # the original error matters more than a failing stop
-            logger.exception("arm.stop() failed while handling %s", type(exc).__name__)
+        _stop(arm, type(exc).__name__)
         log.end(dataclasses.asdict(dataclasses.replace(_summary(ep, state), success=False)))
         raise
     summary = _summary(ep, state)
@@ -341,11 +376,22 @@ def run_episode(
     return summary
 
 
+def _stop(arm: Arm, why: str) -> None:
+    """Stop the arm at the end of an episode; a failing stop is logged (the reason to stop matters more)."""
+    try:
+        arm.stop()
+    except Exception:
+        logger.exception("arm.stop() failed while handling %s", why)
+
+
 def _observe(ep: _Episode, state: EpisodeState, number: int) -> _Step:
     """Observe k frames into a fresh map; track what was recognised; score it against truth."""
     t0 = time.monotonic()
-    frames = observe(ep.camera, ep.perceive, ep.mapper, ep.config.frames)
+    frames = observe(ep.camera, ep.perceive, ep.mapper, ep.config.frames, check=ep.check_frame,
+                     retries=ep.config.camera_retries)
     step = _Step(number, {"step": number}, dict(frames.timings_s), frames)
+    if frames.camera_events:
+        step.record["camera_retakes"] = frames.camera_events
     merged = merge_frames(frames.per_frame, ep.config.track_radius_m)
     if ep.shelf is not None:
         outside = [loc for loc in merged if not in_compartment(loc, ep.shelf, ep.config.scope_margin_m)]
@@ -441,7 +487,7 @@ def _command(state: EpisodeState, step: _Step, command: Callable[[], ActionResul
     try:
         return command()
     except ArmFault as exc:
-        state.fault = f"{exc.code}: {exc.reason}"
+        state.fault, state.fault_code = f"{exc.code}: {exc.reason}", exc.code
         step.record["result"] = {"ok": False, "fault": state.fault}
         return None
 
@@ -551,6 +597,7 @@ def _summary(ep: _Episode, state: EpisodeState) -> EpisodeResult:
         failed_actions=state.failed,
         contact_free_removals=state.contact_free,
         fault=state.fault,
+        fault_code=state.fault_code,
     )
     if score is not None:
         result.shelf_contact_free_removals = score.shelf_contact_free

@@ -29,6 +29,8 @@ import numpy as np
 
 import hardware
 from clutter_search.episode_log import EpisodeLog, make_run_dir, new_run_id
+from clutter_search.fault_injection import InjectSpec, wrap_devices
+from clutter_search.frame_check import FrameCheckConfig, check_for
 from clutter_search.interfaces import Arm, ShelfGeometry, StereoCamera
 from clutter_search.objectdb import ObjectDB, db_digest, default_db_path, load_db
 from clutter_search.perception_cycle import PerceptionCycle, build_recognizer
@@ -78,6 +80,10 @@ class EpisodeSpec:
     camera_config: Any = None
     #: ``--step``: called with a description of each next motion; False ends the episode (ConfirmingArm).
     confirm: Callable[[str], bool] | None = None
+    #: ``--inject``: faults of the simulated devices (``fault_injection``); refused with a real arm or camera.
+    inject: tuple[InjectSpec, ...] = ()
+    #: What the loop accepts as a usable frame, from any camera.
+    frame_check: FrameCheckConfig = FrameCheckConfig()
 
     @property
     def needs_world(self) -> bool:
@@ -93,12 +99,15 @@ def check_choice(kind: str, value: str | None, valid: list[str] | tuple[str, ...
 def check_real_devices(spec: EpisodeSpec) -> None:
     """ValueError listing every placeholder a real device of ``spec`` would run with (hardware.readiness).
 
-    Called before any device is built, so a refused episode sends nothing to a robot.
+    Called before any device is built, so a refused episode sends nothing to a robot. Fault injection
+    with a real device is refused too.
     """
     from hardware import readiness
 
-    gaps = []
     real_arm = spec.arm.startswith("ur:")
+    if spec.inject and (real_arm or spec.camera == "bumblebee2"):
+        raise ValueError(f"--inject is for simulated devices only, not arm {spec.arm!r} / camera {spec.camera!r}")
+    gaps = []
     if real_arm:
         gaps += readiness.ur_arm_gaps(spec.arm_config)
     if spec.camera == "bumblebee2":
@@ -223,6 +232,7 @@ def run_spec(
             _close_at_exit(stack, camera)
         arm = make_arm(spec.arm, world=world, config=spec.arm_config)
         _close_at_exit(stack, arm)
+        camera, arm = wrap_devices(camera, arm, spec.inject)
         cam2shelf = _cam2shelf(spec, world)
         shelf = world.shelf if world is not None else ShelfGeometry()
         scene_name = spec.scene.name if spec.scene is not None else spec.camera.split(":")[0]
@@ -236,7 +246,8 @@ def run_spec(
                   seed=spec.scene.seed if spec.scene is not None else None, db_digest=db_digest(db),
                   planner=spec.planner, camera=spec.camera, arm=spec.arm, resolution=spec.resolution,
                   image_size=tuple(camera.calibration.image_size), noise=spec.noise, shelf=shelf,
-                  known_names=list(db.names), cam2shelf=cam2shelf, object_db=str(db.path))
+                  known_names=list(db.names), cam2shelf=cam2shelf, object_db=str(db.path),
+                  frame_check=spec.frame_check, inject=[str(s) for s in spec.inject])
         perceive = stack.enter_context(PerceptionCycle.for_camera(camera.calibration, cam2shelf, recognizer))
         truth = None
         if world is not None and spec.camera == "sim":
@@ -247,5 +258,6 @@ def run_spec(
             arm = _confirming(arm, spec.confirm, mapper, log)
         result = run_episode(camera, arm, perceive, PLANNERS[spec.planner], spec.config, log, mapper=mapper,
                              shelf=shelf, known_names=tuple(db.names), truth=truth,
-                             explain=functools.partial(explain, PLANNERS[spec.planner]))
+                             explain=functools.partial(explain, PLANNERS[spec.planner]),
+                             check_frame=check_for(camera.calibration, spec.frame_check))
     return result, run_dir

@@ -30,7 +30,7 @@ import cv2
 import numpy as np
 
 from clutter_search.calibration import calibration_from_yaml
-from clutter_search.interfaces import StereoCalibration, StereoFrame
+from clutter_search.interfaces import CameraError, CameraTimeout, StereoCalibration, StereoFrame
 
 logger = logging.getLogger(__name__)
 
@@ -63,8 +63,15 @@ _BAYER_TILE_MAPPING = 0x1040
 _IMAGE_DATA_FORMAT = 0x1048  # bit 0: 1 = big endian (IIDC), 0 = Point Grey little endian
 
 
-class Bumblebee2Error(RuntimeError):
+class Bumblebee2Error(CameraError):
     """No usable camera: library missing, no camera found, or capture failed."""
+
+
+class Bumblebee2Timeout(Bumblebee2Error, CameraTimeout):
+    """No fresh frame within ``capture_timeout_s``: the loop retries the capture."""
+
+    def __init__(self, reason: str) -> None:
+        CameraTimeout.__init__(self, reason)
 
 
 def deinterleave(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -194,7 +201,7 @@ def newest_frame(
     waiting frame, or None); the newest is kept if its own stamp is more than
     ``after_s`` later than the moment of the call, otherwise the ring is
     polled again until such a frame arrives, or ``timeout_s`` passes
-    (Bumblebee2Error).
+    (Bumblebee2Timeout).
     """
     called_s = clock()
     requested_s, deadline = called_s + after_s, called_s + timeout_s
@@ -215,8 +222,8 @@ def newest_frame(
             latest = ("no frame at all" if newest is None
                       else f"the newest is stamped {newest[1] - called_s:+.3f} s from the request, "
                            f"more than +{after_s} s needed")
-            raise Bumblebee2Error(f"no frame taken after the capture request within capture_timeout_s = "
-                                  f"{timeout_s} s ({latest}); is the camera transmitting?")
+            raise Bumblebee2Timeout(f"no frame taken after the capture request within capture_timeout_s = "
+                                    f"{timeout_s} s ({latest}); is the camera transmitting?")
         sleep(min(poll_interval_s, remaining))
 
 

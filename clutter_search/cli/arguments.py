@@ -83,6 +83,15 @@ def fmt_numbers(values, digits: int = 4) -> str:
     return "[" + ", ".join(f"{v:.{digits}f}" for v in values) + "]"
 
 
+def add_inject_option(parser: argparse.ArgumentParser) -> None:
+    """--inject SPEC (repeatable): faults of the simulated devices (``fault_injection``)."""
+    from clutter_search.fault_injection import valid_specs
+
+    parser.add_argument("--inject", action="append", default=[], metavar="SPEC",
+                        help=f"inject faults into the simulated devices (repeatable): {valid_specs()}; "
+                             "e.g. arm:protective_stop@step3 or camera:timeout@frame4+")
+
+
 def add_scene_options(parser: argparse.ArgumentParser) -> None:
     """--scene NAME | --scene-file FILE, --seed N (a random scene), --objects N."""
     group = parser.add_mutually_exclusive_group(required=False)

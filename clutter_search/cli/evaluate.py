@@ -7,7 +7,7 @@ import logging
 import sys
 from pathlib import Path
 
-from clutter_search.cli.arguments import RESOLUTION_HELP, positive_int
+from clutter_search.cli.arguments import RESOLUTION_HELP, add_inject_option, positive_int
 from clutter_search.search import SearchConfig
 
 logger = logging.getLogger(__name__)
@@ -58,6 +58,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="join this Ray cluster (default: RAY_ADDRESS, else a private local Ray)")
     p.add_argument("--workers", type=positive_int, default=None, metavar="W",
                    help="worker processes (default: one per core, or per CPU of the cluster)")
+    add_inject_option(p)
     p.add_argument("--report", type=Path, default=None, metavar="DIR",
                    help="only write DIR/summary.md and the plots from DIR/results.sqlite")
     p.set_defaults(func=cmd_evaluate)
@@ -70,6 +71,7 @@ def _fail(message: str) -> int:
 
 def _plan(args: argparse.Namespace):
     from clutter_search.evaluation.plan import EvaluationConfig, plan_sweep
+    from clutter_search.fault_injection import parse_injects
     from clutter_search.objectdb import db_digest, default_db_path, load_db
     from clutter_search.wiring import RESOLUTIONS, check_choice
     from planners import PLANNERS
@@ -84,10 +86,11 @@ def _plan(args: argparse.Namespace):
     db_path = args.db.resolve() if args.db is not None else None
     db = load_db(db_path if db_path is not None else default_db_path())
     check_choice("target", args.target, list(db.names))
+    inject = tuple(str(spec) for spec in parse_injects(args.inject))
     config = EvaluationConfig(objects_min=args.objects[0], objects_max=args.objects[1], target=args.target,
                               target_draw=args.target_mode, teleport=args.teleport,
                               frames=args.frames, max_steps=args.max_steps, resolution=args.resolution,
-                              db_digest=db_digest(db))
+                              db_digest=db_digest(db), inject=inject)
     return plan_sweep(config, scenes=args.scenes, first_seed=args.first_seed, planners=planners, db_path=db_path)
 
 

@@ -10,6 +10,7 @@ from typing import Any
 from clutter_search.cli.arguments import (
     RESOLUTION_HELP,
     add_arm_config_option,
+    add_inject_option,
     add_bumblebee2_options,
     add_scene_options,
     arm_config,
@@ -44,6 +45,7 @@ def _search_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--db", type=Path, default=None, help="object database (default: the shipped one)")
     parser.add_argument("--feature", default=None,
                         help=f"recogniser feature: {', '.join(FEATURES)} (default: surf, the native SURF)")
+    add_inject_option(parser)
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -102,6 +104,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _config(args: argparse.Namespace) -> SearchConfig:
+    """The loop's settings from the options."""
     return SearchConfig(frames=args.frames, max_steps=args.max_steps, target=args.target,
                         pushes_per_segment=args.pushes_per_segment, save_images=not args.no_images)
 
@@ -173,13 +176,14 @@ def _run(args: argparse.Namespace, command: str, **devices: Any) -> int:
     """
     from dataclasses import replace
 
+    from clutter_search.fault_injection import parse_injects
     from clutter_search.wiring import EpisodeSpec, run_spec
 
     try:
         out = check_out_dir(args.out)
         before = set(out.iterdir()) if out.is_dir() else set()
         spec = EpisodeSpec(planner=args.planner, config=_config(args), db_path=args.db, feature=args.feature,
-                           **devices)
+                           inject=parse_injects(args.inject), **devices)
         if spec.needs_world:
             spec = replace(spec, scene=scene_from_args(args))
         result, run_dir = run_spec(spec, args.out)

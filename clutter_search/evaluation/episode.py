@@ -92,12 +92,18 @@ def row_from_episode(row: dict[str, Any], episode: Episode) -> dict[str, Any]:
                                                  "contact_free_removals", "shelf_contact_free_removals",
                                                  "false_detections")})
     out["success"] = int(bool(end.get("success")))
-    out["reason"] = row["reason"] if row["reason"].startswith("error:") else str(end.get("status"))
+    out["reason"] = row["reason"] if row["reason"].startswith("error:") else end_reason(end)
     out["loop_s"] = end.get("wall_time_s")
     if end.get("truth_found") is not None:
         out["found"] = len(end["truth_found"])
         out["known"] = len(end["truth_found"]) + len(end.get("truth_missed") or [])
     return out
+
+
+def end_reason(end: dict[str, Any]) -> str:
+    """Why an episode ended, for the ``reason`` column: its status, with the fault code when a fault ended it."""
+    status, code = str(end.get("status")), end.get("fault_code")
+    return f"{status}: {code}" if code and status in ("arm fault", "camera fault") else status
 
 
 def start_visibility(scene: Any, resolution: str) -> dict[str, float]:
@@ -161,7 +167,8 @@ class EpisodeRunner:
                     target = draw_target(scene, task.seed, tuple(self.db.names), visible)
                 spec = EpisodeSpec(scene=scene, planner=task.planner, config=self.config.search_config(target),
                                    camera="sim", arm="teleport" if self.config.teleport else "sim",
-                                   resolution=self.config.resolution, noise=True)
+                                   resolution=self.config.resolution, noise=True,
+                                   inject=self.config.inject_specs())
                 run_spec(spec, scratch, run_id=task.run_id, db=self.db, recognizer=self.recognizer)
             except Exception as exc:  # one broken episode is a row, not the end of the sweep
                 logger.exception("%s failed", task)

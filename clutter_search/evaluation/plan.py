@@ -58,6 +58,8 @@ class EvaluationConfig:
     resolution: str = "full"
     #: ``objectdb.db_digest`` of the object database the episodes use.
     db_digest: str = ""
+    #: ``--inject`` specs (``fault_injection``, canonical text) injected into every episode.
+    inject: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not 1 <= self.objects_min <= self.objects_max:
@@ -66,13 +68,20 @@ class EvaluationConfig:
             raise ValueError("give either a target or a target mode, not both")
         if self.target_draw is not None and self.target_draw not in TARGET_DRAWS:
             raise ValueError(f"unknown target mode {self.target_draw!r}; valid: {', '.join(TARGET_DRAWS)}")
+        from clutter_search.fault_injection import parse_injects
+
+        parse_injects(self.inject)
 
     @property
     def target_mode(self) -> bool:
         return self.target is not None or self.target_draw is not None
 
     def as_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        """The fields; ``inject`` only when set, so sweeps without faults keep the digest they had before it."""
+        fields = dataclasses.asdict(self)
+        if not self.inject:
+            del fields["inject"]
+        return fields
 
     def digest(self) -> str:
         """First 16 hex digits of the SHA-256 of the canonical JSON of the fields."""
@@ -83,6 +92,12 @@ class EvaluationConfig:
         """The loop's settings for one episode (no per-step images: a sweep keeps only the logs)."""
         return SearchConfig(frames=self.frames, max_steps=self.max_steps, target=target, save_images=False)
 
+    def inject_specs(self) -> tuple[Any, ...]:
+        """The ``fault_injection.InjectSpec`` of ``inject``."""
+        from clutter_search.fault_injection import parse_injects
+
+        return parse_injects(self.inject)
+
     def describe(self) -> str:
         """One line for people: objects, target, arm, frames, resolution."""
         target = (self.target if self.target is not None else "all known objects" if self.target_draw is None
@@ -91,7 +106,8 @@ class EvaluationConfig:
                    else f"{self.objects_min}-{self.objects_max}")
         return (f"objects {objects}, target: {target}, "
                 f"{'teleport' if self.teleport else 'simulated UR5e'}, {self.frames} frame(s) per step, "
-                f"at most {self.max_steps} steps, {self.resolution} resolution")
+                f"at most {self.max_steps} steps, {self.resolution} resolution"
+                + (f", injected: {', '.join(self.inject)}" if self.inject else ""))
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ import pytest
 from clutter_search.cli import main
 from conftest import default_sigint
 from clutter_search.episode_log import read_episode
-from clutter_search.evaluation.episode import EpisodeOutcome, base_row
+from clutter_search.evaluation.episode import EpisodeOutcome, base_row, end_reason
 from clutter_search.evaluation.plan import EpisodeTask, EvaluationConfig, object_count, plan_sweep, draw_target
 from clutter_search.evaluation.report import write_report
 from clutter_search.evaluation.stats import median_quartiles, wilson_interval
@@ -226,7 +226,7 @@ def _check_rows_against_logs(out: Path, rows: list[dict]) -> None:
         assert episode.start["seed"] == row["seed"] and episode.start["planner"] == row["planner"]
         assert episode.start["scene"]["name"] == row["scene"]
         assert len(episode.start["scene"]["placements"]) == row["objects"]
-        assert row["success"] == int(end["success"]) and row["reason"] == end["status"]
+        assert row["success"] == int(end["success"]) and row["reason"] == end_reason(end)
         for name in ("steps", "removals", "pushes", "clears", "contact_free_removals"):
             assert row[name] == end[name], name
         assert row["found"] == len(end["truth_found"])

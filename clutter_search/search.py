@@ -176,6 +176,26 @@ class EpisodeResult:
 CAMERA_STATUS = {"timeout": "camera timeout", "bad_frame": "bad frames"}
 
 
+@dataclass(frozen=True)
+class StepView:
+    """What a live viewer is shown of a step, before the arm acts (``run_episode(viewer=...)``).
+
+    left: HxWx3 uint8 BGR rectified left image with the detections drawn;
+    depth_m: HxW float32 depth in the rectified left camera, metres, NaN
+    invalid; top_view: the map for a person (``Mapper.picture``); tcp_shelf:
+    (3,) metres, where the arm's TCP stands in the shelf frame, when the arm
+    says (``tcp2shelf``); None where a part is missing.
+    """
+
+    number: int
+    title: str
+    left: np.ndarray | None
+    depth_m: np.ndarray | None
+    top_view: np.ndarray | None
+    locations: list[ObjectLocation]
+    tcp_shelf: np.ndarray | None
+
+
 # --------------------------------------------------------------------------
 # One episode's state and context
 # --------------------------------------------------------------------------
@@ -224,6 +244,8 @@ class _Episode:
     t_start: float
     explain: Callable[[SearchState], dict[str, Any]] | None = None
     check_frame: FrameCheck | None = None
+    viewer: Callable[[StepView], None] | None = None
+    progress: Callable[[str], None] | None = None
 
 
 @dataclass
@@ -261,6 +283,8 @@ def run_episode(
     draw: Draw | None = None,
     explain: Callable[[SearchState], dict[str, Any]] | None = None,
     check_frame: FrameCheck | None = None,
+    viewer: Callable[[StepView], None] | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> EpisodeResult:
     """Run one search episode; log every step; return its summary.
 
@@ -273,7 +297,10 @@ def run_episode(
     truth instance). truth: in simulation, returns the InstanceTruth list
     (logged and scored, never used to decide). explain: SearchState -> the
     planner's reasoning, logged as each step's ``plan`` (``planners.explain``;
-    None: not logged). draw: image, locations ->
+    None: not logged). viewer: shown each step's StepView before the arm acts
+    (a live view; ``clutter_search.viewer``). progress: told one line after
+    each step (step, action, result, found so far of the known objects with
+    ground truth, elapsed). draw: image, locations ->
     annotated image for the per-step pictures (default: drawing.draw_detections).
     check_frame: frame -> what makes it unusable, or None (``frame_check``;
     None: every frame is used).
@@ -285,14 +312,14 @@ def run_episode(
     """
     if not log.started:
         log.start(config=config)
-    if draw is None and config.save_images:
+    if draw is None and (config.save_images or viewer is not None):
         from clutter_search.drawing import draw_detections
 
         draw = draw_detections
     score = None if truth is None else TruthScore(truth, known_names, config.truth_radius_m,
                                                   config.visible_fraction_min)
     ep = _Episode(camera, arm, perceive, mapper, planner, config, log, shelf, score, draw, time.monotonic(), explain,
-                  check_frame)
+                  check_frame, viewer, progress)
     state = EpisodeState(ObjectTracker(config.track_radius_m))
     try:
         arm.home()
@@ -406,8 +433,8 @@ def _plan(ep: _Episode, state: EpisodeState, step: _Step) -> None:
         step.record["plan"] = ep.explain(step.state)
         step.timings["explain_s"] = time.monotonic() - t0
     step.record["action"] = action_record(step.action)
-    if config.save_images:
-        _save_images(ep, step)
+    if config.save_images or ep.viewer is not None:
+        _pictures(ep, step)
 
 
 def _act(ep: _Episode, state: EpisodeState, step: _Step) -> None:
@@ -507,18 +534,29 @@ def clear_point(seg: Segment, height_m: float) -> np.ndarray:
     return np.array([face[0], face[1], height_m])
 
 
-def _save_images(ep: _Episode, step: _Step) -> None:
-    """The step's left image with its detections drawn, and the grid map."""
+def _pictures(ep: _Episode, step: _Step) -> None:
+    """The step's left image with its detections drawn and its top view: saved (``save_images``), and shown
+    to the viewer."""
     image = step.frames.last.image if step.frames.last.image is not None else step.frames.last_frame.left
-    images = step.record["images"] = {}
-    if ep.draw is not None and image is not None:
-        images["left"] = ep.log.save_image(step.number, "left", ep.draw(image, step.locations), "png")
+    left = ep.draw(image, step.locations) if ep.draw is not None and image is not None else None
     motion = motion_path(step.action, step.locations, step.state.segments if step.state else (),
                          push_distance_m=ep.config.push_distance_m,
                          clear_point=lambda seg: clear_point(seg, ep.config.clear_height_m))
-    grid = ep.mapper.picture(f"step {step.number}: {describe(step.action)}", step.locations, motion)
-    if grid is not None:
-        images["grid"] = ep.log.save_image(step.number, "grid", grid, "png")
+    title = f"step {step.number}: {describe(step.action)}"
+    plan = step.record.get("plan") or {}
+    order = plan.get("order") or ([step.action.key] if isinstance(step.action, Remove) else [])
+    grid = ep.mapper.picture(title, step.locations, motion, step.state.segments if step.state else (), order)
+    if ep.config.save_images:
+        images = step.record["images"] = {}
+        if left is not None:
+            images["left"] = ep.log.save_image(step.number, "left", left, "png")
+        if grid is not None:
+            images["grid"] = ep.log.save_image(step.number, "grid", grid, "png")
+    if ep.viewer is not None:
+        depth = step.frames.last.depth
+        tcp2shelf = getattr(ep.arm, "tcp2shelf", None)
+        ep.viewer(StepView(step.number, title, left, None if depth is None else depth.z_m, grid, step.locations,
+                           None if tcp2shelf is None else np.asarray(tcp2shelf())[:3, 3]))
 
 
 def _log_step(ep: _Episode, state: EpisodeState, step: _Step) -> None:
@@ -528,6 +566,11 @@ def _log_step(ep: _Episode, state: EpisodeState, step: _Step) -> None:
     ep.log.step(step.record)
     logger.info("step %d: %s -> %s; found %d so far: %s", step.number, describe_action(step.record["action"]),
                 describe_result(step.result, state.fault), len(state.found), ", ".join(sorted(state.found)) or "none")
+    if ep.progress is not None:
+        of = f" of {len(ep.score.known)}" if ep.score is not None else ""
+        ep.progress(f"step {step.number}: {describe_action(step.record['action'])} -> "
+                    f"{describe_result(step.result, state.fault)} | found {len(state.found)}{of} | "
+                    f"{time.monotonic() - ep.t_start:.0f} s")
 
 
 def _summary(ep: _Episode, state: EpisodeState) -> EpisodeResult:

@@ -84,6 +84,10 @@ class EpisodeSpec:
     inject: tuple[InjectSpec, ...] = ()
     #: What the loop accepts as a usable frame, from any camera.
     frame_check: FrameCheckConfig = FrameCheckConfig()
+    #: ``--viewer``: ``rerun`` (spawn the viewer) or ``rerun:FILE.rrd`` (``clutter_search.viewer``); None: no view.
+    viewer: str | None = None
+    #: told one line after each step (the CLI's live progress line on a terminal); None: quiet.
+    progress: Callable[[str], None] | None = None
 
     @property
     def needs_world(self) -> bool:
@@ -168,7 +172,7 @@ def _confirming(arm: Arm, confirm: Callable[[str], bool], mapper: GridMapper, lo
     from clutter_search.confirming_arm import ConfirmingArm
 
     def picture(number: int, label: str, path_shelf: np.ndarray) -> str | None:
-        drawn = mapper.picture(f"motion {label}", [], path_shelf)
+        drawn = mapper.picture(f"motion {label}", [], path_shelf)  # the map of the step the motion belongs to
         if drawn is None:
             return None
         folder = log.run_dir / "images"
@@ -211,6 +215,10 @@ def run_spec(
     from planners.explain import explain
 
     check_real_devices(spec)
+    if spec.viewer is not None:
+        from clutter_search.viewer import check_viewer_spec
+
+        check_viewer_spec(spec.viewer)
     check_choice("planner", spec.planner, sorted(PLANNERS))
     check_choice("resolution", spec.resolution, list(RESOLUTIONS))
     if db is None:
@@ -240,6 +248,12 @@ def run_spec(
         logger.info("episode %s: scene %s, planner %s, camera %s, arm %s, log %s", run_dir.name, scene_name,
                     spec.planner, spec.camera, spec.arm, run_dir / "episode.jsonl")
         log = stack.enter_context(EpisodeLog(run_dir))
+        viewer = None
+        if spec.viewer is not None:
+            from clutter_search.viewer import RerunViewer
+
+            viewer = RerunViewer(spec.viewer, run_dir.name)
+            stack.callback(viewer.close)
         from clutter_search.sim.scene_file import scene_record
 
         log.start(config=spec.config, scene=scene_record(spec.scene),
@@ -258,6 +272,6 @@ def run_spec(
             arm = _confirming(arm, spec.confirm, mapper, log)
         result = run_episode(camera, arm, perceive, PLANNERS[spec.planner], spec.config, log, mapper=mapper,
                              shelf=shelf, known_names=tuple(db.names), truth=truth,
-                             explain=functools.partial(explain, PLANNERS[spec.planner]),
-                             check_frame=check_for(camera.calibration, spec.frame_check))
+                             explain=functools.partial(explain, PLANNERS[spec.planner]), viewer=viewer,
+                             progress=spec.progress, check_frame=check_for(camera.calibration, spec.frame_check))
     return result, run_dir

@@ -11,6 +11,7 @@ from typing import Any
 from clutter_search.cli.arguments import (
     RESOLUTION_HELP,
     add_arm_config_option,
+    add_inject_option,
     add_bumblebee2_options,
     add_scene_options,
     arm_config,
@@ -45,6 +46,7 @@ def _search_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--db", type=Path, default=None, help="object database (default: the shipped one)")
     parser.add_argument("--feature", default=None,
                         help=f"recogniser feature: {', '.join(FEATURES)} (default: surf, the native SURF)")
+    add_inject_option(parser)
     parser.add_argument("--viewer", default=None, metavar="rerun[:FILE.rrd]",
                         help="live view in the Rerun viewer (left image, depth, top view, objects, TCP per step), "
                              "or a .rrd recording of it; needs pip install 'clutter-search[viewer]'")
@@ -106,6 +108,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _config(args: argparse.Namespace) -> SearchConfig:
+    """The loop's settings from the options."""
     return SearchConfig(frames=args.frames, max_steps=args.max_steps, target=args.target,
                         pushes_per_segment=args.pushes_per_segment, save_images=not args.no_images)
 
@@ -211,6 +214,7 @@ def _run(args: argparse.Namespace, command: str, **devices: Any) -> int:
     """
     from dataclasses import replace
 
+    from clutter_search.fault_injection import parse_injects
     from clutter_search.wiring import EpisodeSpec, run_spec
 
     try:
@@ -218,7 +222,7 @@ def _run(args: argparse.Namespace, command: str, **devices: Any) -> int:
         before = set(out.iterdir()) if out.is_dir() else set()
         progress = _ProgressLine() if sys.stderr.isatty() else None
         spec = EpisodeSpec(planner=args.planner, config=_config(args), db_path=args.db, feature=args.feature,
-                           viewer=args.viewer, progress=progress, **devices)
+                           inject=parse_injects(args.inject), viewer=args.viewer, progress=progress, **devices)
         if spec.needs_world:
             spec = replace(spec, scene=scene_from_args(args))
         try:

@@ -7,7 +7,10 @@ file and the field.
 
 from __future__ import annotations
 
+import io
+import math
 import os
+import tokenize
 from pathlib import Path
 
 import cv2
@@ -46,44 +49,75 @@ def calibration_to_yaml(calib: StereoCalibration, path: str | os.PathLike, *,
     return path
 
 
+#: Most elements of a matrix or sequence node read (a 4x4 transform has 16): larger sizes are refused before
+#: anything is read, so a file saying ``rows: 1000000000`` costs nothing.
+MAX_NODE_ELEMENTS = 64
+#: One-channel element types of an opencv-matrix (``dt``).
+_MATRIX_DTYPES = ("u", "c", "w", "s", "i", "f", "d")
+
+
 def _read_array(node: cv2.FileNode, path: Path, name: str) -> np.ndarray:
-    """A FileStorage node as float64 array: an opencv-matrix or a flat number sequence."""
-    mat = None
-    if node.isMap():
-        try:
-            mat = node.mat()
-        except cv2.error as exc:
-            raise CalibrationError(f"{path}: field {name!r} is a malformed opencv-matrix ({exc.err})") from None
-    elif node.isSeq():
-        items = [node.at(i) for i in range(node.size())]
-        if all(item.isReal() or item.isInt() for item in items):
-            mat = np.array([item.real() for item in items])
-    if mat is None:
+    """A FileStorage node as float64 array: an opencv-matrix (rows x cols) or a flat number sequence.
+
+    The matrix is read field by field, not with ``FileNode.mat()``: OpenCV 5.1's mat() writes past its
+    buffer on a matrix without ``cols`` (the process then aborts in malloc), and allocates whatever
+    ``rows`` x ``cols`` asks for.
+    """
+    if node.isSeq():
+        return np.array(_read_numbers(node, path, name), np.float64)
+    if not node.isMap():
         raise CalibrationError(f"{path}: field {name!r} must be an opencv-matrix or a number sequence")
-    return np.asarray(mat, np.float64)
+    rows, cols = (_read_size(node.getNode(key), path, f"{name}.{key}") for key in ("rows", "cols"))
+    if _read_string(node.getNode("dt")) not in _MATRIX_DTYPES:
+        raise CalibrationError(f"{path}: field '{name}.dt' must be one of {', '.join(_MATRIX_DTYPES)} "
+                               "(a one-channel opencv-matrix)")
+    data = node.getNode("data")
+    if not data.isSeq():
+        raise CalibrationError(f"{path}: field '{name}.data' must be a sequence of {rows}x{cols} numbers")
+    values = _read_numbers(data, path, f"{name}.data")
+    if len(values) != rows * cols:
+        raise CalibrationError(f"{path}: field '{name}.data' must hold rows x cols = {rows * cols} numbers, "
+                               f"got {len(values)}")
+    return np.array(values, np.float64).reshape(rows, cols)
+
+
+def _read_string(node: cv2.FileNode) -> str | None:
+    """A string node's text; None for any other node or a string that is not UTF-8."""
+    try:
+        return node.string() if node.isString() else None
+    except UnicodeDecodeError:
+        return None
+
+
+def _read_size(node: cv2.FileNode, path: Path, name: str) -> int:
+    if not node.isInt() or not 1 <= node.real() <= MAX_NODE_ELEMENTS:
+        raise CalibrationError(f"{path}: field {name!r} must be an integer in [1, {MAX_NODE_ELEMENTS}]")
+    return int(node.real())
+
+
+def _read_numbers(node: cv2.FileNode, path: Path, name: str) -> list[float]:
+    """The numbers of a sequence node of at most MAX_NODE_ELEMENTS."""
+    if node.size() > MAX_NODE_ELEMENTS:
+        raise CalibrationError(f"{path}: field {name!r} must hold at most {MAX_NODE_ELEMENTS} numbers, "
+                               f"got {node.size()}")
+    items = [node.at(i) for i in range(node.size())]
+    if not all(item.isReal() or item.isInt() for item in items):
+        raise CalibrationError(f"{path}: field {name!r} must hold numbers only")
+    return [item.real() for item in items]
 
 
 def calibration_from_yaml(path: str | os.PathLike) -> StereoCalibration:
     """Read and validate a calibration written by :func:`calibration_to_yaml`
     (or by OpenCV's stereoCalibrate tooling with the same node names)."""
     path = Path(path)
-    if not path.is_file():
-        raise CalibrationError(f"{path}: no such calibration file")
+    fs = _open_storage(path, "calibration file")
     try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except (cv2.error, SystemError) as exc:  # OpenCV's parser raises SystemError on some syntax errors
-        raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file ({exc})") from None
-    if not fs.isOpened():
-        raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file")
-    try:
-        values = {}
-        for name in (*_MATRICES, *_VECTORS, "image_size"):
-            node = fs.getNode(name)
-            if node.empty() or node.isNone():
-                raise CalibrationError(f"{path}: field {name!r} is missing")
-            values[name] = _read_array(node, path, name)
+        values = {name: _read_field(fs, path, name) for name in (*_MATRICES, *_VECTORS, "image_size")}
     finally:
         fs.release()
+    for name, value in values.items():
+        if not np.all(np.isfinite(value)):
+            raise CalibrationError(f"{path}: field {name!r} holds a non-finite number")
     for name, shape in _MATRICES.items():
         if values[name].shape != shape:
             raise CalibrationError(f"{path}: field {name!r} must be a 3x3 matrix, got shape {values[name].shape}")
@@ -106,8 +140,6 @@ def calibration_from_yaml(path: str | os.PathLike) -> StereoCalibration:
     r = values["R"]
     if not np.allclose(r @ r.T, np.eye(3), atol=1e-6) or np.linalg.det(r) < 0:
         raise CalibrationError(f"{path}: field 'R' is not a rotation matrix")
-    if not np.all(np.isfinite(np.concatenate([v.reshape(-1) for v in values.values()]))):
-        raise CalibrationError(f"{path}: a field holds a non-finite number")
     return StereoCalibration(
         K1=values["K1"],
         D1=values["D1"],
@@ -165,31 +197,97 @@ def transform_from_file(path: str | os.PathLike, name: str = "cam2shelf") -> np.
     path = Path(path)
     if path.suffix.lower() in _STORAGE_SUFFIXES:
         return check_rigid(_read_storage_node(path, name), f"{path}: field {name!r}")
+    data = _read_small(path, f"the 4x4 {name} transform")
+    if not data.strip():
+        raise CalibrationError(f"{path}: empty file; expected 16 numbers (a 4x4 {name})")
     try:
-        m = np.load(path) if path.suffix == ".npy" else np.loadtxt(path)
-    except (OSError, ValueError) as exc:
-        raise CalibrationError(f"{path}: cannot read a 4x4 {name} transform ({exc})") from None
+        m = _npy_16_numbers(data) if path.suffix == ".npy" else np.loadtxt(io.BytesIO(data), ndmin=1)
+    except ValueError as exc:
+        raise CalibrationError(f"{path}: cannot read a 4x4 {name} transform ({str(exc)[:120]})") from None
     m = np.asarray(m, dtype=np.float64).reshape(-1)
     if m.size != 16 or not np.all(np.isfinite(m)):
         raise CalibrationError(f"{path}: expected 16 finite numbers (a 4x4 {name}), got {m.size}")
     return check_rigid(m.reshape(4, 4), f"{path}: {name}")
 
 
+#: Largest transform or calibration file read, bytes: a few hundred suffice; a bigger one is not one of them.
+MAX_FILE_BYTES = 1 << 20
+
+
+def _check_size(path: Path, what: str) -> None:
+    """CalibrationError if ``path`` cannot be looked up or holds more than MAX_FILE_BYTES."""
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise CalibrationError(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
+    if size > MAX_FILE_BYTES:
+        raise CalibrationError(f"{path}: {size} bytes, more than {MAX_FILE_BYTES}; expected {what}")
+
+
+def _read_small(path: Path, what: str) -> bytes:
+    """The bytes of ``path`` (at most MAX_FILE_BYTES), or CalibrationError."""
+    _check_size(path, what)
+    try:
+        return path.read_bytes()
+    except OSError as exc:
+        raise CalibrationError(f"{path}: cannot read {what} ({exc.strerror or exc})") from None
+
+
+_NPY_HEADER_READERS = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
+
+
+def _npy_16_numbers(data: bytes) -> np.ndarray:
+    """The array of a .npy file's bytes if it holds 16 numbers, else ValueError.
+
+    The header is checked before the data is read: its shape could ask numpy for any amount of memory,
+    and numpy's header parser fails with SyntaxError, EOFError or a tokenizer error as well as ValueError.
+    """
+    fh = io.BytesIO(data)
+    try:
+        version = np.lib.format.read_magic(fh)
+        if version not in _NPY_HEADER_READERS:
+            raise ValueError(f".npy format version {version}, expected one of {sorted(_NPY_HEADER_READERS)}")
+        shape, _, dtype = _NPY_HEADER_READERS[version](fh)
+    except (ValueError, SyntaxError, EOFError, TypeError, tokenize.TokenError) as exc:
+        raise ValueError(f"not a .npy array ({exc})") from None
+    if dtype.kind not in "biuf" or math.prod(shape) != 16:
+        raise ValueError(f"expected 16 numbers, got shape {shape} of {dtype}")
+    fh.seek(0)
+    return np.load(fh, allow_pickle=False)
+
+
 def _read_storage_node(path: Path, name: str) -> np.ndarray:
-    if not path.is_file():
-        raise CalibrationError(f"{path}: no such file (expected the 4x4 {name} transform)")
+    fs = _open_storage(path, f"file (expected the 4x4 {name} transform)")
     try:
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except (cv2.error, SystemError) as exc:
-        raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file ({exc})") from None
-    try:
-        node = fs.getNode(name)
-        if node.empty() or node.isNone():
-            raise CalibrationError(f"{path}: field {name!r} is missing")
-        m = _read_array(node, path, name)
+        m = _read_field(fs, path, name)
         return m.reshape(4, 4) if m.size == 16 else m
     finally:
         fs.release()
+
+
+def _open_storage(path: Path, what: str) -> cv2.FileStorage:
+    """``path`` opened for reading as OpenCV FileStorage, or CalibrationError. what: "no such <what>"."""
+    if not path.is_file():
+        raise CalibrationError(f"{path}: no such {what}")
+    _check_size(path, f"a {what}")
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as exc:  # OpenCV's parser raises SystemError on some syntax errors
+        raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file ({exc})") from None
+    if not fs.isOpened():
+        raise CalibrationError(f"{path}: not a readable OpenCV FileStorage file")
+    return fs
+
+
+def _read_field(fs: cv2.FileStorage, path: Path, name: str) -> np.ndarray:
+    """Top-level node ``name`` as a float64 array (see :func:`_read_array`), or CalibrationError."""
+    try:
+        node = fs.getNode(name)
+    except cv2.error:  # the file's top level is not a map of named nodes (a bare sequence, a scalar)
+        raise CalibrationError(f"{path}: expected named fields at the top level (looking for {name!r})") from None
+    if node.empty() or node.isNone():
+        raise CalibrationError(f"{path}: field {name!r} is missing")
+    return _read_array(node, path, name)
 
 
 def transform_to_yaml(path: str | os.PathLike, name: str, m: np.ndarray, **extra: float) -> Path:

@@ -282,6 +282,9 @@ def read_episode(path: str | os.PathLike[str]) -> Episode:
                 episode.truncated = True
                 break
             raise EpisodeLogError(f"{p}: line {number}: not a JSON record ({exc})") from exc
+        except (ValueError, RecursionError) as exc:  # a number of over 4300 digits, nesting past the recursion limit
+            raise EpisodeLogError(f"{p}: line {number}: not a JSON record the reader can hold "
+                                  f"({str(exc)[:80]})") from None
         if not isinstance(record, dict) or "type" not in record:
             raise EpisodeLogError(f"{p}: line {number}: expected an object with a 'type' field")
         kind = record["type"]

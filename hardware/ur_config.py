@@ -318,9 +318,9 @@ def arm_config_from_json(path: str) -> URArmConfig:
     4x4 nested list. Unknown keys are refused with their names.
     """
     try:
-        data = json.loads(Path(path).read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise ValueError(f"{path}: cannot read arm config ({exc})") from None
+        data = json.loads(Path(path).read_bytes().decode("utf-8"))
+    except (OSError, ValueError, RecursionError) as exc:  # ValueError: bad UTF-8 or JSON, a 5000-digit number
+        raise ValueError(f"{path}: cannot read arm config ({_shown(exc)})") from None
     if not isinstance(data, dict):
         raise ValueError(f"{path}: expected a JSON object of URArmConfig fields")
     fields = {f.name for f in dataclasses.fields(URArmConfig)}
@@ -340,21 +340,49 @@ def arm_config_from_json(path: str) -> URArmConfig:
                            for key, cls in _NESTED.items())
         raise ValueError(f"{path}: unknown arm config keys {sorted(unknown)}; valid: {', '.join(sorted(fields))}; "
                          f"{nested}")
-    for key in ("shelf2base", "tool2shelf"):
+    for key, shape in (("shelf2base", (4, 4)), ("tool2shelf", (3, 3))):
         if key in data:
-            data[key] = np.asarray(data[key], dtype=float)
+            data[key] = np.array(_numbers(path, key, data[key], shape))
     for key in ("home_q", "drop_q", "tcp_pose_flange", "payload_cog_flange_m", "approach_rolls_deg"):
         if data.get(key) is not None:
-            data[key] = tuple(float(v) for v in data[key])
-    for part, keys in ((parts["envelope"], ("workspace_min_base", "workspace_max_base")),
-                       (parts["approach"], ("yaws_deg", "pitches_deg"))):
+            data[key] = _numbers(path, key, data[key])
+    for name, part, keys in (("envelope", parts["envelope"], ("workspace_min_base", "workspace_max_base")),
+                             ("approach", parts["approach"], ("yaws_deg", "pitches_deg"))):
         for key in keys:
             if key in part:
-                part[key] = tuple(float(v) for v in part[key])
+                part[key] = _numbers(path, f"{name}.{key}", part[key])
     try:
         return URArmConfig(**{key: cls(**parts[key]) for key, cls in _NESTED.items()}, **data)
-    except (ValueError, ArmFault, TypeError) as exc:
+    except (ValueError, ArmFault, TypeError, OverflowError) as exc:  # OverflowError: a 400-digit integer
         raise ValueError(f"{path}: {exc}") from None
+
+
+def _numbers(path: str, key: str, value: object, shape: tuple[int, int] | None = None) -> tuple:
+    """A JSON list of numbers (or, with ``shape``, rows x cols nested lists) as a tuple of floats (of tuples).
+
+    Raises ValueError naming the file and key for anything else: a string, a ragged matrix, an integer
+    too large for a float.
+    """
+    rows = value if shape is not None and isinstance(value, list) else [value]
+    expected = f"{shape[0]}x{shape[1]} nested lists of numbers" if shape else "a list of numbers"
+    if shape is not None and len(rows) != shape[0]:
+        raise ValueError(f"{path}: {key}: expected {expected}, got {_shown(value)}")
+    out = []
+    for row in rows:
+        if not isinstance(row, list) or (shape is not None and len(row) != shape[1]) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in row):
+            raise ValueError(f"{path}: {key}: expected {expected}, got {_shown(value)}")
+        try:
+            out.append(tuple(float(v) for v in row))
+        except OverflowError:
+            raise ValueError(f"{path}: {key}: expected {expected} within float range, got {_shown(value)}") from None
+    return tuple(out) if shape is not None else out[0]
+
+
+def _shown(value: object, limit: int = 80) -> str:
+    """``value`` for a message, cut to ``limit`` characters (a fuzzed file may hold megabytes in one field)."""
+    text = str(value) if isinstance(value, Exception) else repr(value)
+    return text if len(text) <= limit else f"{text[:limit]}... ({len(text)} characters)"
 
 
 #: URArmConfig fields that are dataclasses of their own, read from nested JSON objects

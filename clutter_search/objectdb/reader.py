@@ -23,6 +23,8 @@ from clutter_search.objectdb.validation import check_entry, check_name, check_vi
 MAX_DB_BYTES = 16 * 2**20
 
 _INT_RE = re.compile(r"[+-]?[0-9]+")
+#: Most digits of a count: refused before int(), which raises a bare ValueError past 4300 digits.
+_MAX_INT_DIGITS = 18
 _TOKEN_RE = re.compile(r'"([^"]*)"|(\S+)')
 _XML_DECL_RE = re.compile(rb"<\?xml[^>]*?encoding\s*=\s*[\"']([^\"']*)[\"']")
 _DTD_RE = re.compile(rb"<!(DOCTYPE|ENTITY|ELEMENT|ATTLIST|NOTATION)")
@@ -176,7 +178,10 @@ def _one(path: Path, elem: etree._Element, field: str) -> str:
 
 def _as_int(path: Path, elem: etree._Element, field: str, token: str) -> int:
     if not _INT_RE.fullmatch(token):
-        raise ObjectDBError(path, field, "an integer", line=elem.sourceline, got=repr(token))
+        raise ObjectDBError(path, field, "an integer", line=elem.sourceline, got=repr(token[:40]))
+    if len(token.lstrip("+-")) > _MAX_INT_DIGITS:
+        raise ObjectDBError(path, field, f"an integer of at most {_MAX_INT_DIGITS} digits", line=elem.sourceline,
+                            got=f"{len(token.lstrip('+-'))} digits")
     return int(token)
 
 

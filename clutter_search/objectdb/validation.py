@@ -76,13 +76,18 @@ def check_image_path(folder: Path, image: str, *, path: str | os.PathLike[str], 
     if not image or "\\" in image or '"' in image or pure.is_absolute() or ".." in pure.parts:
         raise ObjectDBError(path, field, "a relative POSIX path inside the database's folder (no '..', no '\\')",
                             line=line, got=repr(image))
-    folder_real = folder.resolve()
-    full = (folder / pure).resolve()
-    if not full.is_relative_to(folder_real):
-        raise ObjectDBError(path, field, f"a path that stays inside {folder_real}", line=line,
-                            got=f"{image!r} -> {full}")
-    if must_exist and not full.is_file():
-        raise MissingImageError(path, field, image, folder, line=line)
+    try:
+        folder_real = folder.resolve()
+        full = (folder / pure).resolve()
+        if not full.is_relative_to(folder_real):
+            raise ObjectDBError(path, field, f"a path that stays inside {folder_real}", line=line,
+                                got=f"{image!r} -> {full}")
+        if must_exist and not full.is_file():
+            raise MissingImageError(path, field, image, folder, line=line)
+    except OSError as exc:  # a name too long for the file system, a symlink loop: is_file() lets these through
+        shown = image if len(image) <= 80 else f"{image[:40]}... ({len(image)} characters)"
+        raise ObjectDBError(path, field, "a path the file system can look up", line=line,
+                            got=f"{shown!r}: {exc.strerror or exc}") from None
     return full
 
 

@@ -13,6 +13,7 @@ import hashlib
 import json
 import logging
 import os
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -117,8 +118,9 @@ class ModelFeatureCache:
                 self._memory[key] = vf
                 self.hits += 1
                 return vf
-            except (OSError, ValueError, KeyError) as exc:
-                logger.warning("ignoring unreadable cache entry %s: %s", path, exc)
+            except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+                # Never one this cache wrote (those appear whole, see _write): a copy cut short, a full disk.
+                logger.warning("ignoring unreadable cache entry %s (computing it again): %s", path, exc)
         self.misses += 1
         vf = _extract(image, feature)
         self._memory[key] = vf

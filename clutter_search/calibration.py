@@ -64,20 +64,19 @@ def _read_array(node: cv2.FileNode, path: Path, name: str) -> np.ndarray:
     ``rows`` x ``cols`` asks for.
     """
     if node.isSeq():
-        return np.array(_read_numbers(node, path, name), np.float64)
+        return np.array(_read_numbers(node, f"{path}: field {name!r}"), np.float64)
     if not node.isMap():
         raise CalibrationError(f"{path}: field {name!r} must be an opencv-matrix or a number sequence")
-    rows, cols = (_read_size(node.getNode(key), path, f"{name}.{key}") for key in ("rows", "cols"))
+    where = f"{path}: field {name!r}: opencv-matrix"
+    rows, cols = (_read_size(node.getNode(key), f"{where} {key}") for key in ("rows", "cols"))
     if _read_string(node.getNode("dt")) not in _MATRIX_DTYPES:
-        raise CalibrationError(f"{path}: field '{name}.dt' must be one of {', '.join(_MATRIX_DTYPES)} "
-                               "(a one-channel opencv-matrix)")
+        raise CalibrationError(f"{where} dt must be one of {', '.join(_MATRIX_DTYPES)} (one channel)")
     data = node.getNode("data")
     if not data.isSeq():
-        raise CalibrationError(f"{path}: field '{name}.data' must be a sequence of {rows}x{cols} numbers")
-    values = _read_numbers(data, path, f"{name}.data")
+        raise CalibrationError(f"{where} data must be a sequence of {rows}x{cols} numbers")
+    values = _read_numbers(data, f"{where} data")
     if len(values) != rows * cols:
-        raise CalibrationError(f"{path}: field '{name}.data' must hold rows x cols = {rows * cols} numbers, "
-                               f"got {len(values)}")
+        raise CalibrationError(f"{where} data must hold rows x cols = {rows * cols} numbers, got {len(values)}")
     return np.array(values, np.float64).reshape(rows, cols)
 
 
@@ -89,20 +88,20 @@ def _read_string(node: cv2.FileNode) -> str | None:
         return None
 
 
-def _read_size(node: cv2.FileNode, path: Path, name: str) -> int:
+def _read_size(node: cv2.FileNode, where: str) -> int:
+    """A matrix's rows or cols. where: the file, field and part, for the message."""
     if not node.isInt() or not 1 <= node.real() <= MAX_NODE_ELEMENTS:
-        raise CalibrationError(f"{path}: field {name!r} must be an integer in [1, {MAX_NODE_ELEMENTS}]")
+        raise CalibrationError(f"{where} must be an integer in [1, {MAX_NODE_ELEMENTS}]")
     return int(node.real())
 
 
-def _read_numbers(node: cv2.FileNode, path: Path, name: str) -> list[float]:
-    """The numbers of a sequence node of at most MAX_NODE_ELEMENTS."""
+def _read_numbers(node: cv2.FileNode, where: str) -> list[float]:
+    """The numbers of a sequence node of at most MAX_NODE_ELEMENTS. where: as for :func:`_read_size`."""
     if node.size() > MAX_NODE_ELEMENTS:
-        raise CalibrationError(f"{path}: field {name!r} must hold at most {MAX_NODE_ELEMENTS} numbers, "
-                               f"got {node.size()}")
+        raise CalibrationError(f"{where} must hold at most {MAX_NODE_ELEMENTS} numbers, got {node.size()}")
     items = [node.at(i) for i in range(node.size())]
     if not all(item.isReal() or item.isInt() for item in items):
-        raise CalibrationError(f"{path}: field {name!r} must hold numbers only")
+        raise CalibrationError(f"{where} must hold numbers only")
     return [item.real() for item in items]
 
 

@@ -310,4 +310,4 @@ def test_a_matrix_without_cols_leaves_the_process_intact(calib_files, fuzz_dir):
     child = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, env=env,
                            timeout=300)
     assert child.returncode == 0, child.stderr[-2000:]
-    assert "field 'K1.cols' must be an integer" in child.stdout
+    assert "field 'K1': opencv-matrix cols must be an integer" in child.stdout

@@ -16,8 +16,8 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
-from clutter_search.atomic_io import atomic_path
 from clutter_search.episode_log import Episode
+from clutter_search.plotting import pyplot, save_figure
 
 
 def _point(step: dict[str, Any], key: str) -> list[float] | None:
@@ -47,10 +47,6 @@ def episode_actions(episode: Episode) -> list[dict[str, Any]]:
 
 def write_episode_picture(episode: Episode, path: str | Path) -> Path:
     """Write the episode's overview PNG (about 1000x760 px) to path; returns it."""
-    import matplotlib
-
-    matplotlib.use("Agg")  # no display on servers and CI; chosen before pyplot is imported
-    import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
 
     from clutter_search.report import summary_line
@@ -58,7 +54,7 @@ def write_episode_picture(episode: Episode, path: str | Path) -> Path:
     start, end = episode.start or {}, episode.end or {}
     shelf = start.get("shelf") or {}
     width, depth = float(shelf.get("width_m", 0.6)), float(shelf.get("depth_m", 0.4))
-    fig, ax = plt.subplots(figsize=(10, 7.6), dpi=100)
+    fig, ax = pyplot().subplots(figsize=(10, 7.6), dpi=100)
     ax.add_patch(Rectangle((0, 0), width, depth, fill=False, linewidth=2, edgecolor="0.2"))
     ax.text(width / 2, -0.012, "open front", ha="center", va="top", color="0.3")
     cam2shelf = start.get("cam2shelf")
@@ -98,11 +94,7 @@ def write_episode_picture(episode: Episode, path: str | Path) -> Path:
     ax.set_xlabel("shelf x (m), from the left wall")
     ax.set_ylabel("shelf y (m), into the shelf")
     ax.set_title("\n".join(textwrap.wrap(summary_line(episode), 110)[:3]), fontsize=9, loc="left")
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, bbox_inches="tight")
 
 
 def progress_series(episode: Episode) -> tuple[list[int], list[float], list[int]]:
@@ -118,12 +110,7 @@ def write_progress_plot(episode: Episode, path: str | Path) -> Path | None:
     numbers, hidden, found = progress_series(episode)
     if not numbers:
         return None
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, left = plt.subplots(figsize=(7, 3.2), dpi=100)
+    fig, left = pyplot().subplots(figsize=(7, 3.2), dpi=100)
     left.plot(numbers, hidden, "o-", color="tab:blue")
     left.set_xlabel("step")
     left.set_ylabel("hidden area (cm²)", color="tab:blue")
@@ -135,8 +122,4 @@ def write_progress_plot(episode: Episode, path: str | Path) -> Path | None:
     right.set_ylim(bottom=0, top=max(found + [1]) + 1)
     left.set_xticks(numbers)
     left.set_title("what stays hidden, what is found", loc="left", fontsize=10)
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, bbox_inches="tight")
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, bbox_inches="tight")

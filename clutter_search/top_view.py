@@ -18,8 +18,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from clutter_search.episode_records import action_record, describe_action
 from clutter_search.gridmap import STATE_COLOURS_BGR, CellState
 from clutter_search.gridmap_occlusion import footprint_centre
+from clutter_search.plotting import pyplot
 from clutter_search.interfaces import Action, Clear, Done, ObjectLocation, Push, Remove, Segment
 
 #: matplotlib colour of the next motion
@@ -77,17 +79,10 @@ def _from_front(point: np.ndarray) -> np.ndarray:
 
 
 def describe(action: Action) -> str:
-    """A few words for the picture's title: what the arm does next."""
-    match action:
-        case Remove():
-            return f"next: remove {action.key}"
-        case Push():
-            return f"next: push unknown segment {action.segment_id}"
-        case Clear():
-            return f"next: clear unknown segment {action.segment_id}"
-        case Done():
-            return f"done: {action.reason}"
-    return str(action)
+    """A few words for the picture's title: what the arm does next (``episode_records.describe_action``)."""
+    if isinstance(action, Done):
+        return f"done: {action.reason}"
+    return f"next: {describe_action(action_record(action))}"
 
 
 def _rgb(state: CellState) -> tuple[float, float, float]:
@@ -114,11 +109,9 @@ def draw_top_view(scene: MapPicture, *, title: str, locations: Sequence[ObjectLo
     planner's order (numbered on the picture); motion_shelf: Nx3 m, the next
     motion's path (``motion_path``).
     """
-    import matplotlib
-
-    matplotlib.use("Agg")  # no display on servers and CI; chosen before pyplot is imported
-    import matplotlib.pyplot as plt
     from matplotlib.patches import Patch, Polygon, Rectangle
+
+    plt = pyplot()
 
     cm = 100.0
     w, d = scene.width_m * cm, scene.depth_m * cm

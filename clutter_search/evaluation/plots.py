@@ -15,7 +15,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from clutter_search.atomic_io import atomic_path
+from clutter_search.plotting import pyplot, save_figure
 from clutter_search.evaluation.report import REFERENCE_PLANNER, is_error, planners_of, relative_costs, \
     success_by_objects
 from clutter_search.evaluation.stats import wilson_interval
@@ -25,24 +25,12 @@ logger = logging.getLogger(__name__)
 Row = Mapping[str, Any]
 
 
-def _pyplot() -> Any:
-    import matplotlib
-
-    matplotlib.use("Agg")  # no display on servers and CI; the choice is made before pyplot is imported
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def _save(fig: Any, path: Path) -> Path:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120, format="png")
-    _pyplot().close(fig)
-    return path
+    return save_figure(fig, path, dpi=120)
 
 
 def plot_success(rows: Sequence[Row], path: Path) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 4.2), layout="constrained")
     planners = planners_of(rows)
     width = 0.6 / max(1, len(planners))
@@ -66,7 +54,7 @@ def plot_success(rows: Sequence[Row], path: Path) -> Path:
 
 
 def plot_effort(rows: Sequence[Row], path: Path) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     from matplotlib.ticker import MaxNLocator
 
     planners = planners_of(rows)
@@ -84,7 +72,7 @@ def plot_target_cost(rows: Sequence[Row], path: Path) -> Path | None:
     costs = relative_costs(rows)
     if not costs:
         return None
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4), layout="constrained")
     planners = list(costs)
     xs = range(len(planners))

@@ -17,7 +17,14 @@ from typing import Any
 import cv2
 import numpy as np
 
-from clutter_search.interfaces import DepthImage, Detection, Observation, StereoCalibration, StereoFrame
+from clutter_search.interfaces import (
+    DepthImage,
+    Detection,
+    Observation,
+    ShelfGeometry,
+    StereoCalibration,
+    StereoFrame,
+)
 from clutter_search.localization import (
     LocalizationConfig,
     keypoint_depths,
@@ -55,6 +62,34 @@ def loop_depth(rectifier: StereoRectifier, frame: StereoFrame, z_min_m: float = 
     return depth_in_range(disparity, rectifier, z_min_m, z_max_m)
 
 
+def compartment_mask(shelf: ShelfGeometry, cam2shelf: np.ndarray, K: np.ndarray, image_size: tuple[int, int], *,
+                     front_m: float = 0.05, margin_px: int = 8) -> np.ndarray | None:
+    """HxW uint8 mask (1 inside) of where the compartment can appear in the rectified left image, or None.
+
+    The image of the compartment's box (shelf frame x 0..width_m, y
+    -front_m..depth_m, z 0..height_m: front_m lets a pack stand out of the
+    open front) under the 4x4 cam2shelf and the 3x3 intrinsics K, as the
+    convex hull of its eight corners grown by margin_px (calibration error,
+    keypoint support). Everything the loop looks for stands in the box, so
+    features outside it can only be the shelf's own walls. None when the box
+    covers the whole image or a corner is behind the camera (no use, or no
+    meaningful outline).
+    """
+    w, h = image_size
+    corners = np.array([[x, y, z, 1.0] for x in (0.0, shelf.width_m) for y in (-front_m, shelf.depth_m)
+                        for z in (0.0, shelf.height_m)])
+    cam = (np.linalg.inv(np.asarray(cam2shelf, dtype=np.float64)) @ corners.T)[:3]
+    if np.any(cam[2] <= 1e-3):
+        return None
+    uv = (np.asarray(K, dtype=np.float64) @ cam)[:2] / cam[2]
+    hull = cv2.convexHull(np.round(uv.T).astype(np.int32))
+    mask = np.zeros((h, w), np.uint8)
+    cv2.fillConvexPoly(mask, hull, 1)
+    if margin_px > 0:
+        mask = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * margin_px + 1, 2 * margin_px + 1)))
+    return None if mask.all() else mask
+
+
 class PerceptionCycle:
     """Frame -> Observation, with disparity computed beside recognition.
 
@@ -65,18 +100,23 @@ class PerceptionCycle:
     stereo_config: None derives the disparity range from the depth range
     z_min_m..z_max_m (metres) at half resolution. parallel: run the disparity
     in a worker thread while the features are extracted and matched (both
-    release the GIL inside OpenCV).
+    release the GIL inside OpenCV). shelf: the compartment; when given,
+    features are looked for only where it can appear in the image
+    (:func:`compartment_mask`), so the shelf's walls around it cost nothing.
     """
 
     def __init__(self, rectifier: StereoRectifier, recognizer: Recognizer, cam2shelf: np.ndarray, *,
                  stereo_config: StereoConfig | None = None, localization: LocalizationConfig | None = None,
-                 z_min_m: float = 0.4, z_max_m: float = 2.0, parallel: bool = True) -> None:
+                 z_min_m: float = 0.4, z_max_m: float = 2.0, parallel: bool = True,
+                 shelf: ShelfGeometry | None = None) -> None:
         self.rectifier = rectifier
         self.recognizer = recognizer
         self.cam2shelf = np.asarray(cam2shelf, dtype=np.float64)
         self.stereo_config = stereo_config or rectifier.config_for_depth_range(z_min_m, z_max_m, downscale=2)
         self.localization = localization or LocalizationConfig()
         self.z_range_m = (z_min_m, z_max_m)
+        self.feature_mask = (None if shelf is None else
+                             compartment_mask(shelf, self.cam2shelf, rectifier.K_rect, rectifier.image_size))
         self._pool: ThreadPoolExecutor | None = None
         if parallel:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="disparity")
@@ -113,7 +153,7 @@ class PerceptionCycle:
         future = self._pool.submit(disparity) if self._pool is not None else None
         disp = disparity() if future is None else None
         tr = time.perf_counter()
-        matched = self.recognizer.detect_matched(rect.left)
+        matched = self.recognizer.detect_matched(rect.left, self.feature_mask)
         timings["recognise"] = time.perf_counter() - tr
         if future is not None:
             disp = future.result()

@@ -262,7 +262,8 @@ def run_spec(
                   image_size=tuple(camera.calibration.image_size), noise=spec.noise, shelf=shelf,
                   known_names=list(db.names), cam2shelf=cam2shelf, object_db=str(db.path),
                   frame_check=spec.frame_check, inject=[str(s) for s in spec.inject])
-        perceive = stack.enter_context(PerceptionCycle.for_camera(camera.calibration, cam2shelf, recognizer))
+        perceive = stack.enter_context(PerceptionCycle.for_camera(camera.calibration, cam2shelf, recognizer,
+                                                                         shelf=shelf))
         truth = None
         if world is not None and spec.camera == "sim":
             def truth() -> list[Any]:

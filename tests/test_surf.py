@@ -214,3 +214,53 @@ def test_results_do_not_depend_on_thread_count():
     np.testing.assert_array_equal(desc1, desc3)
     with pytest.raises(ValueError, match="thread count"):
         native.set_num_threads(0)
+
+
+def _window_masks(shape):
+    """Masks of many shapes: the detector's search window must not change what they keep."""
+    h, w = shape
+    rng = np.random.default_rng(3)
+    masks = {"middle": np.zeros(shape, np.uint8), "corner": np.zeros(shape, np.uint8),
+             "far_corner": np.zeros(shape, np.uint8), "strip": np.zeros(shape, np.uint8),
+             "pixel": np.zeros(shape, np.uint8), "empty": np.zeros(shape, np.uint8),
+             "speckle": (rng.random(shape) > 0.97).astype(np.uint8)}
+    masks["middle"][h // 5: 3 * h // 5, w // 4: 4 * w // 5] = 255
+    masks["corner"][: h // 3, : w // 3] = 1
+    masks["far_corner"][2 * h // 3:, 3 * w // 4:] = 1
+    masks["strip"][:, w // 2 - 3: w // 2 + 3] = 1
+    masks["pixel"][h // 2, w // 2] = 1
+    blob = np.zeros(shape, np.uint8)
+    cv2.circle(blob, (int(w * 0.6), int(h * 0.4)), h // 4, 1, -1)
+    masks["blob"] = blob
+    return masks
+
+
+def test_search_window_of_a_mask_keeps_the_whole_image_keypoints():
+    # With a mask the determinants are computed only around the mask's bounding box; the keypoints
+    # (position, size, response, octave, sign) must be exactly those of the whole-image computation.
+    from clutter_search.features.surf import _fast_hessian, _integral, _mask_bbox
+
+    for image in (np.load(DATA / "camera.npz")["image"],
+                  cv2.imread(str(Path(__file__).parent / "data" / "perception" / "left.png"), cv2.IMREAD_GRAYSCALE)):
+        sums = _integral(image)
+        for name, mask in _window_masks(image.shape).items():
+            msum = _integral(np.minimum(mask, 1))
+            whole = _fast_hessian(sums, msum, 4, 3, 100.0)
+            windowed = _fast_hessian(sums, msum, 4, 3, 100.0, _mask_bbox(mask) or (0, -1, 0, -1))
+            np.testing.assert_array_equal(windowed, whole, err_msg=f"mask {name}")
+        assert len(_fast_hessian(sums, msum, 4, 3, 100.0)) > 0  # the speckle mask keeps some: not vacuous
+
+
+def test_masked_detect_and_compute_is_the_masked_whole_image_result():
+    ref = np.load(DATA / "camera.npz")
+    grey = ref["image"]
+    surf = SURF_create(400)
+    mask = _window_masks(grey.shape)["blob"]
+    kps, desc = surf.detectAndCompute(grey, mask)
+    all_kps, all_desc = surf.detectAndCompute(grey, None)
+    rows, all_rows = keypoint_rows(kps), keypoint_rows(all_kps)
+    assert 0 < len(rows) < len(all_rows)
+    # every masked keypoint is one of the whole image's, with the same descriptor
+    index = {tuple(r): i for i, r in enumerate(all_rows.tolist())}
+    picked = [index[tuple(r)] for r in rows.tolist()]
+    np.testing.assert_array_equal(desc, all_desc[picked])

@@ -212,8 +212,9 @@ def _box(flat, b, p0, p1, p2, p3, w):
 
 
 @njit(cache=True, inline="always")
-def _det_row(flat, row, samples_j, step, margin, ox, wx, oy, wy, oxy, wxy, drow):
-    """One row of the Hessian determinant; row: uint64 offset of the row's first box corner in flat.
+def _det_row(flat, row, j_first, j_end, step, margin, ox, wx, oy, wy, oxy, wxy, drow):
+    """Samples j_first..j_end-1 of one row of the Hessian determinant; row: uint64 offset of the row's first box
+    corner in flat.
 
     Offsets and weights are copied to locals first: numba cannot tell that the
     det stores leave them unchanged and would reload them every pixel.
@@ -233,7 +234,7 @@ def _det_row(flat, row, samples_j, step, margin, ox, wx, oy, wy, oxy, wxy, drow)
     wq0, wq1, wq2, wq3 = wxy[0], wxy[1], wxy[2], wxy[3]
     c081 = np.float32(0.81)
     ustep = np.uint64(step)
-    for j in range(samples_j):
+    for j in range(j_first, j_end):
         b = row + np.uint64(j) * ustep
         dx = np.float32(_box(flat, b, x0a, x0b, x0c, x0d, wx0)
                         + _box(flat, b, x1a, x1b, x1c, x1d, wx1)
@@ -249,12 +250,15 @@ def _det_row(flat, row, samples_j, step, margin, ox, wx, oy, wy, oxy, wxy, drow)
 
 
 @njit(cache=True, nogil=True)
-def _octave_det(t0, t1, sum_img, sizes, step, dets):
+def _octave_det(t0, t1, sum_img, sizes, step, window, dets):
     """Fill dets (L x rows x cols float32, Hessian determinants) for tasks t0..t1 of one octave.
 
-    Task t is row t // L of layer t % L, so any range holds rows of every
-    layer; layers whose filter exceeds the image stay zero (surf.cpp leaves
-    them unset and never reads them).
+    Task t is row window[0] + t // L of layer t % L, so any range holds rows
+    of every layer; window (4,) int64: the rows r0..r1-1 and columns
+    c0..c1-1 of dets to fill (dets index i holds the filter centred near
+    pixel i * step in every layer). Layers whose filter exceeds the image,
+    and dets outside the window, stay zero (surf.cpp leaves them unset and
+    never reads them; :func:`_octave_maxima` reads only inside the window).
     """
     rows1, cols1 = sum_img.shape
     n_lay = sizes.shape[0]
@@ -287,11 +291,13 @@ def _octave_det(t0, t1, sum_img, sizes, step, dets):
         margins[lay] = (size // 2) // step
     for t in range(t0, t1):
         lay = t % n_lay
-        i = t // n_lay
-        if i >= samples_i[lay]:
-            continue
         m = margins[lay]
-        _det_row(flat, np.uint64(i * step * cols1), samples_j[lay], step, m, oxs[lay], wxs[lay], oys[lay],
+        i = window[0] + t // n_lay - m
+        if i < 0 or i >= samples_i[lay]:
+            continue
+        j_first = max(0, window[2] - m)
+        j_end = min(samples_j[lay], window[3] - m)
+        _det_row(flat, np.uint64(i * step * cols1), j_first, j_end, step, m, oxs[lay], wxs[lay], oys[lay],
                  wys[lay], oxys[lay], wxys[lay], dets[lay, i + m])
 
 
@@ -310,9 +316,9 @@ def _is_strict_max(v, det0, det1, det2, i, j):
 
 
 @njit(cache=True)
-def _maxima_row(flat, cols1, ox, wx, oy, wy, mask_sum, use_mask, om, wm, det0, det1, det2, i, margin, layer_cols,
+def _maxima_row(flat, cols1, ox, wx, oy, wy, mask_sum, use_mask, om, wm, det0, det1, det2, i, j_first, j_end,
                 size, size_prev, step, octave, threshold, out):
-    """Interpolated maxima of row i of a middle layer into out (rows x 6); returns the count.
+    """Interpolated maxima of row i, columns j_first..j_end-1, of a middle layer into out (rows x 6); returns the count.
 
     flat: the int32 integral image flattened (cols1 wide); ox, wx, oy, wy: the
     layer's Dxx / Dyy boxes, for the trace (Laplacian sign) at each maximum.
@@ -322,7 +328,7 @@ def _maxima_row(flat, cols1, ox, wx, oy, wy, mask_sum, use_mask, om, wm, det0, d
     two = np.float32(2)
     four = np.float32(4)
     n = 0
-    for j in range(margin, layer_cols - margin):
+    for j in range(j_first, j_end):
         v = det1[i, j]
         if not v > threshold:
             continue
@@ -373,13 +379,15 @@ def _maxima_row(flat, cols1, ox, wx, oy, wy, mask_sum, use_mask, om, wm, det0, d
 
 
 @njit(cache=True, nogil=True)
-def _octave_maxima(t0, t1, sum_img, mask_sum, use_mask, dets, sizes, step, octave, threshold,
+def _octave_maxima(t0, t1, sum_img, mask_sum, use_mask, dets, sizes, step, octave, threshold, window,
                    slots, counts):
     """Interpolated maxima of tasks t0..t1 of an octave into slots / counts.
 
-    Task t is row t // M of middle layer 1 + t % M; its keypoints go to
-    slots[t, :counts[t]] as x, y, size, response, octave, class_id (strict
-    maxima in a row are at least 2 apart, so a row has room for them all).
+    Task t is row window[0] + t // M of middle layer 1 + t % M, searched in
+    columns window[2]..window[3]-1 (window: the rows and columns of dets that
+    may hold a kept keypoint); its keypoints go to slots[t, :counts[t]] as x,
+    y, size, response, octave, class_id (strict maxima in a row are at least
+    2 apart, so a row has room for them all).
     """
     rows1, cols1 = sum_img.shape
     flat = sum_img.ravel()
@@ -388,7 +396,7 @@ def _octave_maxima(t0, t1, sum_img, mask_sum, use_mask, dets, sizes, step, octav
     n_mid = sizes.shape[0] - 2
     for t in range(t0, t1):
         lay = 1 + t % n_mid
-        i = t // n_mid
+        i = window[0] + t // n_mid
         # Only where the layer above has a full 3x3 neighbourhood (surf.cpp's margin).
         margin = (sizes[lay + 1] // 2) // step + 1
         if i < margin or i >= layer_rows - margin:
@@ -401,8 +409,8 @@ def _octave_maxima(t0, t1, sum_img, mask_sum, use_mask, dets, sizes, step, octav
         ox, wx = _resize_haar(_DX_9, 9, size, cols1)
         oy, wy = _resize_haar(_DY_9, 9, size, cols1)
         counts[t] = _maxima_row(flat, cols1, ox, wx, oy, wy, mask_sum, use_mask, om, wm, dets[lay - 1], dets[lay],
-                                dets[lay + 1], i, margin, layer_cols, size, sizes[lay - 1], step, octave, threshold,
-                                slots[t])
+                                dets[lay + 1], i, max(margin, window[2]), min(layer_cols - margin, window[3]), size,
+                                sizes[lay - 1], step, octave, threshold, slots[t])
 
 
 @njit(cache=True)
@@ -417,9 +425,41 @@ def _compact(slots, counts):
     return found
 
 
+def _search_window(bbox: tuple[int, int, int, int] | None, step: int, shape: tuple[int, int]) -> np.ndarray:
+    """Rows and columns (r0, r1, c0, c1) of an octave's dets where a keypoint inside bbox can be found.
+
+    bbox: (y0, y1, x0, x1) pixels, inclusive, of the mask's non-zero part, or
+    None for the whole image; shape: (rows, cols) of the octave's dets. A det
+    at index j is centred within [j * step - 0.5, (j + 1) * step) and its
+    interpolated keypoint moves by at most one step, so the window keeps
+    every index whose keypoint can round into bbox, with a spare index each
+    side. The maxima need one more det around the window (see _fast_hessian).
+    """
+    if bbox is None:
+        return np.array([0, shape[0], 0, shape[1]], np.int64)
+    y0, y1, x0, x1 = bbox
+    return np.array([max(0, y0 // step - 3), min(shape[0], y1 // step + 4),
+                     max(0, x0 // step - 3), min(shape[1], x1 // step + 4)], np.int64)
+
+
+def _mask_bbox(mask: np.ndarray) -> tuple[int, int, int, int] | None:
+    """(y0, y1, x0, x1), inclusive, of the non-zero pixels of an HxW mask; None if it has none."""
+    rows = np.flatnonzero(mask.any(axis=1))
+    if not len(rows):
+        return None
+    cols = np.flatnonzero(mask.any(axis=0))
+    return int(rows[0]), int(rows[-1]), int(cols[0]), int(cols[-1])
+
+
 def _fast_hessian(sum_img: np.ndarray, mask_sum: np.ndarray | None, n_octaves: int,
-                  n_layers: int, threshold: float) -> np.ndarray:
-    """Detected keypoints, K x 6 float32 (x, y, size, response, octave, class_id), sorted."""
+                  n_layers: int, threshold: float, bbox: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """Detected keypoints, K x 6 float32 (x, y, size, response, octave, class_id), sorted.
+
+    bbox: (y0, y1, x0, x1) inclusive pixels outside which every keypoint is
+    dropped anyway (the mask's non-zero part): the determinants are computed
+    only where a keypoint inside it can come from, which gives the same
+    keypoints as the whole image at the cost of the box.
+    """
     rows, cols = sum_img.shape[0] - 1, sum_img.shape[1] - 1
     use_mask = mask_sum is not None
     msum = mask_sum if use_mask else np.zeros((1, 1), np.int32)
@@ -431,11 +471,15 @@ def _fast_hessian(sum_img: np.ndarray, mask_sum: np.ndarray | None, n_octaves: i
             break
         sizes = np.array([(HAAR_SIZE0 + HAAR_SIZE_INC * layer) << octave for layer in range(n_layers + 2)], np.int64)
         dets = np.zeros((n_layers + 2, rows // step, cols // step), np.float32)
-        _run_tasks(_octave_det, dets.shape[1] * (n_layers + 2), sum_img, sizes, step, dets)
-        n_tasks = dets.shape[1] * n_layers
+        search = _search_window(bbox, step, dets.shape[1:])
+        # the maxima's 3x3 neighbourhoods reach one det beyond the searched window
+        filled = np.array([max(0, search[0] - 1), min(dets.shape[1], search[1] + 1),
+                           max(0, search[2] - 1), min(dets.shape[2], search[3] + 1)], np.int64)
+        _run_tasks(_octave_det, max(0, filled[1] - filled[0]) * (n_layers + 2), sum_img, sizes, step, filled, dets)
+        n_tasks = max(0, search[1] - search[0]) * n_layers
         slots = np.empty((n_tasks, dets.shape[2] // 2 + 1, 6), np.float32)
         counts = np.zeros(n_tasks, np.int64)
-        _run_tasks(_octave_maxima, n_tasks, sum_img, msum, use_mask, dets, sizes, step, octave, thr,
+        _run_tasks(_octave_maxima, n_tasks, sum_img, msum, use_mask, dets, sizes, step, octave, thr, search,
                    slots, counts)
         found.append(_compact(slots, counts))
         step *= 2
@@ -1003,10 +1047,11 @@ class SURF:
         mask = _check_mask(mask, gray.shape)
         sum_img = _integral(gray)
         if keypoints is None:
-            msum = None
+            msum = bbox = None
             if mask is not None:
                 msum = _integral(np.minimum(mask, 1))
-            det = _fast_hessian(sum_img, msum, self._n_octaves, self._n_layers, self._threshold)
+                bbox = _mask_bbox(mask) or (0, -1, 0, -1)
+            det = _fast_hessian(sum_img, msum, self._n_octaves, self._n_layers, self._threshold, bbox)
             if mask is not None and len(det):
                 px = np.rint(det[:, 0]).astype(np.int64).clip(0, gray.shape[1] - 1)
                 py = np.rint(det[:, 1]).astype(np.int64).clip(0, gray.shape[0] - 1)

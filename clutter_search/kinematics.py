@@ -208,13 +208,17 @@ def jacobian(q: np.ndarray, tcp2flange: np.ndarray | None = None, dh: DHParamete
     Rows 0-2: TCP linear velocity (m/s per rad/s); rows 3-5: angular
     velocity (rad/s per rad/s), both in base; column j is joint j.
     """
-    frames = fk_frames(q, dh)
+    return _jacobian_of_frames(fk_frames(q, dh), tcp2flange)
+
+
+def _jacobian_of_frames(frames: list[np.ndarray], tcp2flange: np.ndarray | None) -> np.ndarray:
+    """:func:`jacobian` from the seven DH frames of :func:`fk_frames` (one cross product for all six columns)."""
     tcp2base = frames[-1] if tcp2flange is None else frames[-1] @ tcp2flange
-    jac = np.zeros((6, 6))
-    for j in range(6):
-        z = frames[j][:3, 2]
-        jac[:3, j] = np.cross(z, tcp2base[:3, 3] - frames[j][:3, 3])
-        jac[3:, j] = z
+    axes = np.stack(frames[:6])[:, :3, :]
+    z = axes[:, :, 2]
+    jac = np.empty((6, 6))
+    jac[:3] = np.cross(z, tcp2base[:3, 3] - axes[:, :, 3]).T
+    jac[3:] = z.T
     return jac
 
 
@@ -236,11 +240,12 @@ def ik_dls(
     """
     q = np.array(q, dtype=float)
     for _ in range(iterations):
-        t = fk_dh(q, dh)
+        frames = fk_frames(q, dh)
+        t = frames[-1]
         err = transform_error(t if tcp2flange is None else t @ tcp2flange, target2base)
         if np.linalg.norm(err) < tol:
             break
-        jac = jacobian(q, tcp2flange, dh)
+        jac = _jacobian_of_frames(frames, tcp2flange)
         q += jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), err)
     return q
 

@@ -198,13 +198,15 @@ def run_episode(
         from clutter_search.drawing import draw_detections
 
         draw = draw_detections
-    score = None if truth is None else TruthScore(truth, known_names, config.truth_radius_m,
-                                                  config.visible_fraction_min)
-    ep = _Episode(camera, arm, perceive, mapper, planner, config, log, shelf, score, draw, time.monotonic(), explain,
+    ep = _Episode(camera, arm, perceive, mapper, planner, config, log, shelf, None, draw, time.monotonic(), explain,
                   check_frame, viewer, progress)
     state = EpisodeState(ObjectTracker(config.track_radius_m))
     try:
         arm.home()
+        # After home(): a simulated home steps the physics, so the truth asked before it would need a render
+        # of its own; the instances in the shelf are the same either way.
+        if truth is not None:
+            ep.score = TruthScore(truth, known_names, config.truth_radius_m, config.visible_fraction_min)
         for number in range(1, config.max_steps + 2):
             step = _observe(ep, state, number)
             _plan(ep, state, step)

@@ -121,6 +121,8 @@ class FaultyArm:
         self.fault: ArmFault | None = None
         self.sent: list[str] = []
         self.refused: list[str] = []
+        #: the specs that fired
+        self.fired: set[InjectSpec] = set()
 
     def _motion(self, name: str) -> None:
         """Count an action; raise the injected or latched fault instead of passing it on."""
@@ -131,6 +133,7 @@ class FaultyArm:
         self.actions += 1
         spec = next((s for s in self.specs if s.fires(self.actions)), None)
         if spec is not None:
+            self.fired.add(spec)
             self.fault = ArmFault(f"{ARM_FAULTS[spec.kind]} at step {self.actions}", code=spec.kind)
             logger.warning("injecting %s instead of the %s of step %d", spec, name, self.actions)
             raise self.fault
@@ -186,6 +189,8 @@ class FaultyCamera:
         self.specs = _for(specs, "camera")
         self.captures = 0
         self.injected: list[str] = []
+        #: the specs that fired
+        self.fired: set[InjectSpec] = set()
 
     @property
     def calibration(self):
@@ -197,6 +202,7 @@ class FaultyCamera:
         if spec is None:
             return self.camera.capture()
         self.injected.append(f"{spec.kind}@frame{self.captures}")
+        self.fired.add(spec)
         logger.warning("injecting %s at capture %d", spec, self.captures)
         if spec.kind == "timeout":
             raise CameraTimeout(f"{CAMERA_FAULTS['timeout']} (injected at capture {self.captures})")
@@ -216,3 +222,11 @@ def wrap_devices(camera: StereoCamera, arm: Arm, specs: Iterable[InjectSpec]) ->
     if _for(specs, "arm"):
         arm = FaultyArm(arm, specs)
     return camera, arm
+
+
+def never_fired(camera: StereoCamera, arm: Arm, specs: Iterable[InjectSpec]) -> list[InjectSpec]:
+    """The specs of ``specs`` that the devices from :func:`wrap_devices` never fired (the episode ended first)."""
+    fired = set()
+    for device in (camera, arm):
+        fired |= getattr(device, "fired", set())
+    return [s for s in specs if s not in fired]

@@ -29,7 +29,7 @@ import numpy as np
 
 import hardware
 from clutter_search.episode_log import EpisodeLog, make_run_dir, new_run_id
-from clutter_search.fault_injection import InjectSpec, wrap_devices
+from clutter_search.fault_injection import InjectSpec, never_fired, wrap_devices
 from clutter_search.frame_check import FrameCheckConfig, check_for
 from clutter_search.interfaces import Arm, ShelfGeometry, StereoCamera
 from clutter_search.objectdb import ObjectDB, db_digest, default_db_path, load_db
@@ -241,6 +241,7 @@ def run_spec(
         arm = make_arm(spec.arm, world=world, config=spec.arm_config)
         _close_at_exit(stack, arm)
         camera, arm = wrap_devices(camera, arm, spec.inject)
+        injected = (camera, arm)  # before --step wraps the arm again
         cam2shelf = _cam2shelf(spec, world)
         shelf = world.shelf if world is not None else ShelfGeometry()
         scene_name = spec.scene.name if spec.scene is not None else spec.camera.split(":")[0]
@@ -275,4 +276,7 @@ def run_spec(
                              shelf=shelf, known_names=tuple(db.names), truth=truth,
                              explain=functools.partial(explain, PLANNERS[spec.planner]), viewer=viewer,
                              progress=spec.progress, check_frame=check_for(camera.calibration, spec.frame_check))
+        for unfired in never_fired(*injected, spec.inject):
+            logger.warning("--inject %s never fired: the episode ended after %d steps (%s) first", unfired,
+                           result.steps, result.status)
     return result, run_dir

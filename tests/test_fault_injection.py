@@ -299,3 +299,14 @@ def test_evaluate_records_the_fault_as_the_reason_and_goes_on(tmp_path, capsys):
     assert main(argv) == 2
     assert "written by another configuration" in capsys.readouterr().err
     assert _rows(out) == rows
+
+
+def test_a_spec_the_episode_never_reaches_is_warned_about(tmp_path, capsys, caplog):
+    # thesis-a ends after a few steps: a fault at step 40 never fires, and the user is told so;
+    # the fault at step 1 fired and is not named
+    with caplog.at_level("WARNING", logger="clutter_search.wiring"):
+        code, out, ep, _ = _simulate(tmp_path, capsys, "camera:black@frame1,arm:protective_stop@step40")
+    assert code == 0 and ep.end["steps"] < 40
+    warned = [r.getMessage() for r in caplog.records if "never fired" in r.getMessage()]
+    assert warned == [f"--inject arm:protective_stop@step40 never fired: the episode ended after "
+                      f"{ep.end['steps']} steps (done) first"]

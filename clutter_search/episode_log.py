@@ -4,7 +4,9 @@ Records, in order: one ``start`` (config, scene, seed, object DB digest,
 versions), one ``step`` per action, and an ``end`` (summary). Every line is
 flushed and fsynced as it is written, so a crash or Ctrl-C loses at most the
 line in flight; :func:`read_episode` accepts a log without an ``end`` record
-and with a truncated last line.
+and with a truncated last line. A resumed episode (``episode_resume``) goes
+on in the same log: a ``resume`` record after the interrupted part (and its
+``end``, if it wrote one), then steps numbered on and the final ``end``.
 """
 
 from __future__ import annotations
@@ -204,6 +206,11 @@ class EpisodeLog:
         self._write({"type": "step", **record})
         self.steps_written += 1
 
+    def resume(self, record: Mapping[str, Any]) -> None:
+        """Write a ``resume`` record: the log goes on with steps and an end (``episode_resume``)."""
+        self._write({"type": "resume", **record})
+        self.started, self.ended = True, False
+
     def end(self, record: Mapping[str, Any]) -> None:
         """Write the ``end`` record; further writes are refused."""
         if self.ended:
@@ -232,6 +239,8 @@ class Episode:
     """One episode log read back: ``start`` (or None), ``steps``, ``end`` (or None).
 
     truncated: the last line was cut off mid-write (a crash) and was skipped.
+    resumes: the ``resume`` records of a resumed episode, in order; interrupted_ends: the ``end`` records of
+    the parts before them (the steps of all parts are in ``steps``, ``end`` is the last part's).
     """
 
     path: Path
@@ -239,6 +248,8 @@ class Episode:
     steps: list[dict[str, Any]] = field(default_factory=list)
     end: dict[str, Any] | None = None
     truncated: bool = False
+    resumes: list[dict[str, Any]] = field(default_factory=list)
+    interrupted_ends: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def run_dir(self) -> Path:
@@ -298,13 +309,20 @@ def read_episode(path: str | os.PathLike[str]) -> Episode:
             if episode.end is not None:
                 raise EpisodeLogError(f"{p}: line {number}: 'step' after the 'end' record")
             episode.steps.append(record)
+        elif kind == "resume":
+            if episode.start is None:
+                raise EpisodeLogError(f"{p}: line {number}: 'resume' before the 'start' record")
+            episode.resumes.append(record)
+            if episode.end is not None:
+                episode.interrupted_ends.append(episode.end)
+                episode.end = None
         elif kind == "end":
             if episode.end is not None:
                 raise EpisodeLogError(f"{p}: line {number}: a second 'end' record")
             episode.end = record
         else:
             raise EpisodeLogError(f"{p}: line {number}: unknown record type {kind!r} "
-                                  "(expected start, step or end)")
+                                  "(expected start, step, end or resume)")
     if episode.start is None:
         raise EpisodeLogError(f"{p}: no 'start' record")
     return episode

@@ -63,6 +63,19 @@ def segment_record(seg: Segment, pushed: bool) -> dict[str, Any]:
     }
 
 
+def handled_segment_record(seg: Segment) -> dict[str, Any]:
+    """The segment a push or clear acted on, whole (every cell, the face): what a resumed episode needs to know
+    it again (``tracking.times_handled``)."""
+    return {
+        "segment_id": seg.segment_id,
+        "cells": np.asarray(seg.cells).reshape(-1, 2),
+        "contact_shelf": seg.contact_shelf,
+        "push_dir_shelf": seg.push_dir_shelf,
+        "area_m2": seg.area_m2,
+        "face_shelf": seg.face_shelf,
+    }
+
+
 def result_record(result: ActionResult) -> dict[str, Any]:
     """What the arm reported."""
     return dataclasses.asdict(result)

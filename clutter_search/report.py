@@ -99,6 +99,9 @@ def summary_line(episode: Episode) -> str:
                  f"{end['shelf_contact_free_removals']}/{end['removals']}")
     if end.get("truth_missed") and not end.get("target"):  # a target run does not look for the others
         text += f"; missed (ground truth): {', '.join(end['truth_missed'])}"
+    if episode.resumes:
+        text += "; resumed " + ", ".join(f"after step {r.get('after_step')} ({r.get('interrupted')})"
+                                         for r in episode.resumes)
     if (episode.start or {}).get("arm") == "teleport":
         text += "; arm times are the teleport arm's constants, not simulated motion"
     return text

@@ -26,7 +26,7 @@ import logging
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -40,6 +40,7 @@ from clutter_search.episode_records import (
     action_record,
     describe_action,
     describe_result,
+    handled_segment_record,
     ignored_record,
     location_record,
     result_record,
@@ -67,6 +68,9 @@ from clutter_search.interfaces import (
 )
 from clutter_search.scoring import TruthFn, TruthScore
 from clutter_search.tracking import ObjectTracker, in_compartment, merge_frames, times_handled
+
+if TYPE_CHECKING:
+    from clutter_search.episode_resume import Resumed
 
 logger = logging.getLogger(__name__)
 
@@ -128,6 +132,7 @@ class _Episode:
     check_frame: FrameCheck | None = None
     viewer: Callable[[StepView], None] | None = None
     progress: Callable[[str], None] | None = None
+    device_state: Callable[[], dict[str, Any]] | None = None
 
 
 @dataclass
@@ -167,6 +172,8 @@ def run_episode(
     check_frame: FrameCheck | None = None,
     viewer: Callable[[StepView], None] | None = None,
     progress: Callable[[str], None] | None = None,
+    device_state: Callable[[], dict[str, Any]] | None = None,
+    resume: Resumed | None = None,
 ) -> EpisodeResult:
     """Run one search episode; log every step; return its summary.
 
@@ -185,7 +192,10 @@ def run_episode(
     ground truth, elapsed). draw: image, locations ->
     annotated image for the per-step pictures (default: drawing.draw_detections).
     check_frame: frame -> what makes it unusable, or None (``frame_check``;
-    None: every frame is used).
+    None: every frame is used). device_state: what the devices need to go on as they would have (the
+    simulated camera's noise stream), logged with each step. resume: the loop's memory of an interrupted
+    episode (``episode_resume``, its ``resume`` record already written): the steps go on from its next step
+    number and the summary counts the whole episode.
 
     An arm fault or a camera that gives up stops the arm and ends the episode
     with its status. A KeyboardInterrupt or any other exception stops the arm,
@@ -200,12 +210,15 @@ def run_episode(
         draw = draw_detections
     score = None if truth is None else TruthScore(truth, known_names, config.truth_radius_m,
                                                   config.visible_fraction_min)
-    ep = _Episode(camera, arm, perceive, mapper, planner, config, log, shelf, score, draw, time.monotonic(), explain,
-                  check_frame, viewer, progress)
-    state = EpisodeState(ObjectTracker(config.track_radius_m))
+    if score is not None and resume is not None:
+        resume.restore_score(score)
+    t_start = time.monotonic() - (resume.wall_time_s if resume is not None else 0.0)
+    ep = _Episode(camera, arm, perceive, mapper, planner, config, log, shelf, score, draw, t_start, explain,
+                  check_frame, viewer, progress, device_state)
+    state = resume.state if resume is not None else EpisodeState(ObjectTracker(config.track_radius_m))
     try:
         arm.home()
-        for number in range(1, config.max_steps + 2):
+        for number in range(resume.next_step if resume is not None else 1, config.max_steps + 2):
             step = _observe(ep, state, number)
             _plan(ep, state, step)
             _act(ep, state, step)
@@ -351,7 +364,7 @@ def _command(state: EpisodeState, step: _Step, command: Callable[[], ActionResul
         return command()
     except ArmFault as exc:
         state.fault, state.fault_code = f"{exc.code}: {exc.reason}", exc.code
-        step.record["result"] = {"ok": False, "fault": state.fault}
+        step.record["result"] = {"ok": False, "fault": state.fault, "arm_fault": exc.code}
         return None
 
 
@@ -388,6 +401,7 @@ def _push_or_clear(ep: _Episode, state: EpisodeState, step: _Step, action: Push 
     if action.segment_id not in by_id:
         raise ValueError(f"planner chose {action!r}, which is not among the segments {sorted(by_id)}")
     seg = by_id[action.segment_id]
+    step.record["segment"] = handled_segment_record(seg)
     if isinstance(action, Push):
         step.result = _command(state, step, lambda: ep.arm.push(
             np.asarray(seg.contact_shelf), np.asarray(seg.push_dir_shelf), ep.config.push_distance_m))
@@ -445,6 +459,8 @@ def _log_step(ep: _Episode, state: EpisodeState, step: _Step) -> None:
     """Write the step record (flushed to disk) and one log line."""
     step.record["timings_s"] = step.timings
     step.record["found_so_far"] = sorted(state.found)
+    if ep.device_state is not None:
+        step.record["device_state"] = ep.device_state()
     ep.log.step(step.record)
     logger.info("step %d: %s -> %s; found %d so far: %s", step.number, describe_action(step.record["action"]),
                 describe_result(step.result, state.fault), len(state.found), ", ".join(sorted(state.found)) or "none")

@@ -87,6 +87,16 @@ class ObjectTracker:
                 out[i] = _rekey(locations[i], instance)
         return [loc for loc in out if loc is not None]
 
+    def restore(self, name: str, instance: int, point_shelf: np.ndarray, step: int) -> None:
+        """Set the track ``name#instance`` to ``point_shelf`` as ``assign`` did, opening it if new (a resumed
+        episode's tracks from its log; opened in the order assign opened them, they break ties alike)."""
+        key = f"{name}#{instance}"
+        point = np.asarray(point_shelf, dtype=np.float64)
+        if key not in self.tracks:
+            self.tracks[key] = _Track(name, instance, point, step)
+            self._next_instance[name] = max(self._next_instance.get(name, 0), instance + 1)
+        self.tracks[key].point_shelf = point
+
     def retire(self, key: str) -> None:
         """The object ``key`` was removed from the shelf."""
         if key in self.tracks:

@@ -28,7 +28,16 @@ from typing import Any
 import numpy as np
 
 import hardware
-from clutter_search.episode_log import EpisodeLog, make_run_dir, new_run_id
+from clutter_search.episode_log import Episode, EpisodeLog, make_run_dir, new_run_id
+from clutter_search.episode_resume import (
+    Resumed,
+    check_same_episode,
+    continue_fault_counts,
+    read_for_resume,
+    repair_torn_line,
+    replay,
+    restore,
+)
 from clutter_search.fault_injection import InjectSpec, wrap_devices
 from clutter_search.frame_check import FrameCheckConfig, check_for
 from clutter_search.interfaces import Arm, ShelfGeometry, StereoCamera
@@ -203,11 +212,14 @@ def run_spec(
     run_id: str | None = None,
     db: ObjectDB | None = None,
     recognizer: Any = None,
+    resume: str | os.PathLike[str] | None = None,
 ) -> tuple[EpisodeResult, Path]:
     """Build the episode ``spec`` describes, run it, return (result, run directory).
 
     db, recognizer: prebuilt ones to reuse across episodes (benchmarks,
     evaluation workers); None builds them from ``spec.db_path`` / ``spec.feature``.
+    resume: the run directory (or log) of an interrupted episode of this spec, to go on with in its own log
+    (``episode_resume``; out_dir and run_id are then unused); a ResumeError (a ValueError) names what forbids it.
     Bad names (planner, target, resolution, device) raise ValueError listing the valid ones, and so do
     placeholder settings of real devices (:func:`check_real_devices`).
     """
@@ -226,6 +238,18 @@ def run_spec(
     check_choice("target", spec.config.target, list(db.names))
     if spec.needs_world and spec.scene is None:
         raise ValueError(f"camera {spec.camera!r} / arm {spec.arm!r}: simulated devices need a scene")
+    from clutter_search.sim.scene_file import scene_record
+
+    # the start record, less what the devices tell (image size, shelf, cam2shelf)
+    start = dict(config=spec.config, scene=scene_record(spec.scene),
+                 seed=spec.scene.seed if spec.scene is not None else None, db_digest=db_digest(db),
+                 planner=spec.planner, camera=spec.camera, arm=spec.arm, resolution=spec.resolution,
+                 noise=spec.noise, known_names=list(db.names), object_db=str(db.path),
+                 frame_check=spec.frame_check, inject=[str(s) for s in spec.inject])
+    episode = None
+    if resume is not None:  # refused before anything is built when the log or the settings forbid it
+        episode = read_for_resume(resume)
+        check_same_episode(episode, {**start, "object_db_digest": start["db_digest"]})
     if recognizer is None:
         recognizer = build_recognizer(db, spec.feature)
     with ExitStack() as stack:
@@ -240,11 +264,21 @@ def run_spec(
             _close_at_exit(stack, camera)
         arm = make_arm(spec.arm, world=world, config=spec.arm_config)
         _close_at_exit(stack, arm)
-        camera, arm = wrap_devices(camera, arm, spec.inject)
         cam2shelf = _cam2shelf(spec, world)
         shelf = world.shelf if world is not None else ShelfGeometry()
+        start.update(image_size=tuple(camera.calibration.image_size), shelf=shelf, cam2shelf=cam2shelf)
+        truth = None
+        if world is not None and spec.camera == "sim":
+            def truth() -> list[Any]:
+                return [t for t in world.ground_truth() if world.in_shelf(t.key)]
+        resumed = _resume(episode, spec, start, arm, world, truth) if episode is not None else None
+        camera, arm = wrap_devices(camera, arm, spec.inject)
         scene_name = spec.scene.name if spec.scene is not None else spec.camera.split(":")[0]
-        run_dir = make_run_dir(out_dir, run_id or new_run_id(scene_name, spec.arm.split(":")[0], spec.planner))
+        if resumed is not None:
+            continue_fault_counts(camera, arm, resumed)
+            run_dir = episode.run_dir
+        else:
+            run_dir = make_run_dir(out_dir, run_id or new_run_id(scene_name, spec.arm.split(":")[0], spec.planner))
         logger.info("episode %s: scene %s, planner %s, camera %s, arm %s, log %s", run_dir.name, scene_name,
                     spec.planner, spec.camera, spec.arm, run_dir / "episode.jsonl")
         log = stack.enter_context(EpisodeLog(run_dir))
@@ -254,24 +288,47 @@ def run_spec(
 
             viewer = RerunViewer(spec.viewer, run_dir.name)
             stack.callback(viewer.close)
-        from clutter_search.sim.scene_file import scene_record
-
-        log.start(config=spec.config, scene=scene_record(spec.scene),
-                  seed=spec.scene.seed if spec.scene is not None else None, db_digest=db_digest(db),
-                  planner=spec.planner, camera=spec.camera, arm=spec.arm, resolution=spec.resolution,
-                  image_size=tuple(camera.calibration.image_size), noise=spec.noise, shelf=shelf,
-                  known_names=list(db.names), cam2shelf=cam2shelf, object_db=str(db.path),
-                  frame_check=spec.frame_check, inject=[str(s) for s in spec.inject])
+        if resumed is not None:
+            log.resume(resumed.record)
+        else:
+            log.start(**start)
         perceive = stack.enter_context(PerceptionCycle.for_camera(camera.calibration, cam2shelf, recognizer))
-        truth = None
-        if world is not None and spec.camera == "sim":
-            def truth() -> list[Any]:
-                return [t for t in world.ground_truth() if world.in_shelf(t.key)]
         mapper = GridMapper(shelf, {e.name: e.size_m for e in db})
         if spec.confirm is not None:
             arm = _confirming(arm, spec.confirm, mapper, log)
         result = run_episode(camera, arm, perceive, PLANNERS[spec.planner], spec.config, log, mapper=mapper,
                              shelf=shelf, known_names=tuple(db.names), truth=truth,
                              explain=functools.partial(explain, PLANNERS[spec.planner]), viewer=viewer,
-                             progress=spec.progress, check_frame=check_for(camera.calibration, spec.frame_check))
+                             progress=spec.progress, check_frame=check_for(camera.calibration, spec.frame_check),
+                             device_state=_device_state(spec, world), resume=resumed)
     return result, run_dir
+
+
+def _device_state(spec: EpisodeSpec, world: Any) -> Callable[[], dict[str, Any]] | None:
+    """What a resumed episode needs of the devices: the simulated camera's noise stream."""
+    if spec.camera != "sim" or not spec.noise:
+        return None
+    return lambda: world.camera.noise_state
+
+
+def _resume(episode: Episode, spec: EpisodeSpec, start: dict[str, Any], arm: Arm, world: Any,
+            truth: Callable[[], list[Any]] | None) -> Resumed:
+    """An interrupted episode of ``spec`` made ready to go on: checked against the start record ``start`` would
+    write, its torn line dropped, its memory restored; a simulated world rebuilt by sending the logged
+    commands again to the (bare) arm (checked against the logged ground truth with ``truth``), the camera's
+    noise stream set where it stood."""
+    check_same_episode(episode, {"image_size": start["image_size"], "cam2shelf": start["cam2shelf"]})
+    dropped = repair_torn_line(episode.path) if episode.truncated else None
+    resumed = restore(episode, spec.config, start["known_names"], dropped)
+    if spec.arm in SIM_ARMS:
+        replay(resumed, arm, truth=truth)
+    else:
+        resumed.record["world"] = {"rebuilt": False, "note": "the shelf as it is; perception starts afresh"}
+    if _device_state(spec, world) is not None and resumed.device_state is not None:
+        world.camera.noise_state = resumed.device_state
+    elif _device_state(spec, world) is not None and resumed.steps:
+        logger.warning("%s: no camera noise state logged; the resumed images differ from an uninterrupted run's",
+                       episode.path)
+    logger.info("resuming %s after step %d (%s)", episode.path, resumed.record["after_step"],
+                resumed.record["interrupted"])
+    return resumed

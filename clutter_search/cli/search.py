@@ -47,6 +47,9 @@ def _search_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--feature", default=None,
                         help=f"recogniser feature: {', '.join(FEATURES)} (default: surf, the native SURF)")
     add_inject_option(parser)
+    parser.add_argument("--resume", type=Path, default=None, metavar="RUN",
+                        help="go on with the interrupted episode RUN (a run directory) in its own log; its scene, "
+                             "planner and settings come from its start record (an option given must repeat them)")
     parser.add_argument("--viewer", default=None, metavar="rerun[:FILE.rrd]",
                         help="live view in the Rerun viewer (left image, depth, top view, objects, TCP per step), "
                              "or a .rrd recording of it; needs pip install 'clutter-search[viewer]'")
@@ -66,7 +69,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--teleport", action="store_true", help="remove/push by teleporting objects (fast, no arm)")
     p.add_argument("--resolution", default="full", help=RESOLUTION_HELP)
     p.add_argument("--no-noise", action="store_true", help="noise-free renders")
-    p.set_defaults(func=cmd_simulate)
+    p.set_defaults(func=cmd_simulate, default_of=p.get_default)
 
     p = subparsers.add_parser(
         "run", help="run one search episode with real or simulated devices",
@@ -90,7 +93,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "the episode")
     add_scene_options(p)
     _search_options(p)
-    p.set_defaults(func=cmd_run)
+    p.set_defaults(func=cmd_run, default_of=p.get_default)
 
     p = subparsers.add_parser("replay", help="print an episode's removal sequence as a table",
                               description="Print the removal sequence of RUN (a run directory or its "
@@ -153,12 +156,15 @@ class _ProgressLine:
         self._wrapped = []
 
 
-def _report_interrupted(out: Path, before: set[Path], write_html: bool) -> None:
+def _report_interrupted(out: Path, before: set[Path], write_html: bool, resumed: Path | None) -> None:
     """After Ctrl-C: the episode's log is complete up to the interrupt; say where, and write its report."""
     from clutter_search.report import write_report
 
-    started = sorted((p for p in out.iterdir() if p not in before and (p / "episode.jsonl").is_file()),
-                     key=lambda p: p.stat().st_mtime) if out.is_dir() else []
+    if resumed is not None:
+        started = [resumed] if (resumed / "episode.jsonl").is_file() else []
+    else:
+        started = sorted((p for p in out.iterdir() if p not in before and (p / "episode.jsonl").is_file()),
+                         key=lambda p: p.stat().st_mtime) if out.is_dir() else []
     if not started:
         return
     run_dir = started[-1]
@@ -223,15 +229,18 @@ def _run(args: argparse.Namespace, command: str, **devices: Any) -> int:
         progress = _ProgressLine() if sys.stderr.isatty() else None
         spec = EpisodeSpec(planner=args.planner, config=_config(args), db_path=args.db, feature=args.feature,
                            inject=parse_injects(args.inject), viewer=args.viewer, progress=progress, **devices)
-        if spec.needs_world:
+        if args.resume is not None:
+            spec = _resumed_spec(spec, args, command)
+        elif spec.needs_world:
             spec = replace(spec, scene=scene_from_args(args))
         try:
-            result, run_dir = run_spec(spec, args.out)
+            result, run_dir = run_spec(spec, args.out, resume=args.resume)
         finally:
             if progress is not None:
                 progress.close()
     except KeyboardInterrupt:
-        _report_interrupted(out, before, not args.no_report)
+        _report_interrupted(out, before, not args.no_report,
+                            None if args.resume is None or args.resume.is_file() else args.resume)
         raise
     except ValueError as exc:
         print(f"clutter-search {command}: {exc}", file=sys.stderr)
@@ -243,6 +252,40 @@ def _run(args: argparse.Namespace, command: str, **devices: Any) -> int:
         print(f"clutter-search {command}: camera: {exc}", file=sys.stderr)
         return 1
     return _finish(result, run_dir, not args.no_report)
+
+
+def _resumed_spec(spec: Any, args: argparse.Namespace, command: str) -> Any:
+    """--resume: the spec with the episode's scene, planner and settings from the log's start record, where
+    no option gave them (an option given and different is refused when the run starts, naming the field)."""
+    from dataclasses import fields, replace
+
+    from clutter_search.episode_resume import ResumeError, read_for_resume
+    from clutter_search.sim.scene_file import scene_from_record
+
+    start = read_for_resume(args.resume).start
+
+    def given(dest: str) -> bool:
+        return getattr(args, dest) != args.default_of(dest)
+
+    logged = start.get("config") or {}
+    try:
+        config = SearchConfig(**{f.name: logged[f.name] for f in fields(SearchConfig) if f.name in logged})
+    except (TypeError, ValueError) as exc:
+        raise ResumeError(f"{args.resume}: the start record's config cannot be used: {exc}") from None
+    options = ("frames", "max_steps", "target", "pushes_per_segment")  # SearchConfig fields and option dests
+    config = replace(config, **{name: getattr(args, name) for name in options if given(name)})
+    if given("no_images"):
+        config = replace(config, save_images=False)
+    spec = replace(spec, config=config, planner=args.planner if given("planner") else start.get("planner"))
+    if command == "simulate":
+        spec = replace(spec, arm="teleport" if args.teleport or start.get("arm") == "teleport" else "sim",
+                       resolution=args.resolution if given("resolution") else start.get("resolution"),
+                       noise=False if args.no_noise else start.get("noise"))
+    if any(given(dest) for dest in ("scene", "scene_file", "seed", "objects")):
+        return replace(spec, scene=scene_from_args(args))
+    if spec.needs_world and start.get("scene") is not None:
+        return replace(spec, scene=scene_from_record(start["scene"], f"{args.resume}: the start record's scene"))
+    return spec
 
 
 def cmd_replay(args: argparse.Namespace) -> int:

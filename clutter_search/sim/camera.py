@@ -19,6 +19,7 @@ import math
 import time
 from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 import pybullet as p
@@ -285,6 +286,15 @@ class SimBumblebee2:
     def cam2shelf(self) -> np.ndarray:
         """4x4 float64: rectified left camera -> shelf."""
         return self.config.left2shelf()
+
+    @property
+    def noise_state(self) -> dict[str, Any]:
+        """Where the sensor-noise stream stands (``GaussianNoise.state``); set it to continue a stream."""
+        return {"camera_noise": self._noise.state}
+
+    @noise_state.setter
+    def noise_state(self, value: dict[str, Any]) -> None:
+        self._noise.state = value["camera_noise"]
 
     def render(self, which: str = "left") -> RenderResult:
         """The ``"left"`` or ``"right"`` view of the scene now, glossy effects applied, no noise (read-only)."""

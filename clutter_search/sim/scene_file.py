@@ -61,13 +61,19 @@ def scene_from_file(path: str | os.PathLike[str]) -> SceneSpec:
         raise SceneFileError(f"{path}: expected a readable scene file ({exc.strerror})") from None
     except json.JSONDecodeError as exc:
         raise SceneFileError(f"{path}: not JSON ({exc})") from None
+    return scene_from_record(doc, str(path), path.stem, keep_seed=False)
+
+
+def scene_from_record(doc: Any, where_from: str, default_name: str = "scene", *, keep_seed: bool = True) -> SceneSpec:
+    """The SceneSpec of a scene file's content or of a start record's ``scene`` (with its seed, so the record
+    it makes is the same); SceneFileError naming ``where_from`` and the field on anything malformed."""
     entries = doc.get("placements") if isinstance(doc, dict) else None
     if not isinstance(entries, list) or not entries:
-        raise SceneFileError(f"{path}: field 'placements': expected a list of objects "
+        raise SceneFileError(f"{where_from}: field 'placements': expected a list of objects "
                              "(type_name, x_m, y_m[, instance, yaw_deg, level])")
     placements = []
     for k, entry in enumerate(entries):
-        where = f"{path}: placements[{k}]"
+        where = f"{where_from}: placements[{k}]"
         if not isinstance(entry, dict) or not isinstance(entry.get("type_name"), str):
             raise SceneFileError(f"{where}.type_name: expected an object type name")
         instance, level = _number(entry, "instance", where, 0), _number(entry, "level", where, 0)
@@ -81,8 +87,9 @@ def scene_from_file(path: str | os.PathLike[str]) -> SceneSpec:
         yaw_deg = _number(entry, "yaw_deg", where, 0.0)
         placements.append(ObjectPlacement(entry["type_name"], int(instance), x, y, yaw_deg, int(level)))
     # a scene file's name, or a snapshot's scene.json's "scene"
-    name = next((doc[k] for k in ("name", "scene") if isinstance(doc.get(k), str)), path.stem)
+    name = next((doc[k] for k in ("name", "scene") if isinstance(doc.get(k), str)), default_name)
+    seed = doc.get("seed") if keep_seed and isinstance(doc.get("seed"), int) else None
     try:
-        return SceneSpec(name, tuple(placements))
+        return SceneSpec(name, tuple(placements), seed)
     except (KeyError, ValueError) as exc:  # an unknown type, a repeated instance
-        raise SceneFileError(f"{path}: {exc.args[0] if exc.args else exc}") from None
+        raise SceneFileError(f"{where_from}: {exc.args[0] if exc.args else exc}") from None

@@ -35,6 +35,15 @@ class GaussianNoise:
         # the float64 work image of the last shape, reused: a fresh 19 MB buffer costs page faults each call
         self._work: np.ndarray | None = None
 
+    @property
+    def state(self) -> dict:
+        """Where the noise stream stands: the generator's state, JSON-ready (a resumed episode sets it back)."""
+        return self._rng.bit_generator.state
+
+    @state.setter
+    def state(self, value: dict) -> None:
+        self._rng.bit_generator.state = value
+
     def __call__(self, img: np.ndarray) -> np.ndarray:
         """A noisy copy of img (any shape, uint8); img itself is not changed."""
         if img.dtype != np.uint8:

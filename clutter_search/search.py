@@ -192,10 +192,8 @@ def run_episode(
     ground truth, elapsed). draw: image, locations ->
     annotated image for the per-step pictures (default: drawing.draw_detections).
     check_frame: frame -> what makes it unusable, or None (``frame_check``;
-    None: every frame is used). device_state: what the devices need to go on as they would have (the
-    simulated camera's noise stream), logged with each step. resume: the loop's memory of an interrupted
-    episode (``episode_resume``, its ``resume`` record already written): the steps go on from its next step
-    number and the summary counts the whole episode.
+    None: every frame is used). device_state: logged with each step (the simulated camera's noise stream).
+    resume: an interrupted episode's memory (``episode_resume``): its steps go on, its summary is the whole's.
 
     An arm fault or a camera that gives up stops the arm and ends the episode
     with its status. A KeyboardInterrupt or any other exception stops the arm,

@@ -131,7 +131,7 @@ def test_an_arm_fault_at_any_step_ends_the_episode_and_nothing_moves_after(tmp_p
         assert result.fault_code == kind and ep.end["fault_code"] == kind
         assert ep.end["fault"].startswith(f"{kind}: ") and f"at step {step}" in ep.end["fault"]
         _assert_complete_log(tmp_path / str(step) / "run", step)
-        assert ep.steps[-1]["result"] == {"ok": False, "fault": ep.end["fault"]}
+        assert ep.steps[-1]["result"] == {"ok": False, "fault": ep.end["fault"], "arm_fault": kind}
         # home, the actions before the fault, then only the stop; nothing refused because nothing was commanded
         assert arm.sent == ["home", *[c.split()[0] for c in toy_arm.calls[1:]], "stop"]
         assert len(toy_arm.calls) == step and toy_arm.stopped and arm.refused == []

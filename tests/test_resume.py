@@ -229,3 +229,33 @@ def test_run_resume_goes_on_with_the_shelf_as_it_is(tmp_path):
     # perception afresh: the replayed recording from its first frame; the whole episode's actions counted
     assert ep.steps[1]["detections"][0]["object"] == "cereal_box"
     assert ep.end["steps"] == sum(s["action"]["kind"] != "done" for s in ep.steps)
+
+
+def test_the_simulated_ur5e_resumes_after_its_pushes_to_the_same_sequence(tmp_path):
+    """The simulated UR5e, an unknown coffee can pushed twice, then cleared, in front of the known objects
+    (test_search_e2e): the writer killed after the two pushes, the world rebuilt by pushing again."""
+    from clutter_search.objectdb import ObjectDB
+
+    full = load_db(default_db_path())
+    db = ObjectDB(full.path, tuple(e for e in full if e.name != "coffee_can"))
+    scene = SceneSpec("unknown-in-front", (
+        ObjectPlacement("cereal_box", 0, 0.30, 0.25),
+        ObjectPlacement("coffee_can", 0, 0.30, 0.10),
+        ObjectPlacement("tea_box", 0, 0.30, 0.35),
+    ))
+    spec = EpisodeSpec(scene=scene, config=SearchConfig(frames=1, max_steps=8, save_images=False))
+    parts = {"db": db, "recognizer": build_recognizer(db, None)}
+    whole, whole_dir = run_spec(spec, tmp_path, run_id="whole", **parts)
+    kinds = [s["action"]["kind"] for s in read_episode(whole_dir).steps]
+    assert kinds[:2] == ["push", "push"] and "clear" in kinds, kinds
+    lines = (whole_dir / "episode.jsonl").read_bytes().split(b"\n")
+    run_dir = tmp_path / "killed"
+    run_dir.mkdir()
+    (run_dir / "episode.jsonl").write_bytes(b"\n".join(lines[:3]) + b"\n" + lines[3][:100])
+    result, _ = run_spec(spec, resume=run_dir, **parts)
+    ep = read_episode(run_dir)
+    assert result.removal_sequence_truth == whole.removal_sequence_truth == ["cereal_box#0", "tea_box#0"]
+    assert [s["action"]["kind"] for s in ep.steps] == kinds
+    assert ep.resumes[0]["world"]["replayed_actions"] == 2
+    assert ep.resumes[0]["world"]["results_differing_at_steps"] == []
+    assert ep.end["pushes"] == whole.pushes and ep.end["clears"] == whole.clears == 1

@@ -258,4 +258,5 @@ def test_the_simulated_ur5e_resumes_after_its_pushes_to_the_same_sequence(tmp_pa
     assert [s["action"]["kind"] for s in ep.steps] == kinds
     assert ep.resumes[0]["world"]["replayed_actions"] == 2
     assert ep.resumes[0]["world"]["results_differing_at_steps"] == []
+    assert ep.resumes[0]["world"]["max_deviation_m"] == 0.0  # pybullet: the same commands, the same world
     assert ep.end["pushes"] == whole.pushes and ep.end["clears"] == whole.clears == 1

@@ -310,3 +310,22 @@ def test_a_spec_the_episode_never_reaches_is_warned_about(tmp_path, capsys, capl
     warned = [r.getMessage() for r in caplog.records if "never fired" in r.getMessage()]
     assert warned == [f"--inject arm:protective_stop@step40 never fired: the episode ended after "
                       f"{ep.end['steps']} steps (done) first"]
+
+
+def test_an_arm_fault_with_the_simulated_ur5e_halts_it_and_nothing_moves_after(tmp_path, capsys, devices):
+    # as above with the simulated UR5e (pybullet) instead of the teleporting arm: one real removal,
+    # then the protective stop instead of the second; the arm is stopped and never commanded again
+    tiny = [a for a in _TINY_EPISODE if a != "--teleport"]
+    code = main([*tiny, "--out", str(tmp_path), "--inject", "arm:protective_stop@step2"])
+    out, err = capsys.readouterr()
+    assert "Traceback" not in out + err
+    [run_dir] = tmp_path.iterdir()
+    ep = read_episode(run_dir)
+    assert code == 1 and "FAILURE (arm fault): 2 steps" in out, out
+    assert ep.start["arm"] == "sim"
+    _assert_complete_log(run_dir, 2)
+    assert ep.steps[0]["result"]["ok"] and ep.steps[0]["action"]["kind"] == "remove"
+    assert ep.steps[1]["result"]["arm_fault"] == "protective_stop" and ep.end["removals"] == 1
+    [(_, arm)] = devices
+    assert type(arm.arm).__name__ == "SimArm"
+    assert arm.sent == ["home", "remove", "stop"] and arm.refused == []

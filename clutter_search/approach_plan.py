@@ -16,6 +16,12 @@ only along it. Both arms may turn or tilt that line (``yaw_deg`` /
 ``pitch_deg``, the candidates of :func:`approach_candidates`, tried in one
 order): the simulated arm takes the first that clears its collision model,
 the real arm the first that passes its envelope and whole-path checks.
+
+Neither arm moves blind into the shelf: the way in goes at move speed only
+as far as the map knows it free (``free_to_m``, from
+:mod:`clutter_search.approach_free`), then on to the pre-touch pose and the
+touch at touch speed under contact detection (:func:`guard_distance_m`); a
+contact met well before the expected face ends the action as ``blocked``.
 """
 
 from __future__ import annotations
@@ -29,6 +35,8 @@ from clutter_search.interfaces import ShelfGeometry
 
 #: an approach must point into the shelf (+y) by more than this fraction of its length
 MIN_INTO_SHELF = 0.1
+#: the way a remove comes in before any candidate turns it: straight into the shelf (shelf frame, unit)
+REMOVE_DIRECTION = (0.0, 1.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -175,6 +183,31 @@ def approach_poses(
     at = tcp_pose(point, d)
     far = tcp_pose(point + d * settings.contact_search_m, d)
     return ApproachPoses(d, pitch_deg, transit, outside, near, at, far)
+
+
+def guard_distance_m(
+    point: np.ndarray, d: np.ndarray, commanded: np.ndarray, gap_m: float, free_to_m: float | None
+) -> float:
+    """How far before point the approach's move-speed stretch ends, metres along d: the rest is guarded.
+
+    point: (3,) m, where the approach ends (a face, a contact); d: (3,) unit,
+    the approach as planned (a candidate may have turned or tilted it);
+    commanded: (3,), the direction the action was asked along (the one the
+    loop measured free_to_m on). gap_m: the pre-touch pose stands this far
+    before point. free_to_m: metres along the commanded line's top view,
+    from the opening, that the map knows free (``approach_free.free_to_m``);
+    None: no map. The fast stretch ends at the pre-touch pose if the map
+    knows the way free that far, else where the free way ends (at the
+    opening for None or for a candidate turned off the commanded heading,
+    whose line the map was not asked about). Returns >= gap_m.
+    """
+    c = np.asarray(commanded, dtype=float)[:2]
+    heading, measured = d[:2] / np.linalg.norm(d[:2]), c / np.linalg.norm(c)
+    if free_to_m is None or float(heading @ measured) < 1.0 - 1e-9:
+        free_to_m = 0.0
+    # free_to_m is top-view distance; along a tilted d it is longer by 1 / |d_xy|
+    free_along_m = max(0.0, free_to_m) / float(np.linalg.norm(d[:2]))
+    return max(gap_m, float(point[1]) / float(d[1]) - free_along_m)
 
 
 def push_point(contact: np.ndarray, settings: ApproachSettings) -> np.ndarray:

@@ -26,6 +26,13 @@ def _fmt(v: np.ndarray) -> str:
     return "(" + ", ".join(f"{x:+.3f}" for x in np.asarray(v, dtype=float)) + ")"
 
 
+def _guarded(free_to_m: float | None) -> str:
+    """How the way in goes, for the description: fast as far as the map knows it free, then at touch speed."""
+    if free_to_m is None:
+        return "; no map: the whole way into the shelf at touch speed"
+    return f"; fast for {free_to_m * 100:.1f} cm into the shelf (known free), then at touch speed"
+
+
 class ConfirmingArm:
     """Arm protocol implementation asking ``confirm(text) -> bool`` before each motion of ``arm``.
 
@@ -61,16 +68,17 @@ class ConfirmingArm:
             logger.warning("declined: %s", description)
             raise KeyboardInterrupt(f"declined: {description}")
 
-    def remove(self, point_shelf: np.ndarray, name: str) -> ActionResult:
+    def remove(self, point_shelf: np.ndarray, name: str, *, free_to_m: float | None = None) -> ActionResult:
         p = np.asarray(point_shelf, dtype=float)
-        self._ask(f"remove {name} at {self._where(p)}", [[p[0], 0.0, p[2]], p])
-        return self.arm.remove(point_shelf, name)
+        self._ask(f"remove {name} at {self._where(p)}{_guarded(free_to_m)}", [[p[0], 0.0, p[2]], p])
+        return self.arm.remove(point_shelf, name, free_to_m=free_to_m)
 
-    def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float) -> ActionResult:
+    def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float, *,
+             free_to_m: float | None = None) -> ActionResult:
         c, u = np.asarray(contact_shelf, dtype=float), np.asarray(direction_shelf, dtype=float)
-        self._ask(f"push {distance_m * 100:.1f} cm along {_fmt(u)} (shelf) from {self._where(c)}",
-                  [[c[0], 0.0, c[2]], c, c + u * distance_m])
-        return self.arm.push(contact_shelf, direction_shelf, distance_m)
+        self._ask(f"push {distance_m * 100:.1f} cm along {_fmt(u)} (shelf) from {self._where(c)}"
+                  f"{_guarded(free_to_m)}", [[c[0], 0.0, c[2]], c, c + u * distance_m])
+        return self.arm.push(contact_shelf, direction_shelf, distance_m, free_to_m=free_to_m)
 
     def home(self) -> None:
         self._ask("move home")

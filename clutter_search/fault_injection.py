@@ -136,13 +136,14 @@ class FaultyArm:
             raise self.fault
         self.sent.append(name)
 
-    def remove(self, point_shelf: np.ndarray, name: str) -> ActionResult:
+    def remove(self, point_shelf: np.ndarray, name: str, *, free_to_m: float | None = None) -> ActionResult:
         self._motion("remove")
-        return self.arm.remove(point_shelf, name)
+        return self.arm.remove(point_shelf, name, free_to_m=free_to_m)
 
-    def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float) -> ActionResult:
+    def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float, *,
+             free_to_m: float | None = None) -> ActionResult:
         self._motion("push")
-        return self.arm.push(contact_shelf, direction_shelf, distance_m)
+        return self.arm.push(contact_shelf, direction_shelf, distance_m, free_to_m=free_to_m)
 
     def home(self) -> None:
         if self.fault is not None:

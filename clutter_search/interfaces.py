@@ -373,12 +373,22 @@ class Arm(Protocol):
     ignore it (the teleporting arm picks the instance by it). push: touch
     contact_shelf (3,) m moving along direction_shelf (3,), shelf frame,
     then push up to distance_m further.
+
+    free_to_m: how far the way in is known free, metres along the top view
+    of the straight approach (a remove's along shelf +y, a push's along
+    direction_shelf) from the opening (``approach_free.free_to_m`` on the
+    step's map); None: nothing is known (no map), the whole way in the shelf
+    is guarded. Arms that move through the shelf go at move speed only that
+    far and cover the rest to the pre-touch pose at touch speed under
+    contact detection; a contact met before the expected face ends the
+    action as ``blocked`` (not ok, nothing held, the arm home), not a fault.
     """
 
-    def remove(self, point_shelf: np.ndarray, name: str) -> ActionResult: ...
+    def remove(self, point_shelf: np.ndarray, name: str, *, free_to_m: float | None = None) -> ActionResult: ...
 
     def push(
-        self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float
+        self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float, *,
+        free_to_m: float | None = None,
     ) -> ActionResult: ...
 
     def home(self) -> None: ...
@@ -400,6 +410,11 @@ class Mapper(Protocol):
 
     def stats(self) -> dict[str, Any]:
         """Map statistics for the log (cells observed, obstacle, hidden...)."""
+
+    def free_to_m(self, point_shelf: np.ndarray, direction_shelf: np.ndarray) -> float | None:
+        """Metres along the top view of the approach to point_shelf (3,) along direction_shelf (3,), shelf
+        frame, from the opening, that this step's map knows free for the tool (``Arm.remove``'s free_to_m);
+        None without a map."""
 
     def image(self) -> np.ndarray | None:
         """HxWx3 uint8 BGR picture of the map, or None."""

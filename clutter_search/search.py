@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from clutter_search.approach_plan import REMOVE_DIRECTION
 from clutter_search.episode_log import EpisodeLog
 from clutter_search.episode_types import CAMERA_STATUS, EpisodeResult, SearchConfig, StepView
 from clutter_search.frame_check import FrameCheck
@@ -362,7 +363,9 @@ def _remove(ep: _Episode, state: EpisodeState, step: _Step, action: Remove) -> N
         raise ValueError(f"planner chose Remove({action.key!r}), which is not among the recognised "
                          f"objects {sorted(by_key)}")
     loc = by_key[action.key]
-    step.result = result = _command(state, step, lambda: ep.arm.remove(loc.point_shelf, loc.detection.object_name))
+    free_m = _free_to_m(ep, step, loc.point_shelf, REMOVE_DIRECTION)
+    step.result = result = _command(state, step, lambda: ep.arm.remove(loc.point_shelf, loc.detection.object_name,
+                                                                        free_to_m=free_m))
     if result is None:
         return
     if not result.ok:
@@ -389,12 +392,15 @@ def _push_or_clear(ep: _Episode, state: EpisodeState, step: _Step, action: Push 
         raise ValueError(f"planner chose {action!r}, which is not among the segments {sorted(by_id)}")
     seg = by_id[action.segment_id]
     if isinstance(action, Push):
-        step.result = _command(state, step, lambda: ep.arm.push(
-            np.asarray(seg.contact_shelf), np.asarray(seg.push_dir_shelf), ep.config.push_distance_m))
+        contact, direction = np.asarray(seg.contact_shelf), np.asarray(seg.push_dir_shelf)
+        free_m = _free_to_m(ep, step, contact, direction)
+        step.result = _command(state, step, lambda: ep.arm.push(contact, direction, ep.config.push_distance_m,
+                                                                free_to_m=free_m))
         state.pushed.append(seg)
     else:
-        step.result = _command(state, step, lambda: ep.arm.remove(
-            clear_point(seg, ep.config.clear_height_m), UNKNOWN_OBJECT))
+        point = clear_point(seg, ep.config.clear_height_m)
+        free_m = _free_to_m(ep, step, point, REMOVE_DIRECTION)
+        step.result = _command(state, step, lambda: ep.arm.remove(point, UNKNOWN_OBJECT, free_to_m=free_m))
         state.cleared.append(seg)
     if step.result is None:
         return
@@ -404,6 +410,14 @@ def _push_or_clear(ep: _Episode, state: EpisodeState, step: _Step, action: Push 
         state.pushes += 1
     else:
         state.clears += 1
+
+
+def _free_to_m(ep: _Episode, step: _Step, point_shelf: np.ndarray, direction_shelf) -> float | None:
+    """How far the step's map knows the straight way in to point_shelf free (``Mapper.free_to_m``), logged as
+    the step's ``approach_free_m``: the arm moves fast only that far, guarded beyond."""
+    free_m = ep.mapper.free_to_m(np.asarray(point_shelf, dtype=float), np.asarray(direction_shelf, dtype=float))
+    step.record["approach_free_m"] = None if free_m is None else round(free_m, 4)
+    return free_m
 
 
 def clear_point(seg: Segment, height_m: float) -> np.ndarray:

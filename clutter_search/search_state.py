@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from clutter_search.approach_free import free_to_m
 from clutter_search.gridmap import GridMap
 from clutter_search.gridmap_occlusion import footprint_cells, hidden_regions
 from clutter_search.interfaces import ObjectLocation, PlanObject, SearchState, Segment, ShelfGeometry, segment_key
@@ -98,6 +99,9 @@ class StateConfig:
     push_corridor_half_m: float = 0.03
     #: Arm time of a removal from the arm base's distance.
     timing: ArmTimeModel = field(default_factory=ArmTimeModel)
+    #: The tool's radius and slack, metres: an approach is known free (``approach_free``) where no cell that
+    #: is not free comes this near its line, and up to this far before the first that does.
+    free_margin_m: float = 0.02
 
 
 def _size_of(name: str, sizes: Mapping[str, Size | None], default: Size) -> Size:
@@ -324,6 +328,12 @@ class GridMapper:
 
     def stats(self) -> dict[str, Any]:
         return self.map.stats()
+
+    def free_to_m(self, point_shelf: np.ndarray, direction_shelf: np.ndarray) -> float | None:
+        """``approach_free.free_to_m`` on this step's map with ``config.free_margin_m``; None before any frame."""
+        if not self.map.frames:
+            return None
+        return free_to_m(self.map.states(), self.map.cell_m, point_shelf, direction_shelf, self.config.free_margin_m)
 
     def image(self) -> np.ndarray | None:
         return self.map.to_image(scale=4) if self.map.frames else None

@@ -36,19 +36,21 @@ class DryRunArm:
                         np.round(step.target, 4).tolist(), step.speed, step.accel)
             self.sent.append(step)
 
-    def remove(self, point_shelf: np.ndarray, name: str) -> ActionResult:
-        """The remove of the object at point_shelf (3,) m, shelf frame; name as for ``URArm.remove``."""
+    def remove(self, point_shelf: np.ndarray, name: str, *, free_to_m: float | None = None) -> ActionResult:
+        """The remove of the object at point_shelf (3,) m, shelf frame; name and free_to_m as for ``URArm.remove``."""
         try:
-            plan = check_remove(point_shelf, self.config)
+            plan = check_remove(point_shelf, self.config, free_to_m=free_to_m)
         except ArmFault as exc:
             return refused(exc)
         self._send(plan.reach + plan.take)
         return ActionResult(ok=True, removed_count=1)
 
-    def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float) -> ActionResult:
-        """The push at contact_shelf (3,) m along direction_shelf (3,), shelf frame: ``URArm.push``'s whole plan."""
+    def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float, *,
+             free_to_m: float | None = None) -> ActionResult:
+        """The push at contact_shelf (3,) m along direction_shelf (3,), shelf frame: ``URArm.push``'s whole plan
+        (free_to_m as its)."""
         try:
-            plan = check_push(contact_shelf, direction_shelf, distance_m, self.config)
+            plan = check_push(contact_shelf, direction_shelf, distance_m, self.config, free_to_m=free_to_m)
         except ArmFault as exc:
             return refused(exc)
         self._send(plan.reach + plan.push)

@@ -116,11 +116,14 @@ class URArm(CommandChannel, ToolControl):
 
     # -------------------------------------------------------------------- Arm
 
-    def remove(self, point_shelf: np.ndarray, name: str) -> ActionResult:
+    def remove(self, point_shelf: np.ndarray, name: str, *, free_to_m: float | None = None) -> ActionResult:
         """Guarded remove of the object whose face is at point_shelf (3,) m, shelf frame.
 
         name: the database name of the object there, or ``interfaces.UNKNOWN_OBJECT``;
-        the arm moves the same for every object.
+        the arm moves the same for every object. free_to_m (``Arm.remove``):
+        the moveL at move speed goes only as far into the shelf as the way is
+        known free; the touch (at touch speed, under contact detection)
+        starts there, before the pre-touch pose if need be.
 
         A touch that stops more than remove_obstruction_m before the expected
         grasp pose met something in front of the object: the arm retreats
@@ -134,7 +137,7 @@ class URArm(CommandChannel, ToolControl):
         t0 = time.monotonic()
         cfg = self.config
         try:
-            plan = check_remove(point_shelf, cfg, self._check_targets)
+            plan = check_remove(point_shelf, cfg, self._check_targets, free_to_m=free_to_m)
         except ArmFault as exc:
             return self._refused(exc, t0)
         for step in plan.reach:
@@ -144,9 +147,11 @@ class URArm(CommandChannel, ToolControl):
             # Something stands in front of the object: grasping would take it instead. Not dangerous
             # (the touch was gentle and stopped), so the arm backs out and the loop may go on.
             reason = (f"the touch stopped {-depth_m * 1e3:.0f} mm before the object's face "
-                      f"(more than remove_obstruction_m = {cfg.remove_obstruction_m * 1e3:.0f} mm)")
+                      f"(more than remove_obstruction_m = {cfg.remove_obstruction_m * 1e3:.0f} mm; "
+                      f"met at the touch speed, {cfg.touch_speed_mps} m/s)")
             return self._retreat(plan.retreat, "blocked", reason, t0)
-        for step in plan_remove(point_shelf, cfg, touch_depth_m=depth_m, candidate=plan.candidate).take:
+        for step in plan_remove(point_shelf, cfg, touch_depth_m=depth_m, candidate=plan.candidate,
+                                free_to_m=free_to_m).take:
             result = self._run(step)
             if step.kind == "check_vacuum" and not result["vacuum"]:
                 # Nothing held: suction off, out of the shelf and home; the loop may try again.
@@ -185,27 +190,45 @@ class URArm(CommandChannel, ToolControl):
             self._run(step)
         return ActionResult(ok=False, fault=f"{fault}: {reason}", duration_s=time.monotonic() - t0)
 
-    def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float) -> ActionResult:
+    def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float, *,
+             free_to_m: float | None = None) -> ActionResult:
         """Push distance_m metres at contact_shelf (3,) m along direction_shelf (3,), shelf frame.
 
         The simulated arm's plan (``ur_plan.plan_push``): in front of the
-        shelf, through the opening to the touch, the stroke from where the
-        touch found contact (the TCP force watched), back out and home. A stroke
-        stopped by the force limit (along the push) is a jam: the arm goes on
-        with the steps after the stroke (backing out, home) and the result is
-        ``blocked``. A push refused before anything moves is not ok with an
+        shelf, through the opening (at move speed only as far as the way is
+        known free, free_to_m as ``Arm.push``'s) to the touch, the stroke
+        from where the touch found contact (the TCP force watched), back out
+        and home. A touch stopping more than push_obstruction_m before the
+        contact point met something in front of the face: nothing is pushed,
+        the arm backs out and goes home, ``blocked``. A stroke stopped by the
+        force limit (along the push) is a jam: the arm goes on with the steps
+        after the stroke (backing out, home) and the result is ``blocked``. A
+        push refused before anything moves is not ok with an
         ``unreachable: ...`` fault; the stroke planned from where the touch
         stopped and refused then is an ArmFault (the arm is halted).
         """
         t0 = time.monotonic()
+        cfg = self.config
         try:
-            plan = check_push(contact_shelf, direction_shelf, distance_m, self.config, self._check_targets)
+            plan = check_push(contact_shelf, direction_shelf, distance_m, cfg, self._check_targets,
+                              free_to_m=free_to_m)
         except ArmFault as exc:
             return self._refused(exc, t0)
         for step in plan.reach:
             self._run(step)
-        push = plan_push(contact_shelf, direction_shelf, distance_m, self.config, touch_base=self.tcp_pose(),
-                         candidate=plan.candidate).push
+        tcp = self.tcp_pose()
+        contact_base = np.asarray(cfg.shelf2base) @ np.append(plan.waypoints.approach.at[:3, 3], 1.0)
+        short_m = float((contact_base[:3] - tcp[:3]) @ plan.reach[-1].direction)
+        if short_m > cfg.push_obstruction_m:
+            reason = (f"the touch stopped {short_m * 1e3:.0f} mm before the contact point (more than "
+                      f"push_obstruction_m = {cfg.push_obstruction_m * 1e3:.0f} mm; met at the touch speed, "
+                      f"{cfg.touch_speed_mps} m/s)")
+            logger.warning("push blocked: %s; backing out", reason)
+            for step in plan.retreat:
+                self._run(step)
+            return ActionResult(ok=False, fault=f"blocked: {reason}", duration_s=time.monotonic() - t0)
+        push = plan_push(contact_shelf, direction_shelf, distance_m, cfg, touch_base=tcp,
+                         candidate=plan.candidate, free_to_m=free_to_m).push
         try:
             check_steps(push, self.config)
         except ArmFault as exc:

@@ -154,10 +154,14 @@ class URArmConfig:
     approach_clearance_m: float = 0.10
     #: the grasp pose (where the touch should stop) stands this far before the object's point, metres
     grasp_standoff_m: float = 0.02
-    #: the remove's touch starts this far before the expected grasp pose (moveL there at move speed)
+    #: the remove's touch starts this far before the expected grasp pose (moveL there at move speed, unless the
+    #: way is not known free that far: then the touch starts where it ends), metres
     remove_touch_start_m: float = 0.05
     #: a touch stopping more than this before the expected grasp pose met something else: ``blocked``
     remove_obstruction_m: float = 0.025
+    #: a push's touch stopping more than this before the contact point met something in front of the pushed
+    #: face (which stands about StateConfig.push_depth_m before the contact): ``blocked``, metres
+    push_obstruction_m: float = 0.06
     #: lift after the grasp, metres
     lift_m: float = 0.03
     #: a push's transit and opening poses, height and standoff: the simulated arm's (``SimArmConfig.approach``)
@@ -253,6 +257,10 @@ class URArmConfig:
                 and all(abs(r) <= 180.0 for r in self.approach_rolls_deg)):
             raise ValueError(f"URArmConfig.approach_rolls_deg: expected a non-empty tuple of angles within "
                              f"+-180 deg, got {self.approach_rolls_deg!r}")
+        if not self.push_obstruction_m > self.approach.push_standoff_m:
+            raise ValueError(f"URArmConfig.push_obstruction_m: expected more than approach.push_standoff_m = "
+                             f"{self.approach.push_standoff_m} m (a touch meeting the face where it starts is no "
+                             f"obstruction), got {self.push_obstruction_m}")
         if not 0 < self.remove_obstruction_m < self.remove_touch_start_m:
             raise ValueError(f"URArmConfig.remove_obstruction_m: expected in (0, remove_touch_start_m = "
                              f"{self.remove_touch_start_m}) m, got {self.remove_obstruction_m}")

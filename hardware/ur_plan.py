@@ -28,10 +28,13 @@ from typing import TypeVar
 import numpy as np
 
 from clutter_search.approach_plan import (
+    REMOVE_DIRECTION,
     PushWaypoints,
     approach_candidates,
     crossing_outside_opening,
+    guard_distance_m,
     plan_push_waypoints,
+    tcp_pose,
     turned,
 )
 from clutter_search.interfaces import UNREACHABLE_FAULT, ActionResult, ArmFault
@@ -137,10 +140,15 @@ def pose_in_base(point_shelf: np.ndarray, rotation: np.ndarray, config: URArmCon
     return pose_from_matrix(np.asarray(config.shelf2base) @ t)
 
 
-def _touch(direction_base: np.ndarray, config: URArmConfig, note: str) -> Step:
-    """A touch along direction_base (3,) unit vector in base at touch speed, at most max_touch_travel_m long."""
+def _touch(direction_base: np.ndarray, config: URArmConfig, note: str, guarded_m: float = 0.0) -> Step:
+    """A touch along direction_base (3,) unit vector in base at touch speed, under contact detection.
+
+    It starts guarded_m (m) before the pre-touch pose, where the way known
+    free ends (``approach_plan.guard_distance_m``), and ends
+    max_touch_travel_m past the pre-touch pose, contact or not.
+    """
     d = np.asarray(direction_base, dtype=float)
-    travel = d * config.envelope.max_touch_travel_m
+    travel = d * (guarded_m + config.envelope.max_touch_travel_m)
     return Step("touch", travel, config.touch_speed_mps, config.move_accel_mps2, note, direction=d)
 
 
@@ -213,16 +221,20 @@ class RemovePlan:
 
 
 def plan_remove(point_shelf: np.ndarray, config: URArmConfig, touch_depth_m: float = 0.0,
-                candidate: Candidate = STRAIGHT) -> RemovePlan:
+                candidate: Candidate = STRAIGHT, free_to_m: float | None = None) -> RemovePlan:
     """Commands that take the object whose face is at point_shelf (3,) metres out of the shelf, then go home.
 
     touch_depth_m: where the touch stopped, metres along the approach past the
     expected grasp pose (negative: before it); the grasp and lift happen there.
     candidate: the approach along shelf +y turned by its yaw_deg (the tool
     with it), the tool rolled by its roll_deg; its pitch_deg is ignored.
+    free_to_m: as ``Arm.remove``'s: the moveL at move speed ends at the
+    pre-touch pose or, where the way is not known free that far, earlier
+    (``approach_plan.guard_distance_m``); the touch starts there.
     """
     p = np.asarray(point_shelf, dtype=float)
-    d = turned(np.array([0.0, 1.0, 0.0]), candidate.yaw_deg, 0.0)  # the way in, shelf frame
+    way_in = np.array(REMOVE_DIRECTION)
+    d = turned(way_in, candidate.yaw_deg, 0.0)  # the way in, shelf frame
     rotation = _rot_z(candidate.yaw_deg) @ np.asarray(config.tool2shelf) @ _rot_z(candidate.roll_deg)
 
     def on_line(y: float) -> np.ndarray:
@@ -237,9 +249,11 @@ def plan_remove(point_shelf: np.ndarray, config: URArmConfig, touch_depth_m: flo
     d_base = np.asarray(config.shelf2base)[:3, :3] @ d
     front_pose = pose_in_base(front_point, rotation, config)
     front = joint_move_to(front_pose, config, "approach in front of the shelf")
-    pre_shelf = p - d * (config.grasp_standoff_m + config.remove_touch_start_m)
-    pre = Step("moveL", pose_in_base(pre_shelf, rotation, config), v, a, "approach the object's face")
-    touch = _touch(d_base, config, "touch the object's face")
+    gap_m = config.grasp_standoff_m + config.remove_touch_start_m  # the pre-touch pose before the point
+    guard_m = guard_distance_m(p, d, way_in, gap_m, free_to_m)
+    fast = "approach the object's face" if guard_m == gap_m else "approach as far as the way is known free"
+    pre = Step("moveL", pose_in_base(p - d * guard_m, rotation, config), v, a, fast)
+    touch = _touch(d_base, config, "touch the object's face", guard_m - gap_m)
     home = Step("moveJ", np.asarray(config.home_q), qv, qa, "home")
     # With a gripper the cup presses on past the contact to seal, and lifts from there.
     held = grasp + d * config.grasp_press_m if grip else grasp
@@ -257,6 +271,7 @@ def plan_remove(point_shelf: np.ndarray, config: URArmConfig, touch_depth_m: flo
     ]
     retreat = [
         *([Step("gripper", np.array([0.0]), 0.0, 0.0, "suction off")] if grip else []),
+        # back to where the touch started: behind wherever it stopped, on the way known free
         Step("moveL", pre.target, v, a, "retreat from the obstruction"),
         Step("moveL", front_pose, v, a, "retreat out of the shelf"),
         home,
@@ -266,12 +281,17 @@ def plan_remove(point_shelf: np.ndarray, config: URArmConfig, touch_depth_m: flo
     return RemovePlan([front, pre, *suction_on, touch], take, retreat, touch_base, d_base, candidate)
 
 
-def check_remove(point_shelf: np.ndarray, config: URArmConfig, target_check: TargetCheck | None = None) -> RemovePlan:
+def check_remove(point_shelf: np.ndarray, config: URArmConfig, target_check: TargetCheck | None = None, *,
+                 free_to_m: float | None = None) -> RemovePlan:
     """The remove plan for point_shelf (3,) m, after checking every pose any touch outcome can command.
 
-    The touch stops between the pre-touch pose and max_touch_travel_m past it;
-    the workspace box is convex, so checking the plans for both ends (and the
-    touch's farthest point) covers every stop in between. The plan is then
+    The touch stops between where it starts (the pre-touch pose, or before
+    it where the way is not known free: free_to_m, as ``plan_remove``'s) and
+    max_touch_travel_m past the pre-touch pose; a stop more than
+    remove_obstruction_m before the grasp pose only retreats, to the touch's
+    start. The workspace box is convex, so checking the plans for the touch
+    stopping at the pre-touch pose and at its farthest point (and that
+    point) covers every stop in between. The plan is then
     followed through joint space (``hardware.ur_paths``). Candidates
     (``candidates``, level: the simulated remove is never tilted) are tried in
     order and the first passing everything is returned; if none does, the
@@ -279,24 +299,24 @@ def check_remove(point_shelf: np.ndarray, config: URArmConfig, target_check: Tar
     target_check: asked last, with every target of both ends' plans.
     """
     return _first_passing(candidates(config, pitch=False),
-                          lambda c: _check_remove_candidate(point_shelf, config, c, target_check),
+                          lambda c: _check_remove_candidate(point_shelf, config, c, target_check, free_to_m),
                           f"remove at {np.round(point_shelf, 3).tolist()}")
 
 
 def _check_remove_candidate(point_shelf: np.ndarray, config: URArmConfig, candidate: Candidate,
-                            target_check: TargetCheck | None) -> RemovePlan:
+                            target_check: TargetCheck | None, free_to_m: float | None) -> RemovePlan:
     """check_remove for one candidate."""
     env = config.envelope
     nearest, farthest = -config.remove_touch_start_m, env.max_touch_travel_m - config.remove_touch_start_m
     steps: list[Step] = []
     for depth_m in (nearest, farthest):
-        plan = plan_remove(point_shelf, config, touch_depth_m=depth_m, candidate=candidate)
+        plan = plan_remove(point_shelf, config, touch_depth_m=depth_m, candidate=candidate, free_to_m=free_to_m)
         check_steps(plan.reach + plan.take + plan.retreat, config)
         steps += plan.reach + plan.take + plan.retreat
     far = plan.touch_base.copy()
     far[:3] += plan.direction_base * farthest
     env.check_pose(far, "touch (remove, farthest point)")
-    plan = plan_remove(point_shelf, config, candidate=candidate)
+    plan = plan_remove(point_shelf, config, candidate=candidate, free_to_m=free_to_m)
     _check_paths([plan.reach + plan.take, plan.reach[:2] + plan.retreat], config)
     if target_check is not None:
         target_check(plan_targets(steps))
@@ -308,19 +328,24 @@ class PushPlan:
     """The commands of a push, in two parts, from the simulated arm's waypoints (``waypoints``, shelf frame).
 
     reach: moveJ to the transit pose in front of the shelf, to the opening,
-    to ``approach.push_standoff_m`` before the contact (one straight line
-    through the contact, the tool's z axis along the approach), then
-    the touch along it. push (sent when the touch stopped): the
-    stroke, moveL ``distance_m`` further at ``push_speed_mps`` watching the
-    TCP force, then back before the contact, out of the shelf, to the transit
-    pose (moveL) and home (moveJ). direction_base: (3,) unit push direction
-    in base, the stroke's (the touch goes along the approach, the same
-    unless the candidate turns it). candidate: the approach's turn,
-    tilt and the tool's roll, for the plan after the touch.
+    to ``approach.push_standoff_m`` before the contact, or only as far as
+    the way is known free (one straight line through the contact, the tool's
+    z axis along the approach), then the touch along it. push (sent when the
+    touch stopped at the contact): the stroke, moveL ``distance_m`` further
+    at ``push_speed_mps`` watching the TCP force, then back before the
+    contact, out of the shelf, to the transit pose (moveL) and home (moveJ).
+    retreat (sent when the touch stopped more than ``push_obstruction_m``
+    before the contact, ``blocked``): back to where the touch started at
+    touch speed, out of the shelf, to the transit pose, home.
+    direction_base: (3,) unit push direction in base, the stroke's (the
+    touch goes along the approach, the same unless the candidate turns it).
+    candidate: the approach's turn, tilt and the tool's roll, for the plan
+    after the touch.
     """
 
     reach: list[Step]
     push: list[Step]
+    retreat: list[Step]
     waypoints: PushWaypoints
     direction_base: np.ndarray
     candidate: Candidate = STRAIGHT
@@ -333,6 +358,7 @@ def plan_push(
     config: URArmConfig,
     touch_base: np.ndarray | None = None,
     candidate: Candidate = STRAIGHT,
+    free_to_m: float | None = None,
 ) -> PushPlan:
     """Commands that push distance_m metres at contact_shelf (3,) m along direction_shelf (3,), shelf frame.
 
@@ -346,8 +372,11 @@ def plan_push(
     a turn of ``push_stop_turn_deg`` (nothing senses the object's pose): the
     stroke runs the full distance_m unless the force limit stops it.
     touch_base: (6,) UR pose in base where the touch stopped, the stroke's
-    start; None: at the contact point. A zero direction, or an approach not
-    pointing into the shelf, is refused with ``ArmFault`` (``envelope``).
+    start; None: at the contact point. free_to_m: as ``Arm.push``'s: the
+    moveL at move speed ends at ``near`` or, where the way is not known free
+    that far, earlier (``approach_plan.guard_distance_m``); the touch starts
+    there. A zero direction, or an approach not pointing into the shelf, is
+    refused with ``ArmFault`` (``envelope``).
     """
     try:
         way = plan_push_waypoints(contact_shelf, direction_shelf, distance_m, config.approach,
@@ -362,12 +391,16 @@ def plan_push(
         return pose_from_matrix(shelf2base @ _rolled(tcp2shelf, candidate.roll_deg))
 
     approach = way.approach
+    point, along = approach.at[:3, 3], approach.direction
+    gap_m = config.approach.push_standoff_m
+    guard_m = guard_distance_m(point, along, np.asarray(direction_shelf, dtype=float), gap_m, free_to_m)
+    start = base(tcp_pose(point - along * guard_m, along))
     reach = [
         joint_move_to(base(approach.transit), config, "in front of the shelf"),
         Step("moveL", base(approach.outside), v, a, "at the opening"),
-        Step("moveL", base(approach.near), v, a, "before the contact"),
+        Step("moveL", start, v, a, "before the contact" if guard_m == gap_m else "as far as the way is known free"),
         # along the (maybe turned) approach, as the simulated creep; the stroke keeps the push's heading
-        _touch(shelf2base[:3, :3] @ approach.direction, config, "touch"),
+        _touch(shelf2base[:3, :3] @ along, config, "touch", guard_m - gap_m),
     ]
     if touch_base is None:
         end = base(way.stroke_end)
@@ -383,16 +416,20 @@ def plan_push(
         Step("moveL", transit, v, a, "in front of the shelf"),
         Step("moveJ", np.asarray(config.home_q), config.joint_speed_rps, config.joint_accel_rps2, "home"),
     ]
-    return PushPlan(reach, push, way, d_base, candidate)
+    # off the obstruction as gently as the touch met it, to where the touch started (behind it, known free)
+    retreat = [Step("moveL", start, config.touch_speed_mps, a, "back off the obstruction"), *push[2:]]
+    return PushPlan(reach, push, retreat, way, d_base, candidate)
 
 
 def check_push(contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float,
-               config: URArmConfig, target_check: TargetCheck | None = None) -> PushPlan:
+               config: URArmConfig, target_check: TargetCheck | None = None, *,
+               free_to_m: float | None = None) -> PushPlan:
     """The push plan (contact where expected), after checking the distance, the route and every pose it can reach.
 
-    The touch stops between the pre-touch pose and max_touch_travel_m past
-    it, and the stroke goes distance_m beyond; the workspace box is convex,
-    so the plans for the touch stopping at once and at its farthest point
+    The touch stops between where it starts (``near``, or before it where
+    the way is not known free: free_to_m, as ``plan_push``'s) and
+    max_touch_travel_m past ``near``, and the stroke goes distance_m beyond;
+    the workspace box is convex, so the plans for the touch stopping at once and at its farthest point
     (and that point) cover every stop in between. The tool's route from the
     transit pose in and back out must cross the shelf front (y = 0) inside
     the opening, ``opening_margin_m`` clear of its edges. The whole plan is
@@ -413,15 +450,16 @@ def check_push(contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_
         raise ArmFault(f"push: {exc}", code="envelope") from None
     return _first_passing(candidates(config, pitch=True),
                           lambda c: _check_push_candidate(contact_shelf, direction_shelf, distance_m, config, c,
-                                                          target_check),
+                                                          target_check, free_to_m),
                           f"push at {np.round(contact_shelf, 3).tolist()}")
 
 
 def _check_push_candidate(contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float,
-                          config: URArmConfig, candidate: Candidate, target_check: TargetCheck | None) -> PushPlan:
+                          config: URArmConfig, candidate: Candidate, target_check: TargetCheck | None,
+                          free_to_m: float | None) -> PushPlan:
     """check_push for one candidate, the cheap checks first."""
     env = config.envelope
-    plan = plan_push(contact_shelf, direction_shelf, distance_m, config, candidate=candidate)
+    plan = plan_push(contact_shelf, direction_shelf, distance_m, config, candidate=candidate, free_to_m=free_to_m)
     way = plan.waypoints
     a = way.approach
     deepest = a.near[:3, 3] + a.direction * env.max_touch_travel_m + way.stroke_direction * distance_m
@@ -431,17 +469,17 @@ def _check_push_candidate(contact_shelf: np.ndarray, direction_shelf: np.ndarray
         raise ArmFault(f"push: the approach ({candidate}) crosses the shelf front at x = {crossing[0]:.3f}, "
                        f"z = {crossing[2]:.3f} m (shelf), not inside the opening {config.opening_margin_m} m clear "
                        "of its edges", code="envelope")
-    check_steps(plan.reach + plan.push, config)
-    near = plan.reach[2].target
-    far = near.copy()
-    far[:3] += plan.reach[3].direction * env.max_touch_travel_m
+    check_steps(plan.reach + plan.push + plan.retreat, config)
+    start = plan.reach[2].target
+    far = start.copy()
+    far[:3] += plan.reach[3].target
     env.check_pose(far, "touch (farthest point)")
-    steps = plan.reach + plan.push
-    for touch_base in (near, far):
-        stroke = plan_push(contact_shelf, direction_shelf, distance_m, config, touch_base, candidate).push
+    steps = plan.reach + plan.push + plan.retreat
+    for touch_base in (start, far):
+        stroke = plan_push(contact_shelf, direction_shelf, distance_m, config, touch_base, candidate, free_to_m).push
         check_steps(stroke, config)
         steps += stroke
-    _check_paths([plan.reach + plan.push], config)
+    _check_paths([plan.reach + plan.push, plan.reach[:3] + plan.retreat], config)
     if target_check is not None:
         target_check(plan_targets(steps))
     return plan

@@ -15,6 +15,9 @@ from hardware.ur_plan import Step
 #: Stream watchdog for the tests that are not about it: an emulator process starved of CPU on a loaded
 #: test machine must not turn the fault under test into ``stream_stopped`` (the default is 0.5 s).
 PATIENT_STREAM_S = 3.0
+#: ``free_to_m`` of the tests about the touch itself: the map knows the whole way in free, so the moveL at move
+#: speed goes to the pre-touch pose and the touch starts there (their faces are placed relative to it)
+KNOWN_FREE_M = 1.0
 
 
 def patient_config(**fields) -> URArmConfig:

@@ -20,6 +20,7 @@ from clutter_search.kinematics import fk_pose, matrix_from_pose
 from hardware.replay import ReplayCamera
 from hardware.ur_config import DEFAULT_SHELF2BASE, URArmConfig, arm_config_from_json, shelf2base_from_points
 from hardware.ur_plan import check_push, plan_push, plan_remove
+from conftest import KNOWN_FREE_M
 
 
 def test_dry_run_logs_what_urarm_would_send_and_refuses_the_same():
@@ -48,8 +49,8 @@ def test_dry_run_logs_what_urarm_would_send_and_refuses_the_same():
 def test_dry_run_push_sends_the_push_plan_and_refuses_what_urarm_refuses():
     arm = DryRunArm()
     contact, direction = np.array([0.3, 0.1, 0.05]), np.array([0.0, 2.0, 0.0])
-    arm.push(contact, direction, 0.05)
-    plan = plan_push(contact, direction, 0.05, arm.config)
+    arm.push(contact, direction, 0.05, free_to_m=KNOWN_FREE_M)
+    plan = plan_push(contact, direction, 0.05, arm.config, free_to_m=KNOWN_FREE_M)
     assert [s.note for s in arm.sent] == [
         "in front of the shelf", "at the opening", "before the contact", "touch",
         "push", "back before the contact", "out of the shelf", "in front of the shelf", "home",

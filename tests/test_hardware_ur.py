@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from clutter_search.interfaces import ArmFault
-from conftest import patient_config, start_slow_move
+from conftest import KNOWN_FREE_M, patient_config, start_slow_move
 
 from clutter_search.kinematics import UR5E_HOME_Q, fk_pose, ik_nearest, matrix_from_pose
 from hardware.ur_arm import URArm
@@ -103,18 +103,18 @@ def test_remove_touches_the_face_then_takes_the_object(controller, face_offset_m
     admin.request("set", contact_distance_m=config.remove_touch_start_m + face_offset_m)
     point = np.array([0.30, 0.20, 0.08])
     with URArm(host, config) as arm:
-        result = arm.remove(point, "milk")
+        result = arm.remove(point, "milk", free_to_m=KNOWN_FREE_M)
     assert result.ok and result.removed_count == 1 and result.fault is None
     sent = moves(admin)
     # home -> in front of the shelf by joints; then every move near the shelf is straight
     assert [c["name"] for c in sent] == ["moveJ", "moveL", "moveL", "moveL", "moveL", "moveJ"]
     assert all(c["asynchronous"] for c in sent)
-    plan = plan_remove(point, config)
+    plan = plan_remove(point, config, free_to_m=KNOWN_FREE_M)
     front, pre, touch = plan.reach
     np.testing.assert_allclose(sent[0]["target"], front.target, atol=1e-9)
     assert sent[0]["speed"] == pytest.approx(config.joint_speed_rps)
     # the moveJ's joints put the TCP at the front pose (the path checks' IK agrees with the controller's FK)
-    front_pose = plan_remove(point, config).retreat[1].target
+    front_pose = plan_remove(point, config, free_to_m=KNOWN_FREE_M).retreat[1].target
     np.testing.assert_allclose(fk_pose(front.target, config.tcp2flange())[:3], front_pose[:3], atol=1e-6)
     np.testing.assert_allclose(sent[1]["target"], pre.target, atol=1e-9)
     assert sent[1]["speed"] == pytest.approx(config.move_speed_mps)
@@ -129,7 +129,7 @@ def test_remove_touches_the_face_then_takes_the_object(controller, face_offset_m
     grasp = np.asarray(config.shelf2base) @ np.append(point - [0, config.grasp_standoff_m, 0], 1.0)
     np.testing.assert_allclose(pre.target[:3], grasp[:3] - d_base * config.remove_touch_start_m, atol=1e-12)
     # The lift starts where the touch stopped; pull out, home as planned.
-    lift = plan_remove(point, config, touch_depth_m=face_offset_m).take[0]
+    lift = plan_remove(point, config, touch_depth_m=face_offset_m, free_to_m=KNOWN_FREE_M).take[0]
     np.testing.assert_allclose(sent[3]["target"], lift.target, atol=2e-3)
     for cmd, step in zip(sent[4:], plan.take[1:]):
         np.testing.assert_allclose(cmd["target"], step.target, atol=1e-9)
@@ -142,19 +142,19 @@ def test_remove_blocked_in_front_of_the_face_retreats_without_grasping(controlle
     admin.request("set", contact_distance_m=config.remove_touch_start_m - 0.03)
     point = np.array([0.30, 0.20, 0.08])
     with URArm(host, config) as arm:
-        result = arm.remove(point, "milk")
+        result = arm.remove(point, "milk", free_to_m=KNOWN_FREE_M)
         assert not result.ok and result.removed_count == 0
         gap = re.match(r"blocked: the touch stopped (\d+) mm before the object's face", result.fault)
         assert gap and 28 <= int(gap[1]) <= 30, result.fault  # the touch stops within a servo tick
         sent = moves(admin)
         assert [c["name"] for c in sent] == ["moveJ", "moveL", "moveL", "moveL", "moveL", "moveJ"]
-        plan = plan_remove(point, config)
+        plan = plan_remove(point, config, free_to_m=KNOWN_FREE_M)
         for cmd, step in zip(sent[3:], [s for s in plan.retreat if s.kind != "gripper"]):
             np.testing.assert_allclose(cmd["target"], step.target, atol=1e-9)
         np.testing.assert_allclose(admin.request("state")["q"], config.home_q, atol=1e-6)
         # Not a fault of the arm: it takes the next command.
         admin.request("set", contact_distance_m=config.remove_touch_start_m)
-        assert arm.remove(point, "milk").ok
+        assert arm.remove(point, "milk", free_to_m=KNOWN_FREE_M).ok
     outputs = [c for c in admin.commands() if c["name"] == "setStandardDigitalOut"]
     # suction on before each touch; the blocked one switched it off before backing out
     assert [(c["mask"], c["value"]) for c in outputs] == [(4, 4), (4, 0), (4, 4), (4, 0)]
@@ -185,13 +185,13 @@ def test_push_runs_the_shared_plan_and_ends_home(controller):
     config = patient_config()
     contact, direction = np.array([0.30, 0.10, 0.05]), np.array([0.3, 1.0, 0.0])
     with URArm(host, config) as arm:
-        assert arm.push(contact, direction, 0.04).ok
+        assert arm.push(contact, direction, 0.04, free_to_m=KNOWN_FREE_M).ok
         np.testing.assert_allclose(arm.tcp_pose(), fk_pose(np.asarray(config.home_q), config.tcp2flange()), atol=1e-4)
     sent = moves(admin)
     assert [c["name"] for c in sent] == ["moveJ"] + ["moveL"] * 7 + ["moveJ"]
     # The straight approach's moveJ from home would sweep the TCP below the workspace box: the arm came in
     # tilted 15 degrees down, the simulated arm's next candidate.
-    plan = check_push(contact, direction, 0.04, config)
+    plan = check_push(contact, direction, 0.04, config, free_to_m=KNOWN_FREE_M)
     assert (plan.candidate.yaw_deg, plan.candidate.pitch_deg) == (0.0, -15.0)
     planned = plan.reach + plan.push
     for i in (0, 1, 2, 5, 6, 7):  # transit, outside, near; back near, outside, transit: the shared waypoints
@@ -372,7 +372,7 @@ def test_remove_without_a_vacuum_switch_grasps_unchecked_and_says_so(controller,
     config = patient_config(gripper_output="standard:2", gripper_settle_s=0.05)
     admin.request("set", contact_distance_m=config.remove_touch_start_m)
     with URArm(host, config) as arm:
-        assert arm.remove(np.array([0.30, 0.20, 0.08]), "milk").ok
+        assert arm.remove(np.array([0.30, 0.20, 0.08]), "milk", free_to_m=KNOWN_FREE_M).ok
     assert any("grasps are not checked" in r.getMessage() for r in caplog.records)
     names = [c["name"] for c in admin.commands() if c["name"] in GRIP_EVENTS]
     # suction on before the touch, the press past the contact, then the object is payload; off after the pull-out
@@ -393,7 +393,7 @@ def test_grasp_without_vacuum_returns_grasp_failed_and_ends_home_with_the_suctio
     admin.request("set", contact_distance_m=config.remove_touch_start_m, vacuum_input=3, vacuum_fails=True)
     point = np.array([0.30, 0.20, 0.08])
     with URArm(host, config) as arm:
-        result = arm.remove(point, "milk")
+        result = arm.remove(point, "milk", free_to_m=KNOWN_FREE_M)
         assert not result.ok and result.removed_count == 0
         assert result.fault.startswith("grasp_failed: no vacuum on input 3 within vacuum_timeout_s = 0.5 s")
         state = admin.request("state")
@@ -402,12 +402,12 @@ def test_grasp_without_vacuum_returns_grasp_failed_and_ends_home_with_the_suctio
         sent = moves(admin)
         # in front, pre-touch, touch, press; then straight back out along the approach before the moveJ home
         assert [c["name"] for c in sent] == ["moveJ", "moveL", "moveL", "moveL", "moveL", "moveL", "moveJ"]
-        plan = plan_remove(point, config)
+        plan = plan_remove(point, config, free_to_m=KNOWN_FREE_M)
         np.testing.assert_allclose(sent[4]["target"], plan.reach[1].target, atol=1e-9)
         np.testing.assert_allclose(sent[5]["target"], plan.retreat[2].target, atol=1e-9)
         # no ArmFault: the next grasp, with vacuum, takes the object
         admin.request("set", vacuum_fails=False)
-        assert arm.remove(point, "milk").ok
+        assert arm.remove(point, "milk", free_to_m=KNOWN_FREE_M).ok
     outputs = [(c["mask"], c["value"]) for c in admin.commands() if c["name"] == "setStandardDigitalOut"]
     assert outputs == [(4, 4), (4, 0), (4, 4), (4, 0)]
 
@@ -418,15 +418,15 @@ def test_grasp_on_a_tool_output_presses_past_the_contact_and_waits_for_the_vacuu
     admin.request("set", contact_distance_m=config.remove_touch_start_m, vacuum_input=16)
     point = np.array([0.30, 0.20, 0.08])
     with URArm(host, config) as arm:
-        assert arm.remove(point, "milk").ok
+        assert arm.remove(point, "milk", free_to_m=KNOWN_FREE_M).ok
     events = [c for c in admin.commands() if c["name"] in GRIP_EVENTS]
     assert [c["name"] for c in events][3:7] == ["setToolDigitalOut", "moveL", "moveL", "setPayload"]
     assert [(c["mask"], c["value"]) for c in events if c["name"] == "setToolDigitalOut"] == [(2, 2), (2, 0)]
     touch, press = events[4], events[5]
     assert press["speed"] == pytest.approx(config.touch_speed_mps)
-    grasp = plan_remove(point, config).touch_base  # where the touch stopped: the face was where expected
-    np.testing.assert_allclose(press["target"][:3], grasp[:3] + plan_remove(point, config).direction_base
-                               * config.grasp_press_m, atol=2e-3)
+    plan = plan_remove(point, config, free_to_m=KNOWN_FREE_M)
+    grasp = plan.touch_base  # where the touch stopped: the face was where expected
+    np.testing.assert_allclose(press["target"][:3], grasp[:3] + plan.direction_base * config.grasp_press_m, atol=2e-3)
     assert touch["t"] < press["t"]
     # the object was payload from the confirmed vacuum until the release
     masses = [c["mass"] for c in events if c["name"] == "setPayload"]

@@ -16,10 +16,11 @@ import time
 
 import numpy as np
 import pytest
-from conftest import default_sigint, patient_config, start_slow_move
+from conftest import KNOWN_FREE_M, default_sigint, patient_config, start_slow_move
 
 from clutter_search.interfaces import ArmFault
 from hardware.ur_arm import URArm
+from hardware.ur_plan import check_push, check_remove
 
 pytestmark = pytest.mark.hardware
 
@@ -140,24 +141,40 @@ def test_stop_from_another_thread_interrupts_an_async_move(controller):
     assert not state["moving"] and _travel_m(admin, state) < SLOW_MOVE_M / 2
 
 
+@pytest.mark.parametrize("free_to_m", [KNOWN_FREE_M, None], ids=["known-free", "no-map"])
 @pytest.mark.parametrize("action", ["remove", "push"])
-def test_touch_without_contact_never_travels_past_its_maximum(controller, action):
+def test_touch_without_contact_never_travels_past_its_maximum(controller, action, free_to_m):
     host, admin = controller
     config = patient_config()
     admin.request("set", contact_distance_m=None)
+    point, direction = (np.array([0.30, 0.20, 0.08]), None) if action == "remove" else (
+        np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0]))
     with URArm(host, config) as arm:
         with pytest.raises(ArmFault) as info:
             if action == "remove":
-                arm.remove(np.array([0.30, 0.20, 0.08]), "milk")
+                arm.remove(point, "milk", free_to_m=free_to_m)
             else:
-                arm.push(np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0]), 0.05)
+                arm.push(point, direction, 0.05, free_to_m=free_to_m)
         assert info.value.code == "no_contact"
     detect = next(i for i, c in enumerate(admin.commands()) if c["name"] == "startContactDetection")
     touch = admin.commands()[detect - 1]
-    start = admin.commands()[detect - 3]  # the pre-touch moveL (then zeroFtSensor, the touch)
+    start = admin.commands()[detect - 3]  # the moveL to the touch's start (then zeroFtSensor, the touch)
     assert (touch["name"], start["name"]) == ("moveL", "moveL")
-    travel = np.linalg.norm(np.subtract(admin.request("state")["pose"][:3], start["target"][:3]))
-    assert travel <= config.envelope.max_touch_travel_m + 1e-4
+    # without a map the touch starts at the opening, with one at the pre-touch pose: either way it ends
+    # max_touch_travel_m past the pre-touch pose, no further
+    known = (check_remove(point, config, free_to_m=KNOWN_FREE_M).reach[1] if action == "remove"
+             else check_push(point, direction, 0.05, config, free_to_m=KNOWN_FREE_M).reach[2])
+    end = np.asarray(admin.request("state")["pose"][:3])
+    along = float((end - known.target[:3]) @ touch_direction(touch, start))
+    assert along <= config.envelope.max_touch_travel_m + 1e-4
+    travel = np.linalg.norm(end - start["target"][:3])
+    assert (travel > config.envelope.max_touch_travel_m + 0.05) == (free_to_m is None)
+
+
+def touch_direction(touch: dict, start: dict) -> np.ndarray:
+    """(3,) unit vector in base along which the recorded touch moved from the moveL target before it."""
+    way = np.subtract(touch["target"][:3], start["target"][:3])
+    return way / np.linalg.norm(way)
 
 
 def test_push_force_is_zeroed_before_the_touch_and_checked_along_the_push(controller):
@@ -166,7 +183,7 @@ def test_push_force_is_zeroed_before_the_touch_and_checked_along_the_push(contro
     # A sensor offset of 25 N and 40 N across the push: only 10 N resist along it.
     admin.request("set", ft_bias=[0.0, 0.0, 25.0, 0.0, 0.0, 0.0], push_lateral_n=40.0, push_force_n=10.0)
     with URArm(host, config) as arm:
-        result = arm.push(np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0]), 0.04)
+        result = arm.push(np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0]), 0.04, free_to_m=KNOWN_FREE_M)
     assert result.ok, result.fault
     zeroed = [c for c in admin.commands() if c["name"] == "zeroFtSensor"]
     assert len(zeroed) == 1 and zeroed[0]["reading"][2] == pytest.approx(25.0)
@@ -178,11 +195,11 @@ def test_jammed_push_stops_and_returns_blocked(controller):
     # The object does not give: the force grows 2 N per mm pushed, past the 30 N limit after 10 mm.
     admin.request("set", push_force_n=10.0, jam_stiffness_n_per_m=2000.0)
     with URArm(host, config) as arm:
-        result = arm.push(np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0]), 0.08)
+        result = arm.push(np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0]), 0.08, free_to_m=KNOWN_FREE_M)
         assert not result.ok and result.fault.startswith("blocked: the push met"), result.fault
         # Not a fault: the arm backed out to the approach pose and takes the next command.
         admin.request("set", jam_stiffness_n_per_m=0.0)
-        assert arm.push(np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0]), 0.04).ok
+        assert arm.push(np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0]), 0.04, free_to_m=KNOWN_FREE_M).ok
     stops = [c for c in admin.commands() if c["name"] == "stopL"]
     assert len(stops) == 1 and stops[0]["moving"]
     moves = [c for c in admin.commands() if c["name"] in ("moveL", "moveJ")]

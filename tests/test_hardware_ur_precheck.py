@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from clutter_search.interfaces import ArmFault
-from conftest import patient_config
+from conftest import KNOWN_FREE_M, patient_config
 from hardware.ur_arm import URArm
 from hardware.ur_plan import plan_remove
 from hardware.ur_safety import BEYOND_SAFETY_LIMITS, NO_IK_SOLUTION, ik_query_supported, target_refusal
@@ -62,13 +62,13 @@ def test_a_reachable_remove_is_asked_of_the_controller_first_and_runs_unchanged(
     host, admin = controller
     config = patient_config()
     with URArm(host, config) as arm:
-        result = arm.remove(POINT, "milk")
+        result = arm.remove(POINT, "milk", free_to_m=KNOWN_FREE_M)
     assert result.ok and result.removed_count == 1, result.fault
     sent = names(admin)
     first_move = next(i for i, n in enumerate(sent) if n in MOVES)
     asked = [c for c in admin.commands()[:first_move] if c["name"] in QUERIES]
     # every pose and joint target of the plan, both touch ends, each asked once, all accepted
-    plan = plan_remove(POINT, config)
+    plan = plan_remove(POINT, config, free_to_m=KNOWN_FREE_M)
     expected = plan_targets(plan.reach + plan.take + plan.retreat)
     poses = [c for c in asked if c["name"] == "isPoseWithinSafetyLimits"]
     assert len(poses) >= sum(t.kind == "pose" for t in expected) and all(c["answer"] for c in asked)
@@ -83,7 +83,7 @@ def test_a_remove_outside_the_envelope_is_a_failed_action_and_the_arm_goes_on(co
         refused = arm.remove(np.array([0.3, 2.0, 0.05]), "milk")
         assert not refused.ok and refused.fault.startswith("unreachable: ") and refused.removed_count == 0
         assert moves(admin) == []
-        result = arm.remove(POINT, "milk")
+        result = arm.remove(POINT, "milk", free_to_m=KNOWN_FREE_M)
     assert result.ok and result.removed_count == 1, result.fault
     assert moves(admin)
 

@@ -186,34 +186,48 @@ def sim_push(monkeypatch):
     world = MiniWorld({"box#0": (0.30, 0.15)})
     arm = SimArm.in_world(world, SimArmConfig(push_offcentre_fraction=0.0))
 
-    def push(contact, direction):
+    def push(contact, direction, free_to_m=1.0):
         goals.clear()
-        return arm.push(np.array(contact), np.array(direction), DISTANCE_M), goals
+        return arm.push(np.array(contact), np.array(direction), DISTANCE_M, free_to_m=free_to_m), goals
 
     yield arm, push
     arm.close()
     world.close()
 
 
+@pytest.mark.parametrize("free_to_m", [1.0, 0.03, None], ids=["known-free", "free-3cm", "no-map"])
 @pytest.mark.parametrize("direction", [(0.0, 1.0, 0.0), (0.3, 1.0, 0.0)])
-def test_real_and_simulated_arm_plan_the_same_waypoints(sim_push, direction):
+def test_real_and_simulated_arm_plan_the_same_waypoints(sim_push, direction, free_to_m):
     arm, push = sim_push
     contact = np.array([0.30, 0.12, 0.10])
-    result, goals = push(contact, direction)
+    result, goals = push(contact, direction, free_to_m)
     assert result.ok, result.fault
     config = _sim_rig(arm)
-    plan = check_push(contact, np.array(direction), DISTANCE_M, config)
+    plan = check_push(contact, np.array(direction), DISTANCE_M, config, free_to_m=free_to_m)
     way = plan.waypoints
-    # the simulated arm: outside, near, creep to far, the stroke, then near, outside, transit (and home by joints)
+    # fast to near when the map knows the way free that far, else only to where the free way ends: free_to_m
+    # into the shelf along the top view (the straight candidate, which both arms take here), the touch on from there
+    start = matrix_from_pose(plan.reach[2].target)
+    start_shelf = np.linalg.inv(config.shelf2base) @ start
+    if free_to_m == 1.0:
+        np.testing.assert_allclose(start_shelf, way.approach.near, atol=1e-9)
+    else:
+        u, at = np.array(direction) / np.linalg.norm(direction), way.approach.at[:3, 3]  # at: lowered to push height
+        np.testing.assert_allclose(start_shelf[:3, 3], at - u * (at[1] / u[1] - (free_to_m or 0.0)), atol=1e-9)
+    assert plan.reach[3].kind == "touch" and plan.reach[3].speed == config.touch_speed_mps
+    # the simulated arm: outside, fast end, creep to far, the stroke, then near, outside, transit (home by joints)
     sim_in, sim_out = goals[:3], goals[-3:]
-    for sim, shared in zip(sim_in + sim_out, [way.approach.outside, way.approach.near, way.approach.far,
-                                              *way.retreat]):
-        np.testing.assert_array_equal(sim, shared)
+    for sim, shared in zip(sim_in + sim_out, [way.approach.outside, start_shelf, way.approach.far, *way.retreat]):
+        np.testing.assert_allclose(sim, shared, atol=1e-9)
     # the real arm sends the same shelf-frame poses, as UR poses in its base
-    real = [plan.reach[1], plan.reach[2], *plan.push[1:4]]
-    for step, shared in zip(real, [way.approach.outside, way.approach.near, *way.retreat]):
+    real = [plan.reach[1], *plan.push[1:4]]
+    for step, shared in zip(real, [way.approach.outside, *way.retreat]):
         np.testing.assert_allclose(np.linalg.inv(config.shelf2base) @ matrix_from_pose(step.target), shared,
                                    atol=1e-9)
+    # the touch ends where it always did: max_touch_travel_m past near
+    end = start[:3, 3] + plan.reach[3].target
+    np.testing.assert_allclose(end, (config.shelf2base @ way.approach.near)[:3, 3]
+                               + plan.reach[3].direction * config.envelope.max_touch_travel_m, atol=1e-9)
     # the moveJ from home reaches the same transit pose (its joints by IK)
     transit = matrix_from_pose(fk_pose(plan.reach[0].target, config.tcp2flange()))
     np.testing.assert_allclose(np.linalg.inv(config.shelf2base) @ transit, way.approach.transit, atol=1e-9)

@@ -152,6 +152,9 @@ class ToyMapper:
     def stats(self):
         return {"frames": self.frames}
 
+    def free_to_m(self, point_shelf, direction_shelf):
+        return None
+
     def image(self):
         return np.zeros((20, 30, 3), np.uint8)
 
@@ -173,7 +176,7 @@ class ToyArm:
     def stop(self) -> None:
         self.stopped = True
 
-    def remove(self, point_shelf, name: str) -> ActionResult:
+    def remove(self, point_shelf, name: str, *, free_to_m=None) -> ActionResult:
         self.calls.append(f"remove {name}")
         if self.fault_on == name:
             raise ArmFault("protective stop", code="protective_stop")
@@ -184,7 +187,7 @@ class ToyArm:
         self.world.removed.append(key)
         return ActionResult(ok=True, removed_count=1, duration_s=5.0)
 
-    def push(self, contact_shelf, direction_shelf, distance_m) -> ActionResult:
+    def push(self, contact_shelf, direction_shelf, distance_m, *, free_to_m=None) -> ActionResult:
         self.calls.append("push")
         key = self.world.nearest(contact_shelf)
         if key is not None:
@@ -418,7 +421,7 @@ def test_object_the_arm_cannot_remove_is_given_up_after_two_attempts(tmp_path):
     arm = ToyArm(world)
     real_remove = arm.remove
 
-    def remove(point_shelf, name):
+    def remove(point_shelf, name, free_to_m=None):
         if name == "cereal":
             arm.calls.append(f"remove {name}")
             return ActionResult(ok=False, fault="unreachable")
@@ -439,7 +442,7 @@ def test_contacts_with_removed_objects_do_not_count_against_the_shelf(tmp_path):
     arm = ToyArm(world)
     real_remove = arm.remove
 
-    def remove(point_shelf, name):
+    def remove(point_shelf, name, free_to_m=None):
         result = real_remove(point_shelf, name)
         if name == "tea":
             result.contacts = ["milk#0"]  # milk went first: it lies in the drop zone

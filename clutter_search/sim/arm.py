@@ -83,7 +83,7 @@ class SimArm:
     # Arm protocol
     # ------------------------------------------------------------------
 
-    def remove(self, point_shelf: np.ndarray, name: str) -> ActionResult:
+    def remove(self, point_shelf: np.ndarray, name: str, *, free_to_m: float | None = None) -> ActionResult:
         """Take the object whose front face is at point_shelf (3,) m, shelf frame, to the drop zone.
 
         name (the database name of the object there) is not used: the arm
@@ -93,28 +93,34 @@ class SimArm:
         approach line; removed_count is 1 if that body came to rest in the
         drop zone. contacts leave out the held body, the drop tray and objects
         that were already out of the shelf when touched (world.in_shelf), such
-        as earlier drops.
+        as earlier drops. free_to_m (``Arm.remove``): the cup goes at
+        cartesian speed only that far into the shelf, and on at guarded
+        speed; a body met more than remove_obstruction_m before the face is
+        ``blocked`` (nothing held, the arm home).
         """
         point = np.asarray(point_shelf, dtype=float)
         return self._run_action(
             "remove",
-            lambda: remove_at(self.motion, self.contacts, point, ignore=self.contacts.fixtures, clear=self._clear),
+            lambda: remove_at(self.motion, self.contacts, point, ignore=self.contacts.fixtures, clear=self._clear,
+                              free_to_m=free_to_m),
         )
 
-    def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float) -> ActionResult:
+    def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float, *,
+             free_to_m: float | None = None) -> ActionResult:
         """Touch contact_shelf (3,) m moving along direction_shelf (3,), then push up to distance_m further.
 
         Both in the shelf frame; the direction must point into the shelf
         (y component > 0.1 of its length), else the result is a bad_command fault.
         If another object stops the cup before the contact point, nothing is
         pushed: a ``blocked`` fault, with that object in the contacts.
+        free_to_m (``Arm.push``): the approach creeps at push speed beyond it.
         """
         contact = np.asarray(contact_shelf, dtype=float).reshape(3)
         direction = np.asarray(direction_shelf, dtype=float).reshape(3)
         return self._run_action(
             "push",
             lambda: push_at(self.motion, self.contacts, contact, direction, float(distance_m),
-                            ignore=self.contacts.fixtures),
+                            ignore=self.contacts.fixtures, free_to_m=free_to_m),
         )
 
     def home(self) -> None:
@@ -176,6 +182,7 @@ class SimArm:
     def _run_action(self, name: str, body: Callable[[], int]) -> ActionResult:
         """Run one action (body returns the removed count); an ArmFault becomes a failed result after recovery."""
         self.motion.stop_requested = False
+        self.motion.hit_speed_mps = None
         self.contacts.reset()
         self.motion.way_in_shelf = np.array([0.0, 1.0, 0.0])
         wall0, sim0 = time.perf_counter(), self.sim_time_s

@@ -23,6 +23,7 @@ from clutter_search.approach_plan import (
     ApproachPoses,
     approach_candidates,
     approach_poses,
+    guard_distance_m,
     tcp_pose,
     turned,
 )
@@ -108,16 +109,28 @@ def _solve_approach(
     return Approach(**vars(poses), q_transit=q_transit), checked
 
 
-def run_approach(motion: ArmMotion, approach: Approach, creep_speed_mps: float) -> int | None:
-    """Execute a planned approach, the last stretch at creep_speed_mps; returns the body the cup pressed on, or None."""
+def run_approach(
+    motion: ArmMotion, approach: Approach, creep_speed_mps: float, commanded: np.ndarray, free_to_m: float | None
+) -> int | None:
+    """Execute a planned approach; returns the body the cup pressed on, or None.
+
+    Fast (cartesian_speed_mps) through the opening and on as far as the map
+    knows the way free, then at creep_speed_mps with the contact guard to
+    ``far`` (``approach_plan.guard_distance_m``: from ``near`` when the way
+    is known free that far). commanded: (3,) the action's direction, shelf
+    frame; free_to_m: as ``Arm.remove``'s.
+    """
     cfg = motion.config
     into = approach.at[:3, 2].copy()
     into[2] = 0.0
     motion.way_in_shelf = into / np.linalg.norm(into)
+    point, d = approach.at[:3, 3], approach.direction
+    gap_m = float((point - approach.near[:3, 3]) @ d)
+    guarded_from = tcp_pose(point - d * guard_distance_m(point, d, commanded, gap_m, free_to_m), d)
     motion.move_joints(approach.q_transit)
     hit = motion.move_line(approach.outside, cfg.cartesian_speed_mps, guard=motion.tool_contact)
     if hit is None:
-        hit = motion.move_line(approach.near, cfg.cartesian_speed_mps, guard=motion.tool_contact)
+        hit = motion.move_line(guarded_from, cfg.cartesian_speed_mps, guard=motion.tool_contact)
     if hit is None:
         hit = motion.move_line(approach.far, creep_speed_mps, guard=motion.tool_contact)
     return hit

@@ -85,6 +85,8 @@ class ArmMotion:
         self.attached: int | None = None
         self.way_in_shelf = np.array([0.0, 1.0, 0.0])
         self.stop_requested = False
+        #: the commanded tcp speed (m/s) of the straight move the last guard fired on: what a contact was met at
+        self.hit_speed_mps: float | None = None
         self.sim_time_s = 0.0
         self.on_step: Callable[[float], None] = lambda sim_time_s: None
 
@@ -250,7 +252,10 @@ class ArmMotion:
         qs = np.array(self.plan_line(start, goal, q))
         dist = float(np.linalg.norm(goal[:3, 3] - start[:3, 3]))
         duration = max(dist / speed_mps, 0.05)
-        return self.track(qs, np.linspace(0.0, duration, len(qs)), guard)
+        hit = self.track(qs, np.linspace(0.0, duration, len(qs)), guard)
+        if hit is not None:
+            self.hit_speed_mps = speed_mps
+        return hit
 
     # ------------------------------------------------------------------
     # The cup

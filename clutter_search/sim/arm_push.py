@@ -33,12 +33,13 @@ logger = logging.getLogger(__name__)
 
 def push_at(
     motion: ArmMotion, contacts: ContactLog, contact: np.ndarray, direction: np.ndarray, distance_m: float, *,
-    ignore: Collection[int],
+    ignore: Collection[int], free_to_m: float | None = None,
 ) -> int:
     """Touch contact (3,) m moving along direction (3,), both shelf frame, then push up to distance_m further.
 
     Returns 0 (nothing removed). ignore: static bodies that are no obstacle
-    to the approach (the drop tray). Faults raise ArmFault: ``bad_command``,
+    to the approach (the drop tray). free_to_m: as ``Arm.push``'s: beyond it
+    the approach creeps at push speed. Faults raise ArmFault: ``bad_command``,
     ``no_contact``, ``blocked`` (another object stopped the cup before the
     contact point), ``unreachable``.
     """
@@ -54,7 +55,7 @@ def push_at(
     point = push_point(contact, cfg.approach)
     approach = plan_approach(motion, point, u, cfg.approach.push_standoff_m, pitch=True, ignore=ignore)
     plan = push_waypoints(approach, u, distance_m)
-    hit = run_approach(motion, approach, cfg.push_speed_mps)
+    hit = run_approach(motion, approach, cfg.push_speed_mps, u, free_to_m)
     if hit is None:
         raise ArmFault(f"nothing touched within {cfg.approach.contact_search_m:.3f} m past the contact point",
                        code="no_contact")
@@ -65,7 +66,8 @@ def push_at(
         # the touched body ends before the contact point: it stands in front of the target
         # (a target whose face is off in depth still reaches past it), pushing would shove it
         raise ArmFault(
-            f"{contacts.body_name(hit)!r} in front of the contact point stopped the cup ({short_m * 1e3:.0f} mm short)",
+            f"{contacts.body_name(hit)!r} in front of the contact point stopped the cup ({short_m * 1e3:.0f} mm short, "
+            f"met at {motion.hit_speed_mps:.2f} m/s)",
             code="blocked",
         )
     contacts.handled = hit

@@ -12,7 +12,7 @@ from collections.abc import Callable, Collection
 import numpy as np
 import pybullet as p
 
-from clutter_search.approach_plan import offset, tcp_pose
+from clutter_search.approach_plan import REMOVE_DIRECTION, offset, tcp_pose
 from clutter_search.interfaces import ArmFault
 from clutter_search.kinematics import quat_from_matrix
 from clutter_search.sim.arm_approach import plan_approach, run_approach
@@ -24,20 +24,23 @@ logger = logging.getLogger(__name__)
 
 
 def remove_at(
-    motion: ArmMotion, contacts: ContactLog, point: np.ndarray, *, ignore: Collection[int], clear: Callable[[int], None]
+    motion: ArmMotion, contacts: ContactLog, point: np.ndarray, *, ignore: Collection[int],
+    clear: Callable[[int], None], free_to_m: float | None = None,
 ) -> int:
     """Take the object whose front face is at point (3,) m, shelf frame, to the drop zone; 1 if it landed there.
 
     The cup holds whatever dynamic body it touches on the approach and pulls
     it out back along the approach line. ignore: static bodies that are no
     obstacle to the approach (the drop tray). clear: takes a body that landed
-    in the drop zone out of the world (with ``clear_dropped``). Faults raise
-    ArmFault: ``no_contact``, ``no_object`` (a static body), ``blocked``
-    (something in front of the face), ``unreachable``.
+    in the drop zone out of the world (with ``clear_dropped``). free_to_m:
+    as ``Arm.remove``'s: beyond it the approach creeps at guarded speed.
+    Faults raise ArmFault: ``no_contact``, ``no_object`` (a static body),
+    ``blocked`` (something in front of the face), ``unreachable``.
     """
     cfg = motion.config
-    approach = plan_approach(motion, point, np.array([0.0, 1.0, 0.0]), cfg.approach_gap_m, pitch=True, ignore=ignore)
-    hit = run_approach(motion, approach, cfg.guarded_speed_mps)
+    way_in = np.array(REMOVE_DIRECTION)
+    approach = plan_approach(motion, point, way_in, cfg.approach_gap_m, pitch=True, ignore=ignore)
+    hit = run_approach(motion, approach, cfg.guarded_speed_mps, way_in, free_to_m)
     if hit is None:
         raise ArmFault(
             f"no object touched within {cfg.approach.contact_search_m:.3f} m behind y={point[1]:.3f}", code="no_contact"
@@ -49,7 +52,8 @@ def remove_at(
     if short_m > cfg.remove_obstruction_m:
         # stopped well before the face: another object stands in front; holding it would take the wrong one
         raise ArmFault(
-            f"{contacts.body_name(hit)!r} stopped the cup {short_m * 1e3:.0f} mm before the object's face",
+            f"{contacts.body_name(hit)!r} stopped the cup {short_m * 1e3:.0f} mm before the object's face "
+            f"(met at {motion.hit_speed_mps:.2f} m/s)",
             code="blocked",
         )
     motion.attach(hit)

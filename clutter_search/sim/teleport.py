@@ -60,8 +60,11 @@ class TeleportArm:
                 best, best_d = key, d
         return best
 
-    def remove(self, point_shelf: np.ndarray, name: str) -> ActionResult:
-        """Teleport out the object of type name nearest point_shelf (3,) m, shelf frame (any type if UNKNOWN_OBJECT)."""
+    def remove(self, point_shelf: np.ndarray, name: str, *, free_to_m: float | None = None) -> ActionResult:
+        """Teleport out the object of type name nearest point_shelf (3,) m, shelf frame (any type if UNKNOWN_OBJECT).
+
+        free_to_m: ignored: nothing moves through the shelf, so nothing can be met on the way.
+        """
         key = self._nearest(point_shelf, None if name == UNKNOWN_OBJECT else name)
         if key is None:
             return ActionResult(ok=False, fault=f"no {name} at {np.round(point_shelf, 3).tolist()}")
@@ -70,7 +73,10 @@ class TeleportArm:
         logger.debug("teleported %s (detected as %s) out of the shelf", key, name)
         return ActionResult(ok=True, removed_count=1, duration_s=self.config.remove_time_s)
 
-    def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float) -> ActionResult:
+    def push(self, contact_shelf: np.ndarray, direction_shelf: np.ndarray, distance_m: float, *,
+             free_to_m: float | None = None) -> ActionResult:
+        """Turn the object nearest contact_shelf (3,) m by push_yaw_deg, the way a push there along
+        direction_shelf (3,) would; free_to_m is ignored, as remove's."""
         key = self._nearest(contact_shelf, None)
         if key is None:
             return ActionResult(ok=False, fault=f"nothing to push at {np.round(contact_shelf, 3).tolist()}",

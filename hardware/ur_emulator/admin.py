@@ -15,7 +15,9 @@ these back; ``tcp_offset`` [6 values]: the TCP the installation has before any s
 ``vacuum_input`` (its bit of actual_digital_input_bits), ``vacuum_delay_s``, ``vacuum_fails``
 (no vacuum ever: a failed grasp), put back by ``reset``; ``safety_box_base`` [[x, y, z], [x, y, z]] m in
 base or null: the controller's safety limits, the box a pose must lie in for isPoseWithinSafetyLimits,
-null (the default, and after ``reset``) allowing every reachable pose). Each
+null (the default, and after ``reset``) allowing every reachable pose; ``obstacle_box_base`` [[x, y, z], [x, y,
+z]] m in base or null: an object nobody told the arm about, which a linear move under contact detection stops
+at (a contact) and any other move runs into (a collision: protective stop), null after ``reset``). Each
 reply is a JSON object with ``ok``. ``AdminClient`` is the client side
 (tests, demos).
 """
@@ -83,10 +85,11 @@ def admin_reply(controller: FakeURController, request: dict) -> dict:
             for name, kind in (("vacuum_fails", bool), ("vacuum_delay_s", float), ("vacuum_input", int)):
                 if name in request:
                     setattr(st, name, kind(request[name]))
-            if "safety_box_base" in request:
-                box = request["safety_box_base"]
-                st.safety_box_base = None if box is None else tuple(
-                    tuple(corner) for corner in np.asarray(box, dtype=float).reshape(2, 3).tolist())
+            for name in ("safety_box_base", "obstacle_box_base"):
+                if name in request:
+                    box = request[name]
+                    setattr(st, name, None if box is None else tuple(
+                        tuple(corner) for corner in np.asarray(box, dtype=float).reshape(2, 3).tolist()))
             if "speed_fraction" in request:
                 st.speed_fraction = float(request["speed_fraction"])
             if "robot_mode" in request:
@@ -112,6 +115,7 @@ def admin_reply(controller: FakeURController, request: dict) -> dict:
                 "moving": st.motion is not None, "ports_open": controller.ports_open,
                 "digital_out": st.digital_out, "digital_in": st.digital_in, "speed_fraction": st.speed_fraction,
                 "rtde_output_hz": st.rtde_output_hz, "safety_box_base": st.safety_box_base,
+                "obstacle_box_base": st.obstacle_box_base,
             }
     raise ValueError(f"unknown op {op!r}")
 

@@ -6,7 +6,11 @@ consistent with UR5e forward kinematics and the controller's TCP offset
 the offset) through a damped-least-squares IK step. Contact is a surface
 ``contact_distance_m`` along the touch from where the touch started: a
 ``moveUntilContact`` stops there, and so does a moveL while contact
-detection runs (``startContactDetection``). Pushing on after a contact
+detection runs (``startContactDetection``). An obstacle nobody told the
+arm about is a box in space (``obstacle_box_base``): a linear move under
+contact detection stops where the TCP meets it (a contact), any other move
+meeting it is a collision (the robot makes it a protective stop), so a
+move at move speed into it is told apart from a touch. Pushing on after a contact
 reads a TCP force against the motion: ``push_force_n``, growing by
 ``jam_stiffness_n_per_m`` per metre pushed (a jammed object), plus
 ``push_lateral_n`` across the motion. The F/T sensor adds ``ft_bias`` to
@@ -51,6 +55,8 @@ class Motion:
     elapsed_s: float = 0.0
     travelled_m: float = 0.0
     is_async: bool = False
+    #: the commanded speed, m/s (linear) or rad/s (joint): what a contact or collision is met at
+    speed: float = 0.0
 
 
 def tcp_pose(st: ControllerState, q: np.ndarray) -> np.ndarray:
@@ -77,11 +83,12 @@ def plan_motion(st: ControllerState, kind: str, target: np.ndarray, speed: float
         if st.in_contact_dir is not None and float(move_dir @ st.in_contact_dir) < 0.0:
             st.in_contact_dir = None
     return Motion(kind, st.q.copy(), st.pose.copy(), target=target, duration_s=max(duration, min_duration_s),
-                  is_async=is_async)
+                  is_async=is_async, speed=float(speed))
 
 
 def step_motion(st: ControllerState, m: Motion, dt: float) -> str | None:
-    """Advance a move by dt seconds: None while it goes on, else ``done``, ``contact`` or ``runaway``."""
+    """Advance a move by dt seconds: None while it goes on, else ``done``, ``contact``, ``collision`` or
+    ``runaway``."""
     m.elapsed_s += dt
     prev = st.pose.copy()
     if m.kind == "contact":
@@ -90,9 +97,24 @@ def step_motion(st: ControllerState, m: Motion, dt: float) -> str | None:
     if m.kind == "joint":
         st.q = m.start_q + s * (m.target - m.start_q)
         st.pose = tcp_pose(st, st.q)
+        if _inside_obstacle(st, st.pose[:3]):
+            _hold(st)
+            return "collision"
     else:
+        enter = _obstacle_entry(st, m.start_pose[:3], m.target[:3])
+        if enter is not None and s >= enter:
+            s = enter  # the TCP stops at the obstacle's surface
         r = interpolate_rotation(matrix_from_pose(m.start_pose)[:3, :3], matrix_from_pose(m.target)[:3, :3], s)
         st.pose = np.concatenate([m.start_pose[:3] + s * (m.target[:3] - m.start_pose[:3]), rotvec_from_matrix(r)])
+        if enter is not None and s >= enter:
+            _hold(st)
+            if st.contact_detect is None:
+                return "collision"
+            way = m.target[:3] - m.start_pose[:3]
+            st.in_contact_dir = way / (np.linalg.norm(way) + 1e-12)
+            st.contact_detect = None
+            st.contact_step_back = 1
+            return "contact"
         if _detected_contact(st, m):
             st.q = ik_step(st, st.q, st.pose, iterations=20)
             st.tcp_speed = np.zeros(6)
@@ -106,6 +128,40 @@ def step_motion(st: ControllerState, m: Motion, dt: float) -> str | None:
         st.qd = np.zeros(6)
         return "done"
     return None
+
+
+def _hold(st: ControllerState) -> None:
+    """Stop the arm where it is: the joints solved for st.pose, no speed, no force."""
+    st.q = ik_step(st, st.q, st.pose, iterations=20)
+    st.tcp_speed = np.zeros(6)
+    st.tcp_force = np.zeros(6)
+    st.qd = np.zeros(6)
+
+
+def _inside_obstacle(st: ControllerState, point: np.ndarray) -> bool:
+    """Whether point (3,) m in base lies strictly inside ``obstacle_box_base``."""
+    if st.obstacle_box_base is None:
+        return False
+    lo, hi = (np.asarray(corner, dtype=float) for corner in st.obstacle_box_base)
+    return bool(np.all(point > lo + 1e-9) and np.all(point < hi - 1e-9))
+
+
+def _obstacle_entry(st: ControllerState, start: np.ndarray, end: np.ndarray) -> float | None:
+    """The fraction s in [0, 1] of the straight TCP path start -> end (3,) m in base where it enters
+    ``obstacle_box_base``, or None if it does not pass through the box (a path leaving its surface does not)."""
+    if st.obstacle_box_base is None:
+        return None
+    lo, hi = (np.asarray(corner, dtype=float) for corner in st.obstacle_box_base)
+    step = end - start
+    t_in, t_out = 0.0, 1.0
+    for axis in range(3):
+        if abs(step[axis]) < 1e-12:
+            if not lo[axis] < start[axis] < hi[axis]:
+                return None
+            continue
+        t1, t2 = sorted(((lo[axis] - start[axis]) / step[axis], (hi[axis] - start[axis]) / step[axis]))
+        t_in, t_out = max(t_in, t1), min(t_out, t2)
+    return t_in if t_out > t_in + 1e-9 else None
 
 
 def _step_until_contact(st: ControllerState, m: Motion, dt: float) -> str | None:

@@ -58,7 +58,7 @@ CMD_NAMES = {
     64: "readContactDetection", 254: "contactDetected", 255: "stopScript",
 }
 #: records that are not control-script commands: the emulator's own events
-EVENT_WATCHDOG = -1
+EVENT_WATCHDOG, EVENT_COLLISION = -1, -2
 _REALTIME_CMDS = {24, 11, 9, 10, 6, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71}
 FAULTS = ("protective_stop", "emergency_stop", "violation", "drop_connection", "stop_stream", "no_remote",
           "safeguard_stop", "system_emergency_stop", "safety_fault", "reduced")
@@ -138,6 +138,8 @@ class ControllerState:
     jam_stiffness_n_per_m: float = 0.0
     ft_bias: np.ndarray = field(default_factory=lambda: np.zeros(6))
     ft_zero: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    #: an object nobody told the arm about: (lo, hi) corners (3,) m in base of a box the TCP meets; None: none
+    obstacle_box_base: tuple | None = None
     time_scale: float = 1.0
     commands: list = field(default_factory=list)
     scripts: list = field(default_factory=list)
@@ -149,7 +151,7 @@ class ControllerState:
 _ADMIN_DEFAULTS = {"push_lateral_n": 0.0, "jam_stiffness_n_per_m": 0.0, "freeze_tool": False,
                    "installation_tcp": np.zeros(6), "speed_fraction": 1.0, "polyscope_version": POLYSCOPE_VERSION,
                    "vacuum_fails": False, "vacuum_delay_s": 0.1, "vacuum_input": 0, "digital_out": 0,
-                   "safety_box_base": None}
+                   "safety_box_base": None, "obstacle_box_base": None}
 
 
 class RobotModel:
@@ -235,11 +237,17 @@ class RobotModel:
             outcome = step_motion(st, st.motion, dt * st.time_scale * st.speed_fraction)
             if outcome == "runaway":
                 self.inject("protective_stop")
+            elif outcome == "collision":
+                # the controller's collision detection: a protective stop, at whatever speed the TCP met it
+                self.record(EVENT_COLLISION, name="collision", pose=st.pose, speed=st.motion.speed,
+                            kind=st.motion.kind)
+                self.inject("protective_stop")
             elif outcome is not None:
                 was_async = st.motion.is_async
+                speed = st.motion.speed
                 st.motion = None
                 if outcome == "contact":
-                    self.record(254, pose=st.pose)
+                    self.record(254, pose=st.pose, speed=speed)
                 if was_async:
                     self._write_async(-1)
                 else:

@@ -10,6 +10,10 @@ arm fault, or when the camera gives no usable frame (``frame_check``: each
 frame is checked, timeouts and refused frames are retaken
 ``camera_retries`` times).
 
+Each remove, clear and push is handed how far the step's map knows its way
+in free (``Mapper.free_to_m``, logged as the step's ``approach_free_m``):
+the arm moves fast only that far and covers the rest at touch speed.
+
 Decisions come only from perception. Ground truth, when given, is only
 logged and scored (``scoring``). Everything is injected: the camera and arm
 are the Protocols of ``interfaces``, ``perceive`` maps a StereoFrame to an

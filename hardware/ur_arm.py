@@ -26,14 +26,17 @@ checked moves, for calibration) raise the refusal as an ``ArmFault``
 controller) before anything is sent.
 
 Removes and pushes reach the object with a touch: a moveL at
-``touch_speed_mps`` to ``max_touch_travel_m`` with the controller's contact
-detection, so no touch goes further, contact or not (``no_contact``). The
-F/T sensor is zeroed before each touch, at the stationary pre-touch pose. A
-remove whose touch stops well before the expected face has met another
-object, and a push stroke stopped by its force limit (checked along the
-push in the child at the RTDE rate) has met a jam: neither is a fault (the
-arm backs out, the result is ``ok=False`` with a ``blocked`` fault string),
-so the loop can go on.
+``touch_speed_mps`` to ``max_touch_travel_m`` past the pre-touch pose with
+the controller's contact detection, so no touch goes further, contact or not
+(``no_contact``). The moveL at move speed before it goes only as far into the
+shelf as the loop's map knows the way free (``free_to_m``); the touch covers
+the rest, so nothing standing on the way unseen is met at move speed. The
+F/T sensor is zeroed before each touch, where it starts, standing still. A
+remove whose touch stops well before the expected face, or a push whose
+touch stops well before its contact, has met another object, and a push
+stroke stopped by its force limit (checked along the push in the child at
+the RTDE rate) has met a jam: none is a fault (the arm backs out, the result
+is ``ok=False`` with a ``blocked`` fault string), so the loop can go on.
 """
 
 from __future__ import annotations

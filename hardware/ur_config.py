@@ -54,7 +54,8 @@ class SafetyEnvelope:
     max_push_force_n: float = 30.0
     #: longest push, metres
     max_push_distance_m: float = 0.10
-    #: longest touch: its moveL ends this far past its start, contact or not (then ``no_contact``), metres
+    #: a touch's moveL ends this far past the pre-touch pose, contact or not (then ``no_contact``); it starts
+    #: there, or earlier where the way is not known free (``approach_plan.guard_distance_m``), metres
     max_touch_travel_m: float = 0.08
 
     def __post_init__(self) -> None:

@@ -5,6 +5,9 @@
 follow the touch, computed again from where the touch stopped
 (``plan_remove(..., touch_depth_m=...)``, ``plan_push(..., touch_base=...)``).
 A push follows the simulated arm's waypoints (``clutter_search.approach_plan``).
+Neither moves blind: the moveL at move speed ends where the loop's map stops
+knowing the way free (``free_to_m``, ``approach_plan.guard_distance_m``) if
+that comes before the pre-touch pose, and the touch starts there.
 Like the simulated arm, the checks try turned and tilted approaches (the
 shared ``ApproachSettings.yaws_deg`` / ``pitches_deg``, in the same order)
 and, on the real arm only, the tool turned about its own axis
@@ -204,8 +207,9 @@ class RemovePlan:
     gripper the press ``grasp_press_m`` further and the vacuum check
     (``check_vacuum``), then lift, pull out, drop, release, home. retreat
     (sent when the touch stopped short, ``blocked``, or no vacuum came,
-    ``grasp_failed``): suction off, back to the pre-touch pose, out in front
-    of the shelf, home.
+    ``grasp_failed``): suction off, back to where the touch started (the
+    pre-touch pose, or where the way known free ended), out in front of the
+    shelf, home.
     touch_base: (6,) UR pose in base where the touch should stop, the grasp
     pose (``grasp_standoff_m`` before the object's point). direction_base:
     (3,) unit approach direction in base. candidate: the way in (yaw and

@@ -6,6 +6,9 @@ bodies. The approach comes in through the opening along the commanded direction,
 turned about the vertical or tilted (``ApproachSettings.yaws_deg``,
 ``pitches_deg``, shared with the real arm) where the straight one would hit
 the shelf: the first candidate whose arm poses clear every static body is used.
+The cup goes at cartesian speed only as far as the loop's map knows the way
+free (``free_to_m``), then creeps at the action's guarded speed, so a body
+the camera did not see is met gently (``approach_plan.guard_distance_m``).
 """
 
 from __future__ import annotations

@@ -48,6 +48,7 @@ import numpy as np
 
 from clutter_search.interfaces import ActionResult, ArmFault
 from hardware.ur_channel import CommandChannel
+from hardware.ur_back_out import plan_back_out
 from hardware.ur_config import URArmConfig
 from hardware.ur_plan import (
     Step,
@@ -55,7 +56,6 @@ from hardware.ur_plan import (
     check_push,
     check_remove,
     check_steps,
-    plan_back_out,
     plan_push,
     plan_remove,
     refused,

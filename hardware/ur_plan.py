@@ -487,39 +487,3 @@ def _check_push_candidate(contact_shelf: np.ndarray, direction_shelf: np.ndarray
     if target_check is not None:
         target_check(plan_targets(steps))
     return plan
-
-
-#: how near a front waypoint (shelf y = -approach_clearance_m) a TCP still counts as standing at it, m
-FRONT_WAYPOINT_TOLERANCE_M = 0.005
-
-
-def plan_back_out(tcp_pose_base: np.ndarray, config: URArmConfig) -> Step | None:
-    """The slow moveL that takes a TCP at tcp_pose_base (6,) out of the shelf along the tool's axis; None outside.
-
-    Inside means in front of the cabinet's plane by less than the approach
-    clearance (shelf y > -approach_clearance_m) within the opening's width and
-    height (a margin of the clearance around them). Every approach enters with
-    the tool's z axis along its line, so backing out along -z retraces it,
-    whatever candidate brought the tool in; the target stands
-    ``approach_clearance_m`` in front of the opening. A tool that does not
-    point into the shelf cannot have come in that way: ArmFault (``envelope``),
-    jog it out by hand.
-    """
-    shelf2base = np.asarray(config.shelf2base, dtype=float)
-    tcp2shelf = np.linalg.inv(shelf2base) @ matrix_from_pose(np.asarray(tcp_pose_base, dtype=float))
-    x, y, z = tcp2shelf[:3, 3]
-    clearance, shelf = config.approach_clearance_m, config.shelf
-    # a TCP standing at a front waypoint (the controller ends a move within millimetres of it) is outside
-    inside = (y > -clearance + FRONT_WAYPOINT_TOLERANCE_M and -clearance < x < shelf.width_m + clearance
-              and -clearance < z < shelf.height_m + clearance)
-    if not inside:
-        return None
-    axis = tcp2shelf[:3, 2]
-    if axis[1] < 0.1:
-        raise ArmFault(f"the TCP is in the shelf at {np.round([x, y, z], 3).tolist()} m (shelf) with the tool "
-                       f"pointing {np.round(axis, 2).tolist()}, not into it: no straight way out; jog the arm out "
-                       "on the teach pendant", code="envelope")
-    target = np.array(tcp2shelf)
-    target[:3, 3] -= axis * (y + clearance) / axis[1]
-    return Step("moveL", pose_from_matrix(shelf2base @ target), config.touch_speed_mps, config.move_accel_mps2,
-                "back out of the shelf along the tool")

@@ -196,14 +196,15 @@ def guard_distance_m(
     loop measured free_to_m on). gap_m: the pre-touch pose stands this far
     before point. free_to_m: metres along the commanded line's top view,
     from the opening, that the map knows free (``approach_free.free_to_m``);
-    None: no map. The fast stretch ends at the pre-touch pose if the map
-    knows the way free that far, else where the free way ends (at the
-    opening for None or for a candidate turned off the commanded heading,
-    whose line the map was not asked about). Returns >= gap_m.
+    None: no map; ``math.inf``: everything known free, on any line. The
+    fast stretch ends at the pre-touch pose if the map knows the way free
+    that far, else where the free way ends (at the opening for None or for a
+    candidate turned off the commanded heading, whose line the map was not
+    asked about). Returns >= gap_m.
     """
     c = np.asarray(commanded, dtype=float)[:2]
     heading, measured = d[:2] / np.linalg.norm(d[:2]), c / np.linalg.norm(c)
-    if free_to_m is None or float(heading @ measured) < 1.0 - 1e-9:
+    if free_to_m is None or (float(heading @ measured) < 1.0 - 1e-9 and not math.isinf(free_to_m)):
         free_to_m = 0.0
     # free_to_m is top-view distance; along a tilted d it is longer by 1 / |d_xy|
     free_along_m = max(0.0, free_to_m) / float(np.linalg.norm(d[:2]))

@@ -67,6 +67,10 @@ class Candidate:
 
 #: the straight, level approach with the tool as configured
 STRAIGHT = Candidate()
+#: ``free_to_m`` of the plans the whole-path checks follow: ``ur_paths`` samples moveL moves, not touches, and a
+#: touch from where the known-free way ends runs along the same straight line as the moveL to the pre-touch
+#: pose would, so the paths are followed on that line, sampled as a moveL to the pre-touch pose
+ALONG_THE_LINE = math.inf
 
 
 def candidates(config: URArmConfig, *, pitch: bool) -> list[Candidate]:
@@ -321,7 +325,8 @@ def _check_remove_candidate(point_shelf: np.ndarray, config: URArmConfig, candid
     far[:3] += plan.direction_base * farthest
     env.check_pose(far, "touch (remove, farthest point)")
     plan = plan_remove(point_shelf, config, candidate=candidate, free_to_m=free_to_m)
-    _check_paths([plan.reach + plan.take, plan.reach[:2] + plan.retreat], config)
+    line = plan_remove(point_shelf, config, candidate=candidate, free_to_m=ALONG_THE_LINE)
+    _check_paths([line.reach + line.take, line.reach[:2] + line.retreat], config)
     if target_check is not None:
         target_check(plan_targets(steps))
     return plan
@@ -483,7 +488,8 @@ def _check_push_candidate(contact_shelf: np.ndarray, direction_shelf: np.ndarray
         stroke = plan_push(contact_shelf, direction_shelf, distance_m, config, touch_base, candidate, free_to_m).push
         check_steps(stroke, config)
         steps += stroke
-    _check_paths([plan.reach + plan.push, plan.reach[:3] + plan.retreat], config)
+    line = plan_push(contact_shelf, direction_shelf, distance_m, config, candidate=candidate, free_to_m=ALONG_THE_LINE)
+    _check_paths([line.reach + line.push, line.reach[:3] + line.retreat], config)
     if target_check is not None:
         target_check(plan_targets(steps))
     return plan

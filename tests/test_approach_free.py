@@ -118,6 +118,8 @@ def test_a_turned_candidate_does_not_use_the_free_way_measured_on_the_commanded_
     point = np.array([0.30, 0.20, 0.08])
     d = turned(INTO, 15.0, 0.0)
     assert guard_distance_m(point, d, INTO, 0.07, 0.18) == pytest.approx(0.20 / d[1])
+    # everything known free (the real arm's path checks follow the line so): fast to the pre-touch pose
+    assert guard_distance_m(point, d, INTO, 0.07, math.inf) == pytest.approx(0.07)
 
 
 def test_a_tilted_candidate_on_the_commanded_heading_uses_it_along_its_longer_line():

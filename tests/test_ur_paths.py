@@ -22,7 +22,7 @@ from hardware.ur_paths import (
     joint_move_samples,
     shelf_keepout,
 )
-from hardware.ur_plan import Step, check_remove, check_steps, plan_remove
+from hardware.ur_plan import ALONG_THE_LINE, Step, check_remove, check_steps, plan_remove
 
 SHELF2BASE = np.array([[0.0, -1.0, 0.0, -0.65], [1.0, 0.0, 0.0, -0.30], [0.0, 0.0, 1.0, 0.20], [0.0, 0.0, 0.0, 1.0]])
 TOOL = np.eye(4)
@@ -70,14 +70,16 @@ def test_a_remove_entered_from_a_joint_move_in_front_of_the_shelf_is_clear(point
 def test_a_deep_low_reach_is_refused_where_the_wrist_meets_the_floor_board():
     config = _config()
     p = np.array([0.05, 0.35, 0.04])
-    plan = plan_remove(p, config)
+    plan = plan_remove(p, config, free_to_m=ALONG_THE_LINE)  # the moveL to the pre-touch pose, sampled
     check_steps(plan.reach + plan.take + plan.retreat, config)  # every end pose lies inside the workspace
     with pytest.raises(ArmFault, match="below the floor") as info:
         _paths(plan.reach, HOME_Q)
     assert info.value.code == "envelope"
-    # no turned or rolled approach gets the wrist over the board's edge either: check_remove refuses it
-    with pytest.raises(ArmFault, match="below the floor"):
-        check_remove(p, config)
+    # no turned or rolled approach gets the wrist over the board's edge either: check_remove refuses it, also
+    # when the way is not known free and the touch covers that stretch of the line (ur_paths skips touches)
+    for free_to_m in (ALONG_THE_LINE, None, 0.1):
+        with pytest.raises(ArmFault, match="below the floor"):
+            check_remove(p, config, free_to_m=free_to_m)
 
 
 def test_a_joint_move_whose_ends_are_clear_is_refused_where_its_path_sweeps_a_box():

@@ -3,7 +3,7 @@
 An episode cut short (Ctrl-C, an arm or camera fault, an error, a killed
 process) goes on in the same run directory: a ``resume`` record, steps
 numbered on, and an ``end`` record that counts the whole episode. The loop's
-memory (``search.EpisodeState``: tracked objects, what was found, removed,
+memory (``episode_types.EpisodeState``: tracked objects, what was found, removed,
 pushed and cleared, failed removals, the counters) is rebuilt from the step
 records alone. What the devices need to go on as they would have is in the
 steps' ``device_state`` (the simulated camera's noise stream), and the arm
@@ -34,11 +34,11 @@ import numpy as np
 
 from clutter_search.atomic_io import atomic_write
 from clutter_search.episode_log import Episode, EpisodeLogError, read_episode, to_jsonable
-from clutter_search.episode_types import SearchConfig
+from clutter_search.episode_types import EpisodeState, SearchConfig
 from clutter_search.fault_injection import FaultyArm, FaultyCamera
 from clutter_search.interfaces import UNKNOWN_OBJECT, ActionKind, ActionResult, Arm, Segment
 from clutter_search.scoring import TruthScore, truth_position
-from clutter_search.search import EpisodeState, clear_point
+from clutter_search.segments import clear_point
 from clutter_search.tracking import ObjectTracker
 
 logger = logging.getLogger(__name__)
@@ -196,11 +196,13 @@ class ArmCommand:
     direction: np.ndarray | None = None
     distance_m: float = 0.0
     ok: bool = True
+    #: how far the step's map knew the way in free (the step's ``approach_free_m``), m; None: no map
+    free_to_m: float | None = None
 
     def send(self, arm: Arm) -> ActionResult:
         if self.kind == "push":
-            return arm.push(self.point, self.direction, self.distance_m)
-        return arm.remove(self.point, self.name)
+            return arm.push(self.point, self.direction, self.distance_m, free_to_m=self.free_to_m)
+        return arm.remove(self.point, self.name, free_to_m=self.free_to_m)
 
 
 def _command(rec: Mapping[str, Any], config: SearchConfig) -> ArmCommand | None:
@@ -210,14 +212,16 @@ def _command(rec: Mapping[str, Any], config: SearchConfig) -> ArmCommand | None:
     if kind == ActionKind.DONE or _faulted(rec):
         return None
     ok = bool((rec.get("result") or {}).get("ok"))
+    free_m = rec.get("approach_free_m")
     if kind == ActionKind.REMOVE:
         det = next(d for d in rec.get("detections") or [] if d["key"] == action["key"])
-        return ArmCommand(number, "remove", np.asarray(det["point_shelf"], dtype=np.float64), det["object"], ok=ok)
+        return ArmCommand(number, "remove", np.asarray(det["point_shelf"], dtype=np.float64), det["object"], ok=ok,
+                          free_to_m=free_m)
     seg = _segment(rec)
     if kind == ActionKind.PUSH:
         return ArmCommand(number, "push", seg.contact_shelf, direction=seg.push_dir_shelf,
-                          distance_m=config.push_distance_m, ok=ok)
-    return ArmCommand(number, "remove", clear_point(seg, config.clear_height_m), ok=ok)
+                          distance_m=config.push_distance_m, ok=ok, free_to_m=free_m)
+    return ArmCommand(number, "remove", clear_point(seg, config.clear_height_m), ok=ok, free_to_m=free_m)
 
 
 @dataclass

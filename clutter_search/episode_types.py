@@ -6,12 +6,12 @@ also the log's end record) and what a live viewer is shown of a step (``StepView
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
-from clutter_search.interfaces import ObjectLocation
-from clutter_search.tracking import SegmentMatch
+from clutter_search.interfaces import ObjectLocation, Segment
+from clutter_search.tracking import ObjectTracker, SegmentMatch
 
 
 @dataclass(frozen=True)
@@ -132,3 +132,29 @@ class StepView:
     top_view: np.ndarray | None
     locations: list[ObjectLocation]
     tcp_shelf: np.ndarray | None
+
+
+@dataclass
+class EpisodeState:
+    """What the loop carries from step to step."""
+
+    tracker: ObjectTracker
+    #: Tracked key -> the step it was first recognised.
+    found: dict[str, int] = field(default_factory=dict)
+    #: Segments pushed and cleared so far (a later step's segment may be one of them again).
+    pushed: list[Segment] = field(default_factory=list)
+    cleared: list[Segment] = field(default_factory=list)
+    #: Tracked key -> failed removals.
+    remove_failures: dict[str, int] = field(default_factory=dict)
+    removal_sequence: list[str] = field(default_factory=list)
+    removal_sequence_truth: list[str | None] = field(default_factory=list)
+    steps: int = 0
+    removals: int = 0
+    pushes: int = 0
+    clears: int = 0
+    failed: int = 0
+    contact_free: int = 0
+    target_seen: bool = False
+    status: str = "step limit"
+    fault: str | None = None
+    fault_code: str | None = None

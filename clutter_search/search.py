@@ -36,7 +36,7 @@ import numpy as np
 
 from clutter_search.approach_plan import REMOVE_DIRECTION
 from clutter_search.episode_log import EpisodeLog
-from clutter_search.episode_types import CAMERA_STATUS, EpisodeResult, SearchConfig, StepView
+from clutter_search.episode_types import CAMERA_STATUS, EpisodeResult, EpisodeState, SearchConfig, StepView
 from clutter_search.frame_check import FrameCheck
 from clutter_search.step_frames import StepFrames, observe
 from clutter_search.top_view import describe, motion_path
@@ -67,11 +67,11 @@ from clutter_search.interfaces import (
     Push,
     Remove,
     SearchState,
-    Segment,
     ShelfGeometry,
     StereoCamera,
 )
 from clutter_search.scoring import TruthFn, TruthScore
+from clutter_search.segments import clear_point
 from clutter_search.tracking import ObjectTracker, in_compartment, merge_frames, times_handled
 
 if TYPE_CHECKING:
@@ -90,32 +90,6 @@ Draw = Callable[[np.ndarray, Sequence[ObjectLocation]], np.ndarray]
 # --------------------------------------------------------------------------
 # One episode's state and context
 # --------------------------------------------------------------------------
-
-
-@dataclass
-class EpisodeState:
-    """What the loop carries from step to step."""
-
-    tracker: ObjectTracker
-    #: Tracked key -> the step it was first recognised.
-    found: dict[str, int] = field(default_factory=dict)
-    #: Segments pushed and cleared so far (a later step's segment may be one of them again).
-    pushed: list[Segment] = field(default_factory=list)
-    cleared: list[Segment] = field(default_factory=list)
-    #: Tracked key -> failed removals.
-    remove_failures: dict[str, int] = field(default_factory=dict)
-    removal_sequence: list[str] = field(default_factory=list)
-    removal_sequence_truth: list[str | None] = field(default_factory=list)
-    steps: int = 0
-    removals: int = 0
-    pushes: int = 0
-    clears: int = 0
-    failed: int = 0
-    contact_free: int = 0
-    target_seen: bool = False
-    status: str = "step limit"
-    fault: str | None = None
-    fault_code: str | None = None
 
 
 @dataclass
@@ -434,18 +408,9 @@ def _free_to_m(ep: _Episode, step: _Step, point_shelf: np.ndarray, direction_she
     """How far the step's map knows the straight way in to point_shelf free (``Mapper.free_to_m``), logged as
     the step's ``approach_free_m``: the arm moves fast only that far, guarded beyond."""
     free_m = ep.mapper.free_to_m(np.asarray(point_shelf, dtype=float), np.asarray(direction_shelf, dtype=float))
-    step.record["approach_free_m"] = None if free_m is None else round(free_m, 4)
+    # not rounded: a resumed episode sends the logged value again, and the same value gives the same motion
+    step.record["approach_free_m"] = None if free_m is None else float(free_m)
     return free_m
-
-
-def clear_point(seg: Segment, height_m: float) -> np.ndarray:
-    """(3,) metres, shelf frame: where the arm takes an unknown thing it clears.
-
-    The segment's camera-facing face (its contact point if the face is
-    unknown) at ``height_m`` above the floor.
-    """
-    face = np.asarray(seg.face_shelf if seg.face_shelf is not None else seg.contact_shelf, dtype=np.float64)
-    return np.array([face[0], face[1], height_m])
 
 
 def _pictures(ep: _Episode, step: _Step) -> None:

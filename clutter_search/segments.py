@@ -102,3 +102,13 @@ def find_segments(
                 face_shelf=face)
         for i, (_, cells, contact, direction, area, face) in enumerate(found)
     )
+
+
+def clear_point(seg: Segment, height_m: float) -> np.ndarray:
+    """(3,) metres, shelf frame: where the arm takes an unknown thing it clears.
+
+    The segment's camera-facing face (its contact point if the face is
+    unknown) at ``height_m`` above the floor.
+    """
+    face = np.asarray(seg.face_shelf if seg.face_shelf is not None else seg.contact_shelf, dtype=np.float64)
+    return np.array([face[0], face[1], height_m])

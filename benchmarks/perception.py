@@ -8,7 +8,10 @@ yaw fits, localisation and obstacle checks. The baseline is cv2.SIFT_create()
 most 2.0. Also the growth of the cycle from 12 models (12 objects x 1 view)
 to 144 (12 x 12); goal: less than 2x.
 
-    .venv/bin/python benchmarks/perception.py [--feature surf] [--repeat 5]
+Features are looked for where the compartment can appear in the image, as
+the loop does (``compartment_mask``); --whole-image for the whole image.
+
+    .venv/bin/python benchmarks/perception.py [--feature surf] [--repeat 5] [--whole-image]
 """
 
 from __future__ import annotations
@@ -46,6 +49,8 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=7, help="random scene seed")
     parser.add_argument("--model-scale", type=int, default=2, help="model views rendered at this x resolution")
     parser.add_argument("--serial", action="store_true", help="disparity after recognition, not beside it")
+    parser.add_argument("--whole-image", action="store_true",
+                        help="features from the whole image, not only where the compartment can appear (the loop's)")
     args = parser.parse_args()
 
     model_images = _model_images()
@@ -59,19 +64,21 @@ def main() -> int:
         frame = world.camera.capture()
         calib = world.camera.calibration
         cam2shelf = world.cam2shelf
+        shelf = None if args.whole_image else world.shelf
     rect = StereoRectifier(calib, source="sim")
     grey = cv2.cvtColor(frame.left, cv2.COLOR_BGR2GRAY)
     sift = cv2.SIFT_create()
     w, h = calib.image_size
     print(f"scene random-{args.seed}-8 at {w}x{h}, cycle feature {args.feature}, "
-          f"{'serial' if args.serial else 'disparity beside recognition'}")
+          f"{'serial' if args.serial else 'disparity beside recognition'}, "
+          f"features {'from the whole image' if args.whole_image else 'where the compartment can appear'}")
 
     rows = {}
     for label, views in (("12 models (12 objects x 1 view)", front_views),
                          ("144 models (12 objects x 12 views)", all_views)):
         recognizer = Recognizer(views, config, cache, {n: OBJECT_TYPES[n].size_m for n in names},
                                 {n: OBJECT_TYPES[n].shape for n in names})  # shapes: the yaw fit runs
-        with PerceptionCycle(rect, recognizer, cam2shelf, parallel=not args.serial) as perceive:
+        with PerceptionCycle(rect, recognizer, cam2shelf, parallel=not args.serial, shelf=shelf) as perceive:
             perceive(frame)  # warm-up: thread pool, first-call allocations
             stage_runs = []
 

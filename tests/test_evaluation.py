@@ -404,3 +404,29 @@ def test_an_interrupted_sweep_keeps_its_rows_and_leaves_no_ray_behind(sig, tmp_p
     for pid in left:
         os.kill(pid, signal.SIGKILL)
     assert not left, f"left running after the sweep ended: {left}"
+
+
+class _PidRunner:
+    """A runner that says which process ran each task."""
+
+    def __init__(self, threads: int) -> None:
+        pass
+
+    def __call__(self, task, attempt):
+        return os.getpid()
+
+
+def test_a_worker_is_replaced_by_a_fresh_process_after_its_share_of_tasks(ray_head):
+    from ray import cloudpickle
+
+    from clutter_search.evaluation.engine import ray_session, run_tasks
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import this test module
+    with ray_session(ray_head, workers=1) as engine:
+        done = list(run_tasks(list(range(5)), _PidRunner, engine, tasks_per_worker=2))
+    pids = [d.outcome for d in sorted(done, key=lambda d: d.task)]
+    assert all(d.error is None and d.attempts == 1 for d in done)
+    # one worker at a time: tasks 0-1 in one process, 2-3 in the next, 4 in a third
+    assert pids[0] == pids[1] != pids[2] == pids[3] != pids[4] and len(set(pids)) == 3
+    with pytest.raises(ValueError, match="tasks_per_worker"):
+        next(run_tasks([0], _PidRunner, engine, tasks_per_worker=0))

@@ -12,7 +12,11 @@ worker the next task and yields each task as it finishes. A worker that dies
 mid-task (killed, out of memory, its node lost) is replaced and the task
 retried, up to ``max_attempts``; then the task is yielded with an error and
 the sweep goes on. A worker that cannot start ends the sweep
-(:class:`EngineError`): it would fail the same way for every task.
+(:class:`EngineError`): it would fail the same way for every task. A worker
+is replaced by a fresh process after ``TASKS_PER_WORKER`` tasks: pybullet
+keeps about 4.4 MB of every simulated world's shelf meshes after the world
+is closed (docs/decisions.md), so a worker's memory would otherwise grow
+with the length of the sweep.
 """
 
 from __future__ import annotations
@@ -48,6 +52,11 @@ _WAIT_S = 1.0
 
 class EngineError(RuntimeError):
     """The sweep cannot go on: a worker cannot start, or Ray cannot be reached."""
+
+
+#: Tasks a worker process runs before it is replaced by a fresh one (its start costs seconds; the memory a
+#: simulated episode leaves in pybullet, ~4.4 MB, then stays under half a GB per worker).
+TASKS_PER_WORKER = 100
 
 
 @dataclass(frozen=True)
@@ -162,15 +171,18 @@ def _short(text: str, limit: int = 300) -> str:
 
 
 def run_tasks(tasks: Sequence[Any], make_runner: Callable[[int], Callable[[Any, int], Any]], engine: Engine, *,
-              max_attempts: int = 2) -> Iterator[Finished]:
+              max_attempts: int = 2, tasks_per_worker: int | None = TASKS_PER_WORKER) -> Iterator[Finished]:
     """Run ``tasks`` on ``engine.workers`` actors; yield each as it finishes, in finishing order.
 
     make_runner(threads) -> runner, runner(task, attempt) -> outcome; both are
     sent to the workers, so they must be picklable (module-level). A runner
     exception is yielded as an error; a dead worker is replaced and its task
-    retried until it has had ``max_attempts``. Stopping the iteration (Ctrl-C)
-    kills the workers.
+    retried until it has had ``max_attempts``. A worker that has run
+    ``tasks_per_worker`` tasks (None: no limit) is replaced by a fresh process
+    before its next one. Stopping the iteration (Ctrl-C) kills the workers.
     """
+    if tasks_per_worker is not None and tasks_per_worker < 1:
+        raise ValueError(f"tasks_per_worker: expected >= 1 or None, got {tasks_per_worker}")
     import ray
     from ray.exceptions import RayActorError, RayTaskError
 
@@ -193,11 +205,21 @@ def run_tasks(tasks: Sequence[Any], make_runner: Callable[[int], Callable[[Any, 
             raise EngineError(f"a worker died while starting: {_short(str(exc))}") from None
         queue = deque((task, 1) for task in tasks)
         running: dict[Any, tuple[int, Any, int]] = {}
+        ran = [0] * n  # tasks run by each worker process
+
+        def replace(i: int) -> None:
+            with contextlib.suppress(Exception):
+                ray.kill(actors[i])
+            actors[i] = start()
+            ran[i] = 0
 
         def submit(i: int) -> None:
             if queue:
+                if tasks_per_worker is not None and ran[i] >= tasks_per_worker:
+                    replace(i)
                 task, attempt = queue.popleft()
                 running[actors[i].run.remote(task, attempt)] = (i, task, attempt)
+                ran[i] += 1
 
         for i in range(n):
             submit(i)
@@ -213,9 +235,7 @@ def run_tasks(tasks: Sequence[Any], make_runner: Callable[[int], Callable[[Any, 
                     finished = Finished(task, attempt, error=f"error: {type(cause).__name__}: {_short(str(cause))}")
                 except RayActorError as exc:
                     check_started(exc)
-                    with contextlib.suppress(Exception):
-                        ray.kill(actors[i])
-                    actors[i] = start()
+                    replace(i)
                     if attempt < max_attempts:
                         logger.warning("worker died running %s (attempt %d); retrying: %s", task, attempt,
                                        _short(str(exc)))

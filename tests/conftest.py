@@ -70,3 +70,19 @@ def default_sigint() -> None:
     ignored, and Python then never raises KeyboardInterrupt; a process in a terminal's foreground has it.
     """
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def unknown_can_in_front():
+    """(database without the coffee can, scene): an unknown coffee can in front of a cereal box that hides a
+    tea box (the loop pushes the can twice, then clears it; tests/test_search_e2e.py, tests/test_resume.py)."""
+    from clutter_search.objectdb import ObjectDB, default_db_path, load_db
+    from clutter_search.sim.scenes import ObjectPlacement, SceneSpec
+
+    full = load_db(default_db_path())
+    db = ObjectDB(full.path, tuple(e for e in full if e.name != "coffee_can"))
+    scene = SceneSpec("unknown-in-front", (
+        ObjectPlacement("cereal_box", 0, 0.30, 0.25),
+        ObjectPlacement("coffee_can", 0, 0.30, 0.10),
+        ObjectPlacement("tea_box", 0, 0.30, 0.35),
+    ))
+    return db, scene

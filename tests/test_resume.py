@@ -32,6 +32,7 @@ from clutter_search.search import SearchConfig
 from clutter_search.sim.scene_file import scene_record
 from clutter_search.sim.scenes import ObjectPlacement, SceneSpec
 from clutter_search.wiring import EpisodeSpec, run_spec
+from conftest import unknown_can_in_front
 
 #: Three known objects, two of them behind another: three removals, each step a different view.
 SCENE = SceneSpec("resume-3", (
@@ -234,15 +235,7 @@ def test_run_resume_goes_on_with_the_shelf_as_it_is(tmp_path):
 def test_the_simulated_ur5e_resumes_after_its_pushes_to_the_same_sequence(tmp_path):
     """The simulated UR5e, an unknown coffee can pushed twice, then cleared, in front of the known objects
     (test_search_e2e): the writer killed after the two pushes, the world rebuilt by pushing again."""
-    from clutter_search.objectdb import ObjectDB
-
-    full = load_db(default_db_path())
-    db = ObjectDB(full.path, tuple(e for e in full if e.name != "coffee_can"))
-    scene = SceneSpec("unknown-in-front", (
-        ObjectPlacement("cereal_box", 0, 0.30, 0.25),
-        ObjectPlacement("coffee_can", 0, 0.30, 0.10),
-        ObjectPlacement("tea_box", 0, 0.30, 0.35),
-    ))
+    db, scene = unknown_can_in_front()
     spec = EpisodeSpec(scene=scene, config=SearchConfig(frames=1, max_steps=8, save_images=False))
     parts = {"db": db, "recognizer": build_recognizer(db, None)}
     whole, whole_dir = run_spec(spec, tmp_path, run_id="whole", **parts)

@@ -14,6 +14,7 @@ from clutter_search.report import removal_table, write_report
 from clutter_search.search import SearchConfig
 from clutter_search.sim.scenes import ObjectPlacement, SceneSpec
 from clutter_search.wiring import EpisodeSpec, run_spec
+from conftest import unknown_can_in_front
 
 
 @pytest.fixture(scope="module")
@@ -57,15 +58,7 @@ def test_an_unknown_thing_in_front_of_a_known_object_is_pushed_then_cleared(tmp_
     The thesis's loop pushes the unknown segment and, nothing revealed, would stop with the cereal
     box unreachable and the tea box never seen; the loop clears the can and goes on.
     """
-    from clutter_search.objectdb import ObjectDB, default_db_path, load_db
-
-    full = load_db(default_db_path())
-    db = ObjectDB(full.path, tuple(e for e in full if e.name != "coffee_can"))
-    scene = SceneSpec("unknown-in-front", (
-        ObjectPlacement("cereal_box", 0, 0.30, 0.25),
-        ObjectPlacement("coffee_can", 0, 0.30, 0.10),
-        ObjectPlacement("tea_box", 0, 0.30, 0.35),
-    ))
+    db, scene = unknown_can_in_front()
     spec = EpisodeSpec(scene=scene, planner="closest-first", resolution="full",
                           config=SearchConfig(frames=1, max_steps=8, save_images=False))
     result, run_dir = run_spec(spec, tmp_path, run_id="clear", db=db)

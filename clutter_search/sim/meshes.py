@@ -8,6 +8,7 @@ the shelf toward the camera. Texture coordinates index the atlas of
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -113,21 +114,25 @@ def object_mesh(obj: ObjectType) -> Mesh:
     return box_mesh(obj) if obj.shape == "box" else cylinder_mesh(obj)
 
 
+@functools.lru_cache(maxsize=64)
+def _mesh_lists(obj: ObjectType) -> dict[str, list]:
+    """``obj``'s visual mesh as the lists createVisualShape takes, made once per process and never changed.
+
+    pybullet keeps a reference to every list createVisualShape is given; the same lists for every world keep
+    a long-running process from growing (as ``shelf._panel_meshes``).
+    """
+    mesh = object_mesh(obj)
+    return {"vertices": mesh.vertices.tolist(), "indices": mesh.indices.reshape(-1).tolist(),
+            "uvs": mesh.uvs.tolist(), "normals": mesh.normals.tolist()}
+
+
 def create_textured_visual(client: int, obj: ObjectType) -> tuple[int, int]:
     """pybullet visual shape of ``obj`` and its loaded texture: (visual id, texture id)."""
     import pybullet as p
 
     from clutter_search.sim.objects import texture_path
 
-    mesh = object_mesh(obj)
-    vis = p.createVisualShape(
-        p.GEOM_MESH,
-        vertices=mesh.vertices.tolist(),
-        indices=mesh.indices.reshape(-1).tolist(),
-        uvs=mesh.uvs.tolist(),
-        normals=mesh.normals.tolist(),
-        physicsClientId=client,
-    )
+    vis = p.createVisualShape(p.GEOM_MESH, physicsClientId=client, **_mesh_lists(obj))
     return vis, p.loadTexture(str(texture_path(obj)), physicsClientId=client)
 
 

@@ -10,6 +10,7 @@ disparity range) so that stereo finds texture on them.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -117,6 +118,17 @@ def shelf_quads(shelf: ShelfGeometry, floor_height_m: float) -> tuple[list[_Quad
     return fridge, room
 
 
+@functools.lru_cache(maxsize=8)
+def _panel_meshes(shelf: ShelfGeometry, floor_height_m: float) -> tuple[tuple[list, list, list, list], ...]:
+    """The fridge's and the room's tiled meshes as the lists createVisualShape takes, made once per process.
+
+    The same list objects every time, and never changed: pybullet's createVisualShape keeps a reference to
+    every list it is given (about 4.4 MB for these two meshes), so fresh lists for every world would grow a
+    long-running process by that much per episode (docs/decisions.md).
+    """
+    return tuple(_tiled_mesh(quads) for quads in shelf_quads(shelf, floor_height_m))
+
+
 def build_shelf(client: int, shelf: ShelfGeometry, shelf2world: np.ndarray, floor_height_m: float) -> list[int]:
     """Create the shelf's bodies (static); returns their pybullet ids."""
     w, d, h, t, s = shelf.width_m, shelf.depth_m, shelf.height_m, BOARD_M, SIDE_M
@@ -142,13 +154,13 @@ def build_shelf(client: int, shelf: ShelfGeometry, shelf2world: np.ndarray, floo
     col = p.createCollisionShapeArray(
         [p.GEOM_BOX] * len(shapes), halfExtents=shapes, collisionFramePositions=positions, physicsClientId=client
     )
-    fridge, room = shelf_quads(shelf, floor_height_m)
+    fridge, room = _panel_meshes(shelf, floor_height_m)
     base = shelf2world[:3, 3].tolist()
-    for quads, tex_args, with_col in (
+    for mesh, tex_args, with_col in (
         (fridge, ("fridge", 215.0, 9.0, (132, 130, 128)), True),
         (room, ("room", 150.0, 30.0, (110, 128, 145)), False),
     ):
-        verts, idx, uvs, norms = _tiled_mesh(quads)
+        verts, idx, uvs, norms = mesh
         vis = p.createVisualShape(p.GEOM_MESH, vertices=verts, indices=idx, uvs=uvs, normals=norms,
                                   physicsClientId=client)
         body = p.createMultiBody(0, col if with_col else -1, vis, basePosition=base, physicsClientId=client)

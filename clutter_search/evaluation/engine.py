@@ -13,10 +13,9 @@ mid-task (killed, out of memory, its node lost) is replaced and the task
 retried, up to ``max_attempts``; then the task is yielded with an error and
 the sweep goes on. A worker that cannot start ends the sweep
 (:class:`EngineError`): it would fail the same way for every task. A worker
-is replaced by a fresh process after ``TASKS_PER_WORKER`` tasks: pybullet
-keeps about 4.4 MB of every simulated world's shelf meshes after the world
-is closed (docs/decisions.md), so a worker's memory would otherwise grow
-with the length of the sweep.
+is replaced by a fresh process after ``TASKS_PER_WORKER`` tasks, so whatever
+a library keeps from one episode to the next cannot grow with the length of
+the sweep (pybullet did: docs/decisions.md).
 """
 
 from __future__ import annotations
@@ -54,8 +53,8 @@ class EngineError(RuntimeError):
     """The sweep cannot go on: a worker cannot start, or Ray cannot be reached."""
 
 
-#: Tasks a worker process runs before it is replaced by a fresh one (its start costs seconds; the memory a
-#: simulated episode leaves in pybullet, ~4.4 MB, then stays under half a GB per worker).
+#: Tasks a worker process runs before it is replaced by a fresh one: a bound on any memory a library keeps
+#: between episodes, at the cost of one worker start (a few seconds) per 100 episodes.
 TASKS_PER_WORKER = 100
 
 

@@ -43,14 +43,20 @@ class FrameCheckConfig:
     #: Largest vertical shift of the right view against the left, as a fraction of the image height
     #: (rectified pairs: 0; the raw Bumblebee2 pair: a few pixels).
     row_shift_max: float = 0.03
+    #: A shift is only measured when the phase correlation has a peak at least this strong (0..1): a shelf
+    #: left nearly empty, its walls at several depths, can give none, and then no shift is read from noise.
+    #: Simulated pairs (seeds 30001-30040, both resolutions): clean ones 0.17 or more, shifted ones 0.14 or
+    #: more, the one clean pair refused before the peak was asked about -0.02.
+    shift_peak_min: float = 0.05
 
 
 def _grey(image: np.ndarray) -> np.ndarray:
     return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
 
 
-def row_shift_px(left: np.ndarray, right: np.ndarray) -> float:
-    """Vertical shift of ``right`` against ``left`` (HxW[x3] uint8 views of one size), pixels of the full image.
+def row_shift_px(left: np.ndarray, right: np.ndarray) -> tuple[float, float]:
+    """Vertical shift of ``right`` against ``left`` (HxW[x3] uint8 views of one size), pixels of the full image,
+    and the strength of the correlation peak it was read from (``cv2.phaseCorrelate``'s response, 0..1).
 
     Phase correlation of the two views shrunk to a fixed width: the scene's
     horizontal disparity moves the peak along x only, so its y is the shift.
@@ -60,8 +66,8 @@ def row_shift_px(left: np.ndarray, right: np.ndarray) -> float:
     size = (max(1, round(width * scale)), max(1, round(height * scale)))
     a, b = (cv2.resize(_grey(v), size, interpolation=cv2.INTER_AREA).astype(np.float32) for v in (left, right))
     window = cv2.createHanningWindow(size, cv2.CV_32F)
-    (_, dy), _ = cv2.phaseCorrelate(a, b, window)
-    return abs(dy) / scale
+    (_, dy), peak = cv2.phaseCorrelate(a, b, window)
+    return abs(dy) / scale, float(peak)
 
 
 def frame_problem(frame: StereoFrame, calibration: StereoCalibration,
@@ -82,8 +88,10 @@ def frame_problem(frame: StereoFrame, calibration: StereoCalibration,
         if spread < config.blank_std_max:
             return (f"{name} view is blank (grey levels vary by {spread:.1f}, less than "
                     f"{config.blank_std_max}; mean {float(view.mean()):.0f})")
-    shift = row_shift_px(views["left"], views["right"])
-    if shift > config.row_shift_max * height:
+    shift, peak = row_shift_px(views["left"], views["right"])
+    if peak < config.shift_peak_min:
+        logger.debug("vertical shift not measured: no correlation peak (%.2f < %.2f)", peak, config.shift_peak_min)
+    elif shift > config.row_shift_max * height:
         return (f"right view is shifted {shift:.0f} px vertically against the left, more than "
                 f"{config.row_shift_max:.0%} of the height: the pair does not fit its calibration")
     return None

@@ -329,3 +329,22 @@ def test_an_arm_fault_with_the_simulated_ur5e_halts_it_and_nothing_moves_after(t
     [(_, arm)] = devices
     assert type(arm.arm).__name__ == "SimArm"
     assert arm.sent == ["home", "remove", "stop"] and arm.refused == []
+
+
+def test_a_nearly_empty_shelf_is_not_refused_for_a_shift_it_does_not_have():
+    # One glossy cookie box alone on the shelf (what was left of random scene 30030 after five removals): the
+    # walls at several depths give the phase correlation no peak, and the shift read from it was 15-19 px,
+    # over the 3% limit; the clean pair was refused. Without a peak no shift is read.
+    from clutter_search.frame_check import row_shift_px
+    from clutter_search.sim import Bumblebee2Config, SimWorld
+    from clutter_search.sim.scenes import ObjectPlacement, SceneSpec
+
+    scene = SceneSpec("cookie-alone", (ObjectPlacement("cookie_box", 0, 0.4549, 0.3091, -16.49),))
+    with SimWorld(scene, camera_config=Bumblebee2Config().at_resolution(512, 384), noise=True) as world:
+        calibration = world.camera.calibration
+        for _ in range(3):
+            frame = world.camera.capture()
+            shift, peak = row_shift_px(frame.left, frame.right)
+            assert shift > 0.03 * 384 and peak < 0.05  # the case: a large shift read from no peak
+            assert frame_problem(frame, calibration) is None
+    # (a shifted pair of a textured shelf is still refused: test_simulated_camera_faults_are_retaken_...)

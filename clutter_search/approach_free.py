@@ -36,28 +36,35 @@ def free_to_m(
     not. The way is free up to the first cell that is not free whose square
     comes within margin_m of the line (its centre within margin_m plus half
     a cell diagonal), less margin_m, and never past the map's edge (the
-    back or a side wall), less margin_m. The target's own face ends it too,
-    so the free distance stops margin_m and about a cell before the face.
-    Space in front of the opening (y < 0) is not on the map and counts as
-    free (the arms check their routes there against the cabinet). Returns
-    >= 0; 0 when the map knows nothing free past the opening. ValueError for
-    a direction that does not point into the shelf.
+    back or a side wall), less margin_m; at a side wall the tool's corridor
+    (margin_m either side of the line) ends it, so a line that enters the
+    shelf within margin_m of a side wall, or outside it, is free for 0 m.
+    The target's own face ends it too, so the free distance stops margin_m
+    and about a cell before the face. Space in front of the opening (y < 0)
+    is not on the map and counts as free (the arms check their routes there
+    against the cabinet). Returns >= 0; 0 when the map knows nothing free
+    past the opening, and for a direction that does not point into the shelf
+    (the arm refuses such an approach itself).
     """
     point = np.asarray(point_shelf, dtype=np.float64).reshape(3)
     d = np.asarray(direction_shelf, dtype=np.float64).reshape(3)
     heading = d[:2]
     norm = float(np.linalg.norm(heading))
     if not (math.isfinite(norm) and norm > 1e-9 and heading[1] / norm > 1e-6):
-        raise ValueError(f"free_to_m: the approach direction {d.tolist()} does not point into the shelf")
+        return 0.0
     u = heading / norm
     opening = point[:2] - u * (point[1] / u[1])
     rows, cols = states.shape
-    # where the line leaves the map: through the back wall (y = rows * cell_m) or a side wall
+    width = cols * cell_m
+    if not margin_m <= opening[0] <= width - margin_m:
+        return 0.0  # the tool's corridor starts beside the map: nothing known about it
+    # where the line leaves the map: through the back wall (y = rows * cell_m), or where the corridor
+    # reaches a side wall
     ends = [(rows * cell_m - opening[1]) / u[1]]
     if u[0] > 1e-12:
-        ends.append((cols * cell_m - opening[0]) / u[0])
+        ends.append((width - margin_m - opening[0]) / u[0])
     elif u[0] < -1e-12:
-        ends.append(-opening[0] / u[0])
+        ends.append((opening[0] - margin_m) / -u[0])
     free = min(ends)
     r, c = np.nonzero(states != CellState.OBSERVED)
     if len(r):

@@ -282,13 +282,24 @@ def _wall_time_s(episode: Episode) -> float:
 
 def restore(episode: Episode, config: SearchConfig, known_names: Collection[str] | None = None,
             repaired_line: int | None = None) -> Resumed:
-    """The loop's memory at the end of ``episode``'s logged steps, and its resume record."""
+    """The loop's memory at the end of ``episode``'s logged steps, and its resume record.
+
+    ResumeError, naming the log and the step, when a step record lacks what a resume needs (e.g. a push
+    logged before steps recorded their segment, or a removal whose detection is missing).
+    """
     state = EpisodeState(ObjectTracker(config.track_radius_m))
+    commands = []
     for rec in episode.steps:
-        _restore_step(state, rec, config.target)
+        try:
+            _restore_step(state, rec, config.target)
+            command = _command(rec, config)
+        except (KeyError, StopIteration, TypeError, ValueError) as exc:
+            raise ResumeError(f"cannot resume {episode.path}: step {rec.get('step', '?')} lacks what a resume "
+                              f"needs ({type(exc).__name__}: {exc or 'a detection of the removed object'})") from None
+        if command is not None:
+            commands.append(command)
     acted = [rec for rec in episode.steps if not _faulted(rec)]
     device_state = next((rec["device_state"] for rec in reversed(acted) if "device_state" in rec), None)
-    commands = [c for c in (_command(rec, config) for rec in episode.steps) if c is not None]
     record = {
         "time_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(),
         "after_step": _last_step(episode),

@@ -79,14 +79,21 @@ def test_an_oblique_approach_is_measured_along_its_top_view_from_where_it_crosse
     assert free_to_m(states, CELL_M, point, direction, MARGIN_M) == pytest.approx(expected)
     # no obstacle: free until the line leaves the map, through the back wall here (y = 0.40 m) ...
     assert free_to_m(free_map(), CELL_M, point, direction, MARGIN_M) == pytest.approx(0.40 / u[1] - MARGIN_M)
-    # ... or through the right wall (x = 0.60 m) for a line turned further
+    # ... or where the tool's corridor reaches the right wall (x = 0.60 m) for a line turned further
     assert free_to_m(free_map(), CELL_M, np.array([0.55, 0.30, 0.08]), np.array([1.0, 1.0, 0.0]),
-                     MARGIN_M) == pytest.approx(0.35 * math.sqrt(2.0) - MARGIN_M)
+                     MARGIN_M) == pytest.approx((0.35 - MARGIN_M) * math.sqrt(2.0) - MARGIN_M)
 
 
-def test_a_direction_out_of_the_shelf_is_refused():
-    with pytest.raises(ValueError, match="does not point into the shelf"):
-        free_to_m(free_map(), CELL_M, np.array([0.3, 0.2, 0.1]), np.array([1.0, 0.0, 0.0]), MARGIN_M)
+@pytest.mark.parametrize("x_m", [-0.03, 0.01, 0.59, 0.63])
+def test_a_way_in_beside_or_outside_a_side_wall_is_not_known_free(x_m):
+    # the map knows nothing of the tool's corridor there (detections may lie up to 5 cm outside the compartment)
+    assert free_to_m(free_map(), CELL_M, np.array([x_m, 0.30, 0.08]), INTO, MARGIN_M) == 0.0
+    assert free_to_m(free_map(), CELL_M, np.array([0.30, 0.30, 0.08]), INTO, MARGIN_M) > 0.3
+
+
+def test_a_direction_out_of_the_shelf_is_not_free():
+    for direction in ([1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]):
+        assert free_to_m(free_map(), CELL_M, np.array([0.3, 0.2, 0.1]), np.array(direction), MARGIN_M) == 0.0
 
 
 def test_the_mapper_knows_nothing_before_its_first_frame():

@@ -253,3 +253,19 @@ def test_the_simulated_ur5e_resumes_after_its_pushes_to_the_same_sequence(tmp_pa
     assert ep.resumes[0]["world"]["results_differing_at_steps"] == []
     assert ep.resumes[0]["world"]["max_deviation_m"] == 0.0  # pybullet: the same commands, the same world
     assert ep.end["pushes"] == whole.pushes and ep.end["clears"] == whole.clears == 1
+
+
+def test_a_step_without_what_a_resume_needs_is_refused_not_a_traceback(parts, tmp_path, capsys):
+    # the removal of step 1 names a detection the step no longer lists (a log from other code, or edited)
+    run_dir = _cut_by_fault(parts, tmp_path, 2)
+    lines = (run_dir / "episode.jsonl").read_text().splitlines()
+    step1 = json.loads(lines[1])
+    assert step1["type"] == "step" and step1["action"]["kind"] == "remove"
+    step1["detections"] = [d for d in step1["detections"] if d["key"] != step1["action"]["key"]]
+    lines[1] = json.dumps(step1)
+    (run_dir / "episode.jsonl").write_text("\n".join(lines) + "\n")
+    before = _digest(run_dir)
+    assert main(["simulate", "--resume", str(run_dir)]) == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and f"cannot resume {run_dir / 'episode.jsonl'}: step 1 lacks" in err, err
+    assert _digest(run_dir) == before

@@ -248,7 +248,8 @@ def test_search_window_of_a_mask_keeps_the_whole_image_keypoints():
             whole = _fast_hessian(sums, msum, 4, 3, 100.0)
             windowed = _fast_hessian(sums, msum, 4, 3, 100.0, _mask_bbox(mask) or (0, -1, 0, -1))
             np.testing.assert_array_equal(windowed, whole, err_msg=f"mask {name}")
-        assert len(_fast_hessian(sums, msum, 4, 3, 100.0)) > 0  # the speckle mask keeps some: not vacuous
+            if name in ("middle", "corner", "blob"):
+                assert len(whole) > 10, f"mask {name}: too few keypoints for the comparison to mean much"
 
 
 def test_masked_detect_and_compute_is_the_masked_whole_image_result():

@@ -20,6 +20,7 @@ import os
 import shutil
 import subprocess
 import sys
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
@@ -64,6 +65,24 @@ pytestmark = pytest.mark.filterwarnings("ignore:.*encountered in:RuntimeWarning"
 fuzz = settings(FUZZ_SETTINGS, max_examples=max(1, FUZZ_INPUTS // INPUTS_PER_EXAMPLE))
 
 
+@pytest.fixture(scope="module")
+def scratch(tmp_path_factory):
+    """mktemp(name) -> a new folder: in memory (/dev/shm) where the machine has it, else under pytest's tmp.
+
+    Every input is a file written, parsed and read back: on a disk folder that file traffic was a sixth of
+    the 40,000 inputs' minute (58 s against 49 s in memory, quiet machine).
+    """
+    shm = Path("/dev/shm")
+    if not (shm.is_dir() and os.access(shm, os.W_OK)):
+        yield tmp_path_factory.mktemp
+        return
+    root = Path(tempfile.mkdtemp(prefix="clutter-search-fuzz-", dir=shm))
+    try:
+        yield lambda name: Path(tempfile.mkdtemp(prefix=f"{name}-", dir=root))
+    finally:
+        shutil.rmtree(root, ignore_errors=True)
+
+
 def check_parse(path: Path, blob: bytes, parse: Callable[[Path], object], error: type[Exception]) -> object:
     """Write ``blob`` to ``path``, parse it; only ``error`` naming the path may escape; the folder is unchanged.
 
@@ -93,8 +112,8 @@ def check_parse(path: Path, blob: bytes, parse: Callable[[Path], object], error:
 
 
 @pytest.fixture(scope="module")
-def db_dir(tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("fuzz-db")
+def db_dir(scratch) -> Path:
+    folder = scratch("fuzz-db")
     shutil.copytree(DATA / "objectdb" / "models", folder / "models")
     return folder
 
@@ -130,9 +149,9 @@ def _cam2shelf() -> np.ndarray:
 
 
 @pytest.fixture(scope="module")
-def calib_files(tmp_path_factory) -> dict[str, bytes]:
+def calib_files(scratch) -> dict[str, bytes]:
     """The valid bytes of a calibration and of a cam2shelf transform in each format transform_from_file reads."""
-    folder = tmp_path_factory.mktemp("fuzz-calib-valid")
+    folder = scratch("fuzz-calib-valid")
     calibration_to_yaml(_calibration(), folder / "calib.yml", cam2shelf=_cam2shelf())
     transform_to_yaml(folder / "cam2shelf.yml", "cam2shelf", _cam2shelf(), reprojection_rms_px=0.4)
     np.savetxt(folder / "cam2shelf.txt", _cam2shelf())
@@ -144,8 +163,8 @@ def calib_files(tmp_path_factory) -> dict[str, bytes]:
 
 
 @pytest.fixture(scope="module")
-def fuzz_dir(tmp_path_factory) -> Path:
-    return tmp_path_factory.mktemp("fuzz")
+def fuzz_dir(scratch) -> Path:
+    return scratch("fuzz")
 
 
 #: The calibration loader's files: the calibration (half the inputs) and a transform in each format it reads.
@@ -174,9 +193,9 @@ def test_calibration_loader_raises_only_calibrationerror(calib_files, fuzz_dir, 
 
 
 @pytest.fixture(scope="module")
-def valid_episode(tmp_path_factory) -> bytes:
+def valid_episode(scratch) -> bytes:
     """An episode.jsonl as the loop writes it: start, three steps (a remove, a push, a failed remove), end."""
-    run = tmp_path_factory.mktemp("fuzz-episode-valid")
+    run = scratch("fuzz-episode-valid")
     with EpisodeLog(run) as log:
         log.start(config={"frames": 3, "max_steps": 40, "push_distance_m": 0.02}, seed=7,
                   scene={"name": "fridge-default", "placements": [

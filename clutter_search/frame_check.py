@@ -44,9 +44,8 @@ class FrameCheckConfig:
     #: (rectified pairs: 0; the raw Bumblebee2 pair: a few pixels).
     row_shift_max: float = 0.03
     #: A shift is only measured when the phase correlation has a peak at least this strong (0..1): a shelf
-    #: left nearly empty, its walls at several depths, can give none, and then no shift is read from noise.
-    #: Simulated pairs (seeds 30001-30040, both resolutions): clean ones 0.17 or more, shifted ones 0.14 or
-    #: more, the one clean pair refused before the peak was asked about -0.02.
+    #: left nearly empty, its walls at several depths, can give none, and then no shift is read from noise
+    #: (how the value was chosen: docs/decisions.md).
     shift_peak_min: float = 0.05
 
 

@@ -32,7 +32,7 @@ camera moved 0.2-1.6 m away (Table 5.1) and object turned -60..60 deg at
 1 m (Table 5.2); inliers and found, printed beside the thesis's numbers.
 
     .venv/bin/python benchmarks/recognition.py [--scenes 50] [--feature surf|sift] [--model-scale 2]
-        [--db object_db.xml] [--unknown 4]
+        [--db object_db.xml] [--unknown 4] [--camera-effects all]
 """
 
 from __future__ import annotations
@@ -52,6 +52,7 @@ from clutter_search.model_features import ModelFeatureCache, ModelImage, default
 from clutter_search.perception_cycle import PerceptionCycle
 from clutter_search.recognition import RecognitionConfig, Recognizer
 from clutter_search.sim import OBJECT_TYPES, Bumblebee2Config, ObjectPlacement, SceneSpec, SimWorld, random_scene
+from clutter_search.sim.camera_effects import CameraEffects
 from clutter_search.sim.models import render_model_views
 from clutter_search.sim.objects import texture_path
 from clutter_search.stereo import StereoRectifier
@@ -254,7 +255,8 @@ def run_scenes(args, recognizer: Recognizer, unknown: frozenset[str] = frozenset
         seed = args.seed + i
         n = 4 + (i % 5)
         scene = random_scene(seed, n)
-        with SimWorld(scene, noise=True) as world:
+        camera = Bumblebee2Config(effects=CameraEffects.parse(args.camera_effects))
+        with SimWorld(scene, camera_config=camera, noise=True) as world:
             frame = world.camera.capture()
             rect = StereoRectifier(world.camera.calibration, source="sim")
             with PerceptionCycle(rect, recognizer, world.cam2shelf, localization=loc_cfg) as perceive:
@@ -322,6 +324,9 @@ def main() -> int:
     parser.add_argument("--unknown", type=int, default=0, metavar="K",
                         help="leave K object types (every n-th sorted name) out of the database but keep them in "
                         "the scenes; detections on them are false positives, recall is over the known types")
+    parser.add_argument("--camera-effects", default="none", metavar="LIST",
+                        help="real-camera effects of the scene camera: none (default), all, or some of "
+                        "lamp,defocus,vignetting,exposure,bayer (the model views stay as the database has them)")
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s")

@@ -47,7 +47,7 @@ logger = logging.getLogger(__name__)
 RESUMABLE_STATUSES = ("interrupted", "arm fault", "camera timeout", "bad frames", "camera fault")
 #: Start-record fields a resumed run must repeat exactly: what makes it the same episode.
 SAME_EPISODE_FIELDS = ("scene", "planner", "config", "camera", "arm", "resolution", "noise", "object_db_digest",
-                       "image_size", "known_names", "cam2shelf", "frame_check")
+                       "image_size", "known_names", "cam2shelf", "frame_check", "camera_effects")
 #: A rebuilt world whose objects stand further than this from the logged ground truth is reported (m).
 REPLAY_TOLERANCE_M = 1e-3
 

@@ -75,6 +75,8 @@ class EpisodeSpec:
     resolution: str = "full"
     #: Simulated camera: sensor noise on the renders (seeded), so the k frames of a step differ.
     noise: bool = True
+    #: Simulated camera: real-camera effects, ``none``, ``all`` or names (``sim.camera_effects.CameraEffects.parse``).
+    camera_effects: str = "none"
     #: Object database (None: the shipped one or CLUTTER_SEARCH_DB).
     db_path: str | os.PathLike[str] | None = None
     #: Recogniser feature name (None: the recogniser's default).
@@ -233,6 +235,10 @@ def run_spec(
         check_viewer_spec(spec.viewer)
     check_choice("planner", spec.planner, sorted(PLANNERS))
     check_choice("resolution", spec.resolution, list(RESOLUTIONS))
+    if spec.needs_world:
+        from clutter_search.sim.camera_effects import CameraEffects
+
+        CameraEffects.parse(spec.camera_effects)  # a bad name is refused before anything is built
     if db is None:
         db = load_db(spec.db_path if spec.db_path is not None else default_db_path())
     check_choice("target", spec.config.target, list(db.names))
@@ -246,6 +252,8 @@ def run_spec(
                  planner=spec.planner, camera=spec.camera, arm=spec.arm, resolution=spec.resolution,
                  noise=spec.noise, known_names=list(db.names), object_db=str(db.path),
                  frame_check=spec.frame_check, inject=[str(s) for s in spec.inject])
+    if spec.camera_effects != "none":  # only then: the start records of the ideal camera stay as they were
+        start["camera_effects"] = spec.camera_effects
     episode = None
     if resume is not None:  # refused before anything is built when the log or the settings forbid it
         episode = read_for_resume(resume)
@@ -256,8 +264,10 @@ def run_spec(
         world = None
         if spec.needs_world:
             from clutter_search.sim import Bumblebee2Config, SimWorld
+            from clutter_search.sim.camera_effects import CameraEffects
 
-            camera_config = Bumblebee2Config().at_resolution(*RESOLUTIONS[spec.resolution])
+            camera_config = Bumblebee2Config(effects=CameraEffects.parse(spec.camera_effects))
+            camera_config = camera_config.at_resolution(*RESOLUTIONS[spec.resolution])
             world = stack.enter_context(SimWorld(spec.scene, camera_config=camera_config, noise=spec.noise))
         camera = make_camera(spec.camera, world=world, config=spec.camera_config)
         if spec.camera != "sim":  # the world closes its own camera

@@ -26,9 +26,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
+from clutter_search.bayer import BAYER_PATTERNS as COLOUR_PATTERNS
+from clutter_search.bayer import demosaic
 from clutter_search.calibration import calibration_from_yaml
 from clutter_search.interfaces import CameraError, CameraTimeout, StereoCalibration, StereoFrame
 
@@ -36,17 +37,8 @@ logger = logging.getLogger(__name__)
 
 WIDTH, HEIGHT = 1024, 768
 
-# cv2 names a Bayer pattern by the second row's second and third pixels, so a
-# sensor whose top-left 2x2 tile reads R G / G B is cv2's "BayerBG".
-_CV2_BAYER = {
-    "RGGB": cv2.COLOR_BayerBG2BGR,
-    "BGGR": cv2.COLOR_BayerRG2BGR,
-    "GRBG": cv2.COLOR_BayerGB2BGR,
-    "GBRG": cv2.COLOR_BayerGR2BGR,
-}
-
 #: Values of ``BB2CaptureConfig.bayer_pattern`` (YYYY: a monochrome head).
-BAYER_PATTERNS = (*sorted(_CV2_BAYER), "YYYY")
+BAYER_PATTERNS = (*COLOUR_PATTERNS, "YYYY")
 
 # libdc1394-2 constants (dc1394/types.h, video.h, capture.h)
 _VIDEO_MODE_FORMAT7_3 = 91
@@ -93,28 +85,6 @@ def interleave(left: np.ndarray, right: np.ndarray) -> np.ndarray:
     if left.shape != right.shape or left.dtype != np.uint8 or left.ndim != 2:
         raise ValueError(f"interleave: expected two HxW uint8 images, got {left.shape} and {right.shape}")
     return (left.astype(np.uint16) << 8) | right.astype(np.uint16)
-
-
-def demosaic(mosaic: np.ndarray, pattern: str) -> np.ndarray:
-    """HxWx3 uint8 BGR image of an HxW uint8 Bayer mosaic with top-left tile ``pattern``."""
-    try:
-        code = _CV2_BAYER[pattern.upper()]
-    except KeyError:
-        raise ValueError(f"Bayer pattern {pattern!r}: expected one of {sorted(_CV2_BAYER)}") from None
-    return cv2.cvtColor(mosaic, code)
-
-
-def mosaic_from_bgr(bgr: np.ndarray, pattern: str) -> np.ndarray:
-    """HxW uint8 Bayer mosaic that a sensor with tile ``pattern`` records of HxWx3 BGR (tests)."""
-    pattern = pattern.upper()
-    if pattern not in _CV2_BAYER:
-        raise ValueError(f"Bayer pattern {pattern!r}: expected one of {sorted(_CV2_BAYER)}")
-    channel = {"B": 0, "G": 1, "R": 2}
-    out = np.empty(bgr.shape[:2], np.uint8)
-    for k, colour in enumerate(pattern):
-        r, c = divmod(k, 2)
-        out[r::2, c::2] = bgr[r::2, c::2, channel[colour]]
-    return out
 
 
 def rectify_frame(frame: StereoFrame, calib: StereoCalibration) -> StereoFrame:

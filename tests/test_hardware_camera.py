@@ -7,6 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
+from clutter_search.bayer import demosaic, mosaic_from_bgr
 from clutter_search.interfaces import CalibrationError, StereoCalibration, StereoCamera, StereoFrame
 from hardware import bumblebee2
 from hardware.bumblebee2 import (
@@ -14,9 +15,7 @@ from hardware.bumblebee2 import (
     Bumblebee2,
     Bumblebee2Error,
     deinterleave,
-    demosaic,
     interleave,
-    mosaic_from_bgr,
 )
 from hardware.calibrate import board_points, calibrate_stereo, image_pairs, parse_board, render_board_view
 from hardware.replay import ReplayCamera, ReplayEnd, ReplayError, record

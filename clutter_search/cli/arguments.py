@@ -12,6 +12,29 @@ RESOLUTION_HELP = ("simulated camera: full (1024x768, default) or half (512x384:
                    "recognition is weaker: 15 random scenes 93%% against full's 100%%, with four times the pushes)")
 
 
+#: --camera-effects of the simulated camera (simulate, sim snapshot, evaluate)
+CAMERA_EFFECTS_HELP = ("simulated camera: real-camera effects, none (default), all, or some of "
+                       "lamp,defocus,vignetting,exposure,bayer joined by commas (lamp brightness per scene, "
+                       "lens defocus, vignetting, per-frame exposure drift, RGGB Bayer mosaic demosaiced as the "
+                       "Bumblebee2 driver does; clutter_search/sim/camera_effects.py)")
+
+
+def camera_effects(text: str) -> str:
+    """A ``--camera-effects`` value, checked (``CameraEffects.parse``) and lower-cased."""
+    from clutter_search.sim.camera_effects import CameraEffects
+
+    try:
+        CameraEffects.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text.strip().lower()
+
+
+def add_camera_effects_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--camera-effects", type=camera_effects, default="none", metavar="LIST",
+                        help=CAMERA_EFFECTS_HELP)
+
+
 def image_size(text: str) -> tuple[int, int]:
     """``"WxH"`` -> (width, height) in pixels, both positive."""
     try:

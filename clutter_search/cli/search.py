@@ -11,8 +11,9 @@ from typing import Any
 from clutter_search.cli.arguments import (
     RESOLUTION_HELP,
     add_arm_config_option,
-    add_inject_option,
     add_bumblebee2_options,
+    add_camera_effects_option,
+    add_inject_option,
     add_scene_options,
     arm_config,
     bumblebee2_config,
@@ -69,6 +70,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--teleport", action="store_true", help="remove/push by teleporting objects (fast, no arm)")
     p.add_argument("--resolution", default="full", help=RESOLUTION_HELP)
     p.add_argument("--no-noise", action="store_true", help="noise-free renders")
+    add_camera_effects_option(p)
     p.set_defaults(func=cmd_simulate, default_of=p.get_default)
 
     p = subparsers.add_parser(
@@ -190,7 +192,7 @@ def _finish(result: Any, run_dir: Path, write_html: bool) -> int:
 
 def cmd_simulate(args: argparse.Namespace) -> int:
     return _run(args, "simulate", camera="sim", arm="teleport" if args.teleport else "sim",
-                resolution=args.resolution, noise=not args.no_noise)
+                resolution=args.resolution, noise=not args.no_noise, camera_effects=args.camera_effects)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -280,7 +282,9 @@ def _resumed_spec(spec: Any, args: argparse.Namespace, command: str) -> Any:
     if command == "simulate":
         spec = replace(spec, arm="teleport" if args.teleport or start.get("arm") == "teleport" else "sim",
                        resolution=args.resolution if given("resolution") else start.get("resolution"),
-                       noise=False if args.no_noise else start.get("noise"))
+                       noise=False if args.no_noise else start.get("noise"),
+                       camera_effects=args.camera_effects if given("camera_effects")
+                       else start.get("camera_effects", "none"))
     if any(given(dest) for dest in ("scene", "scene_file", "seed", "objects")):
         return replace(spec, scene=scene_from_args(args))
     if spec.needs_world and start.get("scene") is not None:

@@ -11,7 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from clutter_search.cli.arguments import add_scene_options, image_size, scene_from_args
+from clutter_search.cli.arguments import add_camera_effects_option, add_scene_options, image_size, scene_from_args
 
 logger = logging.getLogger(__name__)
 
@@ -27,6 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                       help="no sensor noise on the images (default: noise on, as in simulate)")
     snap.add_argument("--size", type=image_size, default=None, metavar="WxH",
                       help="image size (default 1024x768; focal length scales)")
+    add_camera_effects_option(snap)
     snap.add_argument("--out", required=True, type=Path, help="output directory (created)")
     snap.set_defaults(func=_snapshot)
 
@@ -49,7 +50,9 @@ def _snapshot(args) -> int:
     except ValueError as exc:
         logger.error("%s", exc)
         return 2
-    config = Bumblebee2Config()
+    from clutter_search.sim.camera_effects import CameraEffects
+
+    config = Bumblebee2Config(effects=CameraEffects.parse(args.camera_effects))
     if args.size:
         config = config.at_resolution(*args.size)
     out: Path = args.out

@@ -26,6 +26,7 @@ import pybullet as p
 
 from clutter_search.calibration import calibration_from_yaml, calibration_to_yaml
 from clutter_search.interfaces import StereoCalibration, StereoFrame
+from clutter_search.sim.camera_effects import CameraEffects
 from clutter_search.sim.sensor_noise import GaussianNoise
 
 logger = logging.getLogger(__name__)
@@ -94,6 +95,9 @@ class Bumblebee2Config:
     #: Clip planes, metres.
     near_m: float = 0.05
     far_m: float = 8.0
+    #: Real-camera effects (lamp, defocus, vignetting, exposure, Bayer; :mod:`clutter_search.sim.camera_effects`);
+    #: all off by default: the ideal pinhole with read noise only.
+    effects: CameraEffects = field(default_factory=CameraEffects)
 
     def at_resolution(self, width: int, height: int) -> Bumblebee2Config:
         """The same camera at another image size, focal length scaled with width."""
@@ -275,6 +279,7 @@ class SimBumblebee2:
 
     def __post_init__(self) -> None:
         self._noise = GaussianNoise(self.config.noise_sigma_dn, self.config.noise_seed)
+        self._exposure = self.config.effects.exposure_rng()
         self._renders: dict[str, tuple[Hashable, RenderResult]] = {}
         self.stats = CameraStats()
 
@@ -289,15 +294,24 @@ class SimBumblebee2:
 
     @property
     def noise_state(self) -> dict[str, Any]:
-        """Where the sensor-noise stream stands (``GaussianNoise.state``); set it to continue a stream."""
-        return {"camera_noise": self._noise.state}
+        """Where the sensor's random streams stand (read noise, and exposure drift when on); set it to continue."""
+        state = {"camera_noise": self._noise.state}
+        if self.config.effects.exposure_drift:
+            state["camera_exposure"] = self._exposure.bit_generator.state
+        return state
 
     @noise_state.setter
     def noise_state(self, value: dict[str, Any]) -> None:
         self._noise.state = value["camera_noise"]
+        if "camera_exposure" in value:
+            self._exposure.bit_generator.state = value["camera_exposure"]
 
     def render(self, which: str = "left") -> RenderResult:
-        """The ``"left"`` or ``"right"`` view of the scene now, glossy effects applied, no noise (read-only)."""
+        """The ``"left"`` or ``"right"`` view of the scene now, glossy washout and optics applied, no noise (read-only).
+
+        Optics: the config's defocus and vignetting (``CameraEffects.optics``); the sensor's effects
+        (exposure, Bayer, read noise) differ per frame and come in :meth:`capture`.
+        """
         if which not in ("left", "right"):
             raise ValueError(f"view must be 'left' or 'right', got {which!r}")
         c = self.config
@@ -310,6 +324,8 @@ class SimBumblebee2:
         result = render_view(self.client, c.K, c.image_size, cam2world, self.light, self.shelf2world, c.near_m, c.far_m)
         if self.postprocess is not None:
             result.bgr = self.postprocess(result, cam2world)
+        if c.effects.changes_optics:
+            result.bgr = c.effects.optics(result.bgr)
         for array in (result.bgr, result.z_m, result.seg):
             array.flags.writeable = False
         self._renders[which] = (key, result)
@@ -320,11 +336,18 @@ class SimBumblebee2:
         return result
 
     def capture(self) -> StereoFrame:
-        """Both views, BGR uint8, already rectified; with noise on, fresh noise on each."""
+        """Both views, BGR uint8, already rectified; with noise on, fresh noise on each.
+
+        With the config's exposure or Bayer effects on, the views also get this frame's gain and go through
+        the mosaic (``CameraEffects.sensor``).
+        """
         t0 = time.perf_counter()
         left, right = self.render("left").bgr, self.render("right").bgr
         t1 = time.perf_counter()
-        if self.noise:
+        effects = self.config.effects
+        if effects.changes_frames:
+            left, right = effects.sensor(left, right, self._exposure, self._noise if self.noise else None)
+        elif self.noise:
             left, right = self._noise(left), self._noise(right)
         else:
             left, right = left.copy(), right.copy()

@@ -120,6 +120,8 @@ class SimWorld:
         _check_placements(scene, shelf)
         self.scene = scene
         self.shelf = shelf
+        # the scene's lamp (camera_effects: brightness drawn per scene when the lamp effect is on)
+        light = camera_config.effects.scene_light(light, scene.name)
         self.light = light
         self.client = p.connect(p.DIRECT)
         try:

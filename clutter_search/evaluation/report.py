@@ -2,7 +2,8 @@
 
 Per planner: episodes, success rate with its 95 % Wilson interval, steps and
 removals as median [q1, q3] (as STAX-RAY reports them), mean pushes and
-clears, errors; success per object count. In target mode also the time (by
+clears, errors; success per object count; the failed episodes by cause
+(:mod:`clutter_search.evaluation.failures`, from their logs). In target mode also the time (by
 the arm's clock) and the actions to find the target, relative to
 ``optimal`` on the same scenes. Episodes that ended in ``error: ...`` count
 as failures in the success rate and are left out of the effort figures.
@@ -19,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from clutter_search.atomic_io import atomic_write
+from clutter_search.evaluation.failures import failure_lines
 from clutter_search.evaluation.plan import EvaluationConfig
 from clutter_search.evaluation.stats import median_quartiles, wilson_interval
 from clutter_search.evaluation.store import RESULTS_NAME, ResultsStore
@@ -135,6 +137,9 @@ def summary_markdown(rows: Sequence[Row], config: EvaluationConfig, results: Pat
         by_n = success_by_objects(rows, planner)
         lines.append(f"| {planner} | " + " | ".join(
             f"{by_n[n][0]}/{by_n[n][1]}" if n in by_n else "-" for n in counts) + " |")
+    failures = failure_lines(rows, results.parent / "runs")
+    if failures:
+        lines += ["", *failures]
     if config.target_mode:
         lines += ["", *_target_section(rows)]
     return "\n".join(lines) + "\n"

@@ -1,12 +1,13 @@
 <?xml version="1.0"?>
 <opencv_storage>
-<obj_count>14</obj_count>
+<obj_count>18</obj_count>
 <objects>
   tea_box cereal_box juice_carton milk_carton butter_box cheese_pack
   cookie_box cream_carton soda_can coffee_can water_bottle
-  ketchup_bottle jam_jar yogurt_cup</objects>
+  ketchup_bottle jam_jar yogurt_cup plain_yogurt_tub egg_carton
+  paper_bag plain_jar</objects>
 <model_count>
-  12 12 12 12 12 12 12 12 12 12 12 12 12 12</model_count>
+  12 12 12 12 12 12 12 12 12 12 12 12 12 12 12 12 12 12</model_count>
 <tea_box>
   <shape>box</shape>
   <size_m>
@@ -595,4 +596,232 @@
     <_>
       <angle_deg>330.</angle_deg>
       <image>models/yogurt_cup/view_330.png</image></_></views></yogurt_cup>
+<plain_yogurt_tub>
+  <shape>cylinder</shape>
+  <size_m>
+    0.095 0.095 0.085</size_m>
+  <distance_m>1.</distance_m>
+  <textureless>1</textureless>
+  <color_bgr>
+    213 217 217</color_bgr>
+  <views>
+    <_>
+      <angle_deg>0.</angle_deg>
+      <image>models/plain_yogurt_tub/view_000.png</image>
+      <mask>models/plain_yogurt_tub/mask_000.png</mask></_>
+    <_>
+      <angle_deg>30.</angle_deg>
+      <image>models/plain_yogurt_tub/view_030.png</image>
+      <mask>models/plain_yogurt_tub/mask_030.png</mask></_>
+    <_>
+      <angle_deg>60.</angle_deg>
+      <image>models/plain_yogurt_tub/view_060.png</image>
+      <mask>models/plain_yogurt_tub/mask_060.png</mask></_>
+    <_>
+      <angle_deg>90.</angle_deg>
+      <image>models/plain_yogurt_tub/view_090.png</image>
+      <mask>models/plain_yogurt_tub/mask_090.png</mask></_>
+    <_>
+      <angle_deg>120.</angle_deg>
+      <image>models/plain_yogurt_tub/view_120.png</image>
+      <mask>models/plain_yogurt_tub/mask_120.png</mask></_>
+    <_>
+      <angle_deg>150.</angle_deg>
+      <image>models/plain_yogurt_tub/view_150.png</image>
+      <mask>models/plain_yogurt_tub/mask_150.png</mask></_>
+    <_>
+      <angle_deg>180.</angle_deg>
+      <image>models/plain_yogurt_tub/view_180.png</image>
+      <mask>models/plain_yogurt_tub/mask_180.png</mask></_>
+    <_>
+      <angle_deg>210.</angle_deg>
+      <image>models/plain_yogurt_tub/view_210.png</image>
+      <mask>models/plain_yogurt_tub/mask_210.png</mask></_>
+    <_>
+      <angle_deg>240.</angle_deg>
+      <image>models/plain_yogurt_tub/view_240.png</image>
+      <mask>models/plain_yogurt_tub/mask_240.png</mask></_>
+    <_>
+      <angle_deg>270.</angle_deg>
+      <image>models/plain_yogurt_tub/view_270.png</image>
+      <mask>models/plain_yogurt_tub/mask_270.png</mask></_>
+    <_>
+      <angle_deg>300.</angle_deg>
+      <image>models/plain_yogurt_tub/view_300.png</image>
+      <mask>models/plain_yogurt_tub/mask_300.png</mask></_>
+    <_>
+      <angle_deg>330.</angle_deg>
+      <image>models/plain_yogurt_tub/view_330.png</image>
+      <mask>models/plain_yogurt_tub/mask_330.png</mask></_></views></plain_yogurt_tub>
+<egg_carton>
+  <shape>box</shape>
+  <size_m>
+    0.155 0.105 0.07</size_m>
+  <distance_m>1.</distance_m>
+  <textureless>1</textureless>
+  <color_bgr>
+    136 156 165</color_bgr>
+  <views>
+    <_>
+      <angle_deg>0.</angle_deg>
+      <image>models/egg_carton/view_000.png</image>
+      <mask>models/egg_carton/mask_000.png</mask></_>
+    <_>
+      <angle_deg>30.</angle_deg>
+      <image>models/egg_carton/view_030.png</image>
+      <mask>models/egg_carton/mask_030.png</mask></_>
+    <_>
+      <angle_deg>60.</angle_deg>
+      <image>models/egg_carton/view_060.png</image>
+      <mask>models/egg_carton/mask_060.png</mask></_>
+    <_>
+      <angle_deg>90.</angle_deg>
+      <image>models/egg_carton/view_090.png</image>
+      <mask>models/egg_carton/mask_090.png</mask></_>
+    <_>
+      <angle_deg>120.</angle_deg>
+      <image>models/egg_carton/view_120.png</image>
+      <mask>models/egg_carton/mask_120.png</mask></_>
+    <_>
+      <angle_deg>150.</angle_deg>
+      <image>models/egg_carton/view_150.png</image>
+      <mask>models/egg_carton/mask_150.png</mask></_>
+    <_>
+      <angle_deg>180.</angle_deg>
+      <image>models/egg_carton/view_180.png</image>
+      <mask>models/egg_carton/mask_180.png</mask></_>
+    <_>
+      <angle_deg>210.</angle_deg>
+      <image>models/egg_carton/view_210.png</image>
+      <mask>models/egg_carton/mask_210.png</mask></_>
+    <_>
+      <angle_deg>240.</angle_deg>
+      <image>models/egg_carton/view_240.png</image>
+      <mask>models/egg_carton/mask_240.png</mask></_>
+    <_>
+      <angle_deg>270.</angle_deg>
+      <image>models/egg_carton/view_270.png</image>
+      <mask>models/egg_carton/mask_270.png</mask></_>
+    <_>
+      <angle_deg>300.</angle_deg>
+      <image>models/egg_carton/view_300.png</image>
+      <mask>models/egg_carton/mask_300.png</mask></_>
+    <_>
+      <angle_deg>330.</angle_deg>
+      <image>models/egg_carton/view_330.png</image>
+      <mask>models/egg_carton/mask_330.png</mask></_></views></egg_carton>
+<paper_bag>
+  <shape>box</shape>
+  <size_m>
+    0.13 0.08 0.2</size_m>
+  <distance_m>1.</distance_m>
+  <textureless>1</textureless>
+  <color_bgr>
+    83 126 167</color_bgr>
+  <views>
+    <_>
+      <angle_deg>0.</angle_deg>
+      <image>models/paper_bag/view_000.png</image>
+      <mask>models/paper_bag/mask_000.png</mask></_>
+    <_>
+      <angle_deg>30.</angle_deg>
+      <image>models/paper_bag/view_030.png</image>
+      <mask>models/paper_bag/mask_030.png</mask></_>
+    <_>
+      <angle_deg>60.</angle_deg>
+      <image>models/paper_bag/view_060.png</image>
+      <mask>models/paper_bag/mask_060.png</mask></_>
+    <_>
+      <angle_deg>90.</angle_deg>
+      <image>models/paper_bag/view_090.png</image>
+      <mask>models/paper_bag/mask_090.png</mask></_>
+    <_>
+      <angle_deg>120.</angle_deg>
+      <image>models/paper_bag/view_120.png</image>
+      <mask>models/paper_bag/mask_120.png</mask></_>
+    <_>
+      <angle_deg>150.</angle_deg>
+      <image>models/paper_bag/view_150.png</image>
+      <mask>models/paper_bag/mask_150.png</mask></_>
+    <_>
+      <angle_deg>180.</angle_deg>
+      <image>models/paper_bag/view_180.png</image>
+      <mask>models/paper_bag/mask_180.png</mask></_>
+    <_>
+      <angle_deg>210.</angle_deg>
+      <image>models/paper_bag/view_210.png</image>
+      <mask>models/paper_bag/mask_210.png</mask></_>
+    <_>
+      <angle_deg>240.</angle_deg>
+      <image>models/paper_bag/view_240.png</image>
+      <mask>models/paper_bag/mask_240.png</mask></_>
+    <_>
+      <angle_deg>270.</angle_deg>
+      <image>models/paper_bag/view_270.png</image>
+      <mask>models/paper_bag/mask_270.png</mask></_>
+    <_>
+      <angle_deg>300.</angle_deg>
+      <image>models/paper_bag/view_300.png</image>
+      <mask>models/paper_bag/mask_300.png</mask></_>
+    <_>
+      <angle_deg>330.</angle_deg>
+      <image>models/paper_bag/view_330.png</image>
+      <mask>models/paper_bag/mask_330.png</mask></_></views></paper_bag>
+<plain_jar>
+  <shape>cylinder</shape>
+  <size_m>
+    0.08 0.08 0.12</size_m>
+  <distance_m>1.</distance_m>
+  <textureless>1</textureless>
+  <color_bgr>
+    46 101 154</color_bgr>
+  <views>
+    <_>
+      <angle_deg>0.</angle_deg>
+      <image>models/plain_jar/view_000.png</image>
+      <mask>models/plain_jar/mask_000.png</mask></_>
+    <_>
+      <angle_deg>30.</angle_deg>
+      <image>models/plain_jar/view_030.png</image>
+      <mask>models/plain_jar/mask_030.png</mask></_>
+    <_>
+      <angle_deg>60.</angle_deg>
+      <image>models/plain_jar/view_060.png</image>
+      <mask>models/plain_jar/mask_060.png</mask></_>
+    <_>
+      <angle_deg>90.</angle_deg>
+      <image>models/plain_jar/view_090.png</image>
+      <mask>models/plain_jar/mask_090.png</mask></_>
+    <_>
+      <angle_deg>120.</angle_deg>
+      <image>models/plain_jar/view_120.png</image>
+      <mask>models/plain_jar/mask_120.png</mask></_>
+    <_>
+      <angle_deg>150.</angle_deg>
+      <image>models/plain_jar/view_150.png</image>
+      <mask>models/plain_jar/mask_150.png</mask></_>
+    <_>
+      <angle_deg>180.</angle_deg>
+      <image>models/plain_jar/view_180.png</image>
+      <mask>models/plain_jar/mask_180.png</mask></_>
+    <_>
+      <angle_deg>210.</angle_deg>
+      <image>models/plain_jar/view_210.png</image>
+      <mask>models/plain_jar/mask_210.png</mask></_>
+    <_>
+      <angle_deg>240.</angle_deg>
+      <image>models/plain_jar/view_240.png</image>
+      <mask>models/plain_jar/mask_240.png</mask></_>
+    <_>
+      <angle_deg>270.</angle_deg>
+      <image>models/plain_jar/view_270.png</image>
+      <mask>models/plain_jar/mask_270.png</mask></_>
+    <_>
+      <angle_deg>300.</angle_deg>
+      <image>models/plain_jar/view_300.png</image>
+      <mask>models/plain_jar/mask_300.png</mask></_>
+    <_>
+      <angle_deg>330.</angle_deg>
+      <image>models/plain_jar/view_330.png</image>
+      <mask>models/plain_jar/mask_330.png</mask></_></views></plain_jar>
 </opencv_storage>

@@ -50,10 +50,16 @@ class ModelImage:
 
 
 def model_images_from_db(db: Any) -> list[ModelImage]:
-    """Load every model view image of an ObjectDB (image paths relative to ``db.folder``)."""
+    """Load every model view image of an ObjectDB's textured entries (image paths relative to ``db.folder``).
+
+    Texture-less entries are left out: they carry no texture to match (their views come with silhouettes
+    for an outline matcher instead).
+    """
     folder = Path(getattr(db, "folder", "."))
     models = []
     for obj in db.objects:
+        if getattr(obj, "textureless", False):
+            continue
         for view in obj.views:
             path = str(folder / view.image_path)
             img = cv2.imread(path, cv2.IMREAD_UNCHANGED)

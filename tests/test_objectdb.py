@@ -27,6 +27,7 @@ from clutter_search.objectdb import (
     remove_object,
     save_db,
     serialize_db,
+    relative_image_path,
     validate_db,
 )
 from clutter_search.objectdb import editing, reader
@@ -64,11 +65,15 @@ def read_with_cv2(path: Path) -> dict:
         views = node.getNode("views")
         view_nodes = [views.at(i) for i in range(views.size())] if views.isSeq() else []
         size = node.getNode("size_m")
+        color = node.getNode("color_bgr")
         out["nodes"][name] = {
             "shape": node.getNode("shape").string(),
             "size_m": None if size.isNone() else tuple(seq(size)),
             "distance_m": node.getNode("distance_m").real(),
-            "views": [(v.getNode("angle_deg").real(), v.getNode("image").string()) for v in view_nodes],
+            "textureless": not node.getNode("textureless").isNone() and node.getNode("textureless").real() == 1,
+            "color_bgr": None if color.isNone() else tuple(int(v) for v in seq(color)),
+            "views": [(v.getNode("angle_deg").real(), v.getNode("image").string(),
+                       None if v.getNode("mask").isNone() else v.getNode("mask").string()) for v in view_nodes],
         }
     fs.release()
     return out
@@ -78,7 +83,10 @@ def as_plain(db: ObjectDB) -> dict:
     return {
         "obj_count": len(db), "objects": list(db.names), "model_count": [o.model_count for o in db],
         "nodes": {o.name: {"shape": o.shape, "size_m": o.size_m, "distance_m": o.distance_m,
-                           "views": [(v.angle_deg, db.relative_image_path(v)) for v in o.views]} for o in db},
+                           "textureless": o.textureless, "color_bgr": o.color_bgr,
+                           "views": [(v.angle_deg, db.relative_image_path(v),
+                                      None if v.mask_path is None else relative_image_path(db.folder, v.mask_path))
+                                     for v in o.views]} for o in db},
     }
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 
@@ -111,9 +112,11 @@ def fake_sim(monkeypatch):
     sim = pytest.importorskip("clutter_search.sim", reason="clutter_search.sim is not importable")
     from clutter_search.sim import objects
 
+    from clutter_search.sim import models
+
     class FakeType:
-        def __init__(self, shape, size_m):
-            self.shape, self.size_m, self.glossy = shape, size_m, False
+        def __init__(self, shape, size_m, textureless=False):
+            self.shape, self.size_m, self.glossy, self.textureless = shape, size_m, False, textureless
 
     calls = []
 
@@ -121,12 +124,15 @@ def fake_sim(monkeypatch):
         calls.append((type_name, tuple(angles_deg), distance_m,
                       camera_config.image_size, round(camera_config.focal_px, 6)))
         rng = np.random.default_rng(len(calls))
-        return [rng.integers(0, 256, (6, 8, 3), dtype=np.uint8) for _ in angles_deg]
+        mask = np.zeros((20, 24), np.uint8)
+        mask[4:16, 5:19] = 255
+        return [(rng.integers(0, 256, (20, 24, 3), dtype=np.uint8), mask) for _ in angles_deg]
 
-    monkeypatch.setattr(objects, "OBJECT_TYPES", {"tea_box": FakeType("box", (0.1, 0.05, 0.08)),
-                                                  "soda_can": FakeType("cylinder", (0.066, 0.066, 0.122))})
-    monkeypatch.setattr(sim, "render_model_views", fake_render, raising=False)
-    return calls
+    types = {"tea_box": FakeType("box", (0.1, 0.05, 0.08)), "soda_can": FakeType("cylinder", (0.066, 0.066, 0.122))}
+    monkeypatch.setattr(objects, "DATABASE_TYPES", types)
+    monkeypatch.setattr(models, "render_model_silhouettes", fake_render)
+    monkeypatch.setattr(sim, "render_model_views", None, raising=False)  # build-sim needs the silhouettes
+    return calls, types, FakeType
 
 
 def test_build_sim_on_a_fake_renderer(tmp_path, capsys, fake_sim):
@@ -139,7 +145,7 @@ def test_build_sim_on_a_fake_renderer(tmp_path, capsys, fake_sim):
     code, out, err = run(capsys, "db", "build-sim", "--out", str(out_path))
     assert code == 0, err
     focal = round(2 * Bumblebee2Config().focal_px, 6)
-    assert fake_sim == [(n, tuple(range(0, 360, 30)), 1.0, (2048, 1536), focal) for n in ("tea_box", "soda_can")]
+    assert fake_sim[0] == [(n, tuple(range(0, 360, 30)), 1.0, (2048, 1536), focal) for n in ("tea_box", "soda_can")]
     assert "[ 1/2] rendering tea_box" in err and "[ 2/2] rendering soda_can" in err
     assert validate_db(out_path) == []
     db = load_db(out_path)
@@ -147,6 +153,7 @@ def test_build_sim_on_a_fake_renderer(tmp_path, capsys, fake_sim):
     assert db["soda_can"].shape == "cylinder" and db["soda_can"].size_m == (0.066, 0.066, 0.122)
     assert db.relative_image_path(db["tea_box"].views[1]) == "models/tea_box/view_030.png"
     assert len(db["tea_box"].views) == 12 and f"wrote {out_path}: 2 objects, 24 views" in out
+    assert not db["tea_box"].textureless and not list((out_path.parent / "models" / "tea_box").glob("mask_*"))
 
 
 def test_build_sim_views_option_and_stale_views_deleted(tmp_path, capsys, fake_sim):
@@ -154,7 +161,7 @@ def test_build_sim_views_option_and_stale_views_deleted(tmp_path, capsys, fake_s
     out_path = tmp_path / "object_db.xml"
     code, out, err = run(capsys, "db", "build-sim", "--out", str(out_path), "--views", "24")
     assert code == 0, err
-    assert fake_sim[0][1] == tuple(7.5 * k for k in range(0, 48, 2))
+    assert fake_sim[0][0][1] == tuple(7.5 * k for k in range(0, 48, 2))
     assert len(load_db(out_path)["tea_box"].views) == 24 and "48 views" in out
     assert (tmp_path / "models" / "tea_box" / "view_015.png").exists()
     code, out, err = run(capsys, "db", "build-sim", "--out", str(out_path), "--views", "12")
@@ -170,6 +177,36 @@ def test_build_sim_views_option_and_stale_views_deleted(tmp_path, capsys, fake_s
         assert exc.value.code == 2
 
 
+def test_build_sim_writes_silhouettes_and_colour_of_textureless_types(tmp_path, capsys, fake_sim):
+    """A texture-less type gets a mask beside each view and the median colour of its object pixels; --only
+    renders the types named and leaves every other entry and its files exactly as they were."""
+    calls, types, fake_type = fake_sim
+    out_path = tmp_path / "object_db.xml"
+    assert run(capsys, "db", "build-sim", "--out", str(out_path))[0] == 0
+    before = out_path.read_text()
+    tea_files = {p: p.read_bytes() for p in (tmp_path / "models" / "tea_box").iterdir()}
+    types["tub"] = fake_type("cylinder", (0.095, 0.095, 0.085), textureless=True)
+    calls.clear()
+    code, out, err = run(capsys, "db", "build-sim", "--out", str(out_path), "--only", "tub")
+    assert code == 0, err
+    assert [c[0] for c in calls] == ["tub"] and "3 objects, 12 views rendered" in out and "2 other entries" in out
+    db = load_db(out_path)
+    assert db.names == ("tea_box", "soda_can", "tub") and db["tub"].textureless
+    # the entries kept are written exactly as before, their files untouched
+    assert out_path.read_text().split("<tea_box>")[1].split("<tub>")[0] == before.split("<tea_box>")[1].split(
+        "</opencv_storage>")[0]
+    assert {p: p.read_bytes() for p in (tmp_path / "models" / "tea_box").iterdir()} == tea_files
+    view = db["tub"].views[2]
+    assert view.mask_path == tmp_path / "models" / "tub" / "mask_060.png"
+    image = cv2.imread(str(view.image_path))
+    mask = cv2.imread(str(view.mask_path), cv2.IMREAD_UNCHANGED)
+    assert mask.shape == image.shape[:2] and set(np.unique(mask)) == {0, 255}
+    pixels = np.concatenate([cv2.imread(str(v.image_path))[mask > 0] for v in db["tub"].views])
+    assert db["tub"].color_bgr == tuple(int(c) for c in np.median(pixels, axis=0).round())
+    code, _, err = run(capsys, "db", "build-sim", "--out", str(out_path), "--only", "tub,nope")
+    assert code == 1 and "--only: expected simulated object types" in err and "nope" in err
+
+
 def test_build_sim_resolution_option(tmp_path, capsys, fake_sim):
     """--resolution WxH reaches the renderer's camera (focal length scaled with width); bad values exit 2."""
     from clutter_search.sim.camera import Bumblebee2Config
@@ -177,7 +214,7 @@ def test_build_sim_resolution_option(tmp_path, capsys, fake_sim):
     out_path = tmp_path / "object_db.xml"
     code, _, err = run(capsys, "db", "build-sim", "--out", str(out_path), "--resolution", "1024x768")
     assert code == 0, err
-    assert {c[3:] for c in fake_sim} == {((1024, 768), round(Bumblebee2Config().focal_px, 6))}
+    assert {c[3:] for c in fake_sim[0]} == {((1024, 768), round(Bumblebee2Config().focal_px, 6))}
     assert "1024x768" in err
     for bad, message in (("1024", "expected WIDTHxHEIGHT"), ("axb", "expected WIDTHxHEIGHT"),
                          ("0x768", "must be positive")):
@@ -261,10 +298,10 @@ def test_validate_of_a_copy_without_models_says_once_where_images_are_looked_for
     assert code == 1
     lines = err.splitlines()
     assert len(lines) <= 8, err
-    assert lines[0] == (f"{copy}: 168 model image(s) missing. Image paths are relative to the database's folder, "
+    assert lines[0] == (f"{copy}: 216 model image(s) missing. Image paths are relative to the database's folder, "
                         f"{tmp_path}: a database copied elsewhere needs its models/ folder beside it.")
     assert lines[1].startswith("  tea_box.views[0].image (line ") and lines[1].endswith(": models/tea_box/view_000.png")
-    assert lines[-2] == "  ... and 163 more" and lines[-1] == f"{copy}: 168 problem(s)"
+    assert lines[-2] == "  ... and 211 more" and lines[-1] == f"{copy}: 216 problem(s)"
 
 
 def test_validate_refuses_a_shape_without_yaw_fit_and_lists_the_valid_ones(db_path, capsys):

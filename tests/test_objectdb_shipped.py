@@ -23,12 +23,12 @@ def test_shipped_database_is_read_the_same_by_cv2():
 
 
 def test_shipped_database_covers_the_simulated_objects():
-    from clutter_search.sim.objects import OBJECT_TYPES
+    from clutter_search.sim.objects import DATABASE_TYPES
 
     db = load_db(SHIPPED)
-    assert set(db.names) == set(OBJECT_TYPES)
+    assert list(db.names) == list(DATABASE_TYPES)  # the printed groceries, then the texture-less packs
     for entry in db:
-        obj = OBJECT_TYPES[entry.name]
+        obj = DATABASE_TYPES[entry.name]
         assert entry.shape == obj.shape and entry.size_m == tuple(obj.size_m)
         assert [v.angle_deg for v in entry.views] == [float(a) for a in range(0, 360, 30)]
         assert entry.distance_m == 1.0
@@ -47,7 +47,7 @@ def test_shipped_views_match_the_current_simulation():
 
     camera = Bumblebee2Config().at_resolution(*MODEL_RESOLUTION)  # what `db build-sim` renders at
     db = load_db(SHIPPED)
-    for name, view_index in (("tea_box", 0), ("soda_can", 3)):
+    for name, view_index in (("tea_box", 0), ("soda_can", 3), ("egg_carton", 2)):
         view = db[name].views[view_index]
         rendered = render_model_views(name, angles_deg=[view.angle_deg], distance_m=db[name].distance_m,
                                       camera_config=camera)[0]

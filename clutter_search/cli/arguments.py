@@ -7,6 +7,8 @@ from pathlib import Path
 from typing import Any
 
 
+#: Objects of a single random scene (simulate, sim snapshot) at the default difficulty without --objects.
+DEFAULT_OBJECTS = 6
 #: --resolution of the simulated camera (simulate, evaluate)
 RESOLUTION_HELP = ("simulated camera: full (1024x768, default) or half (512x384: half the episode's time; "
                    "recognition is weaker: 15 random scenes 93%% against full's 100%%, with four times the pushes)")
@@ -91,8 +93,48 @@ def add_inject_option(parser: argparse.ArgumentParser) -> None:
                              "e.g. arm:protective_stop@step3 or camera:timeout@frame4+")
 
 
+def non_negative_int(text: str) -> int:
+    """A whole number of at least 0."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected at least 0, got {n}")
+    return n
+
+
+def add_difficulty_options(parser: argparse.ArgumentParser) -> None:
+    """--difficulty NAME, --unknown K, --textureless T: how hard the random scenes are."""
+    from clutter_search.evaluation.plan import DIFFICULTIES
+
+    presets = "; ".join(f"{name}: {d.objects[0]}-{d.objects[1]} objects, {d.unknown} unknown, "
+                        f"{d.textureless} texture-less" for name, d in DIFFICULTIES.items())
+    parser.add_argument("--difficulty", choices=list(DIFFICULTIES), default="default",
+                        help=f"preset of the random scenes ({presets}); --objects, --unknown and --textureless "
+                             "given as well override the preset's values")
+    parser.add_argument("--unknown", type=non_negative_int, default=None, metavar="K",
+                        help="objects of each random scene that the database does not know (distractor types, "
+                             "each at most once; default: the preset's)")
+    parser.add_argument("--textureless", type=non_negative_int, default=None, metavar="T",
+                        help="texture-less objects of each random scene (each type at most once; "
+                             "default: the preset's)")
+
+
+def difficulty_from_args(args: argparse.Namespace) -> Any:
+    """The ``evaluation.plan.Difficulty`` the options ask for: the preset, with --unknown / --textureless
+    given in its place (--objects is the caller's, as its form differs between commands)."""
+    from dataclasses import replace
+
+    from clutter_search.evaluation.plan import DIFFICULTIES
+
+    preset = DIFFICULTIES[args.difficulty]
+    given = {name: getattr(args, name) for name in ("unknown", "textureless") if getattr(args, name) is not None}
+    return replace(preset, **given)
+
+
 def add_scene_options(parser: argparse.ArgumentParser) -> None:
-    """--scene NAME | --scene-file FILE, --seed N (a random scene), --objects N."""
+    """--scene NAME | --scene-file FILE, --seed N (a random scene), --objects N, and the difficulty options."""
     group = parser.add_mutually_exclusive_group(required=False)
     group.add_argument("--scene", default=None,
                        help="named scene (`clutter-search sim scenes` lists them), or random; default fridge-default")
@@ -100,7 +142,10 @@ def add_scene_options(parser: argparse.ArgumentParser) -> None:
                        help="your own arrangement: JSON with 'placements' (the scene.json `sim snapshot` writes; "
                             "format in clutter_search/sim/scene_file.py)")
     parser.add_argument("--seed", type=int, default=None, help="random scene from this seed")
-    parser.add_argument("--objects", type=positive_int, default=6, help="objects in a random scene (default: 6)")
+    parser.add_argument("--objects", type=positive_int, default=None,
+                        help=f"objects in a random scene (default: {DEFAULT_OBJECTS}; with a --difficulty other "
+                             "than default drawn from the seed in the preset's range, as evaluate draws it)")
+    add_difficulty_options(parser)
 
 
 def scene_from_args(args: argparse.Namespace) -> Any:
@@ -108,6 +153,10 @@ def scene_from_args(args: argparse.Namespace) -> Any:
     from clutter_search.sim.scene_file import scene_from_file
     from clutter_search.sim.scenes import random_scene, scene_by_name
 
+    difficulty = difficulty_from_args(args)
+    hard = args.difficulty != "default" or difficulty.unknown or difficulty.textureless
+    if args.seed is None and hard:
+        raise ValueError("--difficulty, --unknown and --textureless make a random scene: give --seed N")
     if args.scene_file is not None:
         if args.seed is not None:
             raise ValueError("--seed makes a random scene; leave it out with --scene-file")
@@ -115,5 +164,12 @@ def scene_from_args(args: argparse.Namespace) -> Any:
     if args.seed is not None:
         if args.scene not in (None, "random"):
             raise ValueError(f"--seed makes a random scene; leave out --scene {args.scene}")
-        return random_scene(args.seed, args.objects)
+        n_objects = args.objects
+        if n_objects is None and args.difficulty == "default":
+            n_objects = DEFAULT_OBJECTS
+        elif n_objects is None:
+            from clutter_search.evaluation.plan import object_count
+
+            n_objects = object_count(args.seed, *difficulty.objects)
+        return random_scene(args.seed, n_objects, unknown=difficulty.unknown, textureless=difficulty.textureless)
     return scene_by_name(args.scene or "fridge-default")

@@ -94,9 +94,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                            help="render every simulated object's model views at 1.0 m and write the database",
                            description="Render each simulated object type's model views (--views of them, evenly "
                            "spaced in yaw, at 1.0 m, by default at twice the camera resolution) and write them as "
-                           "models/<name>/view_XXX.png next to the database, which is replaced by one listing exactly "
-                           "the simulated objects; view files of other angles in those folders are deleted.")
+                           "models/<name>/view_XXX.png next to the database (texture-less types also their "
+                           "silhouettes, mask_XXX.png), which is replaced by one listing exactly the simulated database types "
+                           "(not the distractors); view files of other angles in those folders are deleted.")
     p.add_argument("--out", type=Path, help="database file to write (default: --db)")
+    p.add_argument("--only", default=None, metavar="A,B",
+                   help="render only these types and replace (or add) their entries; every other entry of the "
+                        "database and its files stay exactly as they are")
     p.add_argument("--views", type=positive_int, default=MODEL_VIEWS,
                    help=f"views per object, evenly spaced over 360 degrees (default: {MODEL_VIEWS}, every "
                    f"{360 // MODEL_VIEWS} degrees)")
@@ -237,52 +241,97 @@ def _confirm(action: str) -> bool:
 
 
 def _cmd_build_sim(args: argparse.Namespace) -> int:
-    import cv2
-
-    from clutter_search import sim
-    from clutter_search.sim.camera import Bumblebee2Config
-    from clutter_search.sim.objects import OBJECT_TYPES
+    from clutter_search.sim.objects import DATABASE_TYPES
 
     out = args.out if args.out is not None else _db_path(args)
-    folder = out.parent
-    rendered: list[tuple[str, list]] = []
-    total = len(OBJECT_TYPES)
+    names = list(DATABASE_TYPES)
+    kept: dict[str, ObjectEntry] = {}
+    if args.only is not None:
+        names = [n.strip() for n in args.only.split(",") if n.strip()]
+        unknown = [n for n in names if n not in DATABASE_TYPES]
+        if unknown or not names:
+            raise ObjectDBError(out, "--only", f"simulated object types of the database: {', '.join(DATABASE_TYPES)}",
+                                got=", ".join(unknown) or "none")
+        kept = {e.name: e for e in load_db(out)} if out.exists() else {}
     width, height = args.resolution
-    camera = Bumblebee2Config().at_resolution(width, height)
     angles_deg = [360.0 * k / args.views for k in range(args.views)]
     # Render everything first: a failed render writes nothing.
-    for i, name in enumerate(OBJECT_TYPES, start=1):
-        print(f"[{i:2d}/{total}] rendering {name}: {len(angles_deg)} views at {MODEL_DISTANCE_M:.1f} m, "
-              f"{width}x{height}",
-              file=sys.stderr, flush=True)
-        images = sim.render_model_views(name, angles_deg=angles_deg, distance_m=MODEL_DISTANCE_M,
-                                         camera_config=camera)
-        if len(images) != len(angles_deg):
-            raise ObjectDBError(out, name, f"{len(angles_deg)} rendered views", got=str(len(images)))
-        rendered.append((name, images))
-    entries = []
+    rendered = {name: _render_sim_views(out, name, angles_deg, (width, height), f"[{i:2d}/{len(names)}]")
+                for i, name in enumerate(names, start=1)}
     n_bytes = 0
-    for name, images in rendered:
-        obj = OBJECT_TYPES[name]
-        model_dir = folder / MODELS_DIR / name
-        model_dir.mkdir(parents=True, exist_ok=True)
-        views = []
-        for angle, image in zip(angles_deg, images, strict=True):
-            fname = view_filename(angle)
-            ok, png = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 9])
-            if not ok:
-                raise OSError(f"cannot encode view {angle} of {name} as PNG")
-            atomic_write(model_dir / fname, png.tobytes())
-            n_bytes += len(png)
-            views.append(ModelView(float(angle), model_dir / fname))
-        entries.append(ObjectEntry(name, obj.shape, tuple(obj.size_m), tuple(views), MODEL_DISTANCE_M))
+    built = {}
+    for name, views in rendered.items():
+        entry, size = _write_sim_entry(out.parent, name, angles_deg, views)
+        built[name] = entry
+        n_bytes += size
+    # --only: the other entries stay exactly as they were, in their order; new ones go last
+    order = [*kept, *(n for n in DATABASE_TYPES if n in built and n not in kept)] if kept else list(built)
+    entries = [built.get(n) or kept[n] for n in order]
     save_db(ObjectDB(out, tuple(entries)))
-    for entry in entries:
+    for entry in built.values():
         # views of a previous build at other angles: nothing refers to them any more
-        keep = {v.image_path.name for v in entry.views}
-        for old in (folder / MODELS_DIR / entry.name).glob("view_*.png"):
-            if old.name not in keep:
+        keep = {f.name for v in entry.views for f in (v.image_path, v.mask_path) if f is not None}
+        for old in (out.parent / MODELS_DIR / entry.name).glob("*.png"):
+            if old.name not in keep and old.name.startswith(("view_", "mask_")):
                 old.unlink()
-    print(f"wrote {out}: {len(entries)} objects, {sum(len(e.views) for e in entries)} views, "
-          f"{n_bytes / 2**20:.1f} MiB of PNG")
+    kept_note = f"; {len(entries) - len(built)} other entries as they were" if args.only is not None else ""
+    print(f"wrote {out}: {len(entries)} objects, {sum(len(e.views) for e in built.values())} views rendered, "
+          f"{n_bytes / 2**20:.1f} MiB of PNG{kept_note}")
     return 0
+
+
+def _render_sim_views(out: Path, name: str, angles_deg: list[float], resolution: tuple[int, int],
+                      counter: str) -> list:
+    """(BGR view, silhouette mask) of simulated type ``name`` at each angle, at MODEL_DISTANCE_M."""
+    from clutter_search.sim.camera import Bumblebee2Config
+    from clutter_search.sim.models import render_model_silhouettes
+
+    print(f"{counter} rendering {name}: {len(angles_deg)} views at {MODEL_DISTANCE_M:.1f} m, "
+          f"{resolution[0]}x{resolution[1]}", file=sys.stderr, flush=True)
+    camera = Bumblebee2Config().at_resolution(*resolution)
+    views = render_model_silhouettes(name, angles_deg=angles_deg, distance_m=MODEL_DISTANCE_M,
+                                       camera_config=camera)
+    if len(views) != len(angles_deg):
+        raise ObjectDBError(out, name, f"{len(angles_deg)} rendered views", got=str(len(views)))
+    return views
+
+
+def _write_png(path: Path, image) -> int:
+    """Write ``image`` as PNG atomically; its size in bytes."""
+    import cv2
+
+    ok, png = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 9])
+    if not ok:
+        raise OSError(f"cannot encode {path.name} as PNG")
+    atomic_write(path, png.tobytes())
+    return len(png)
+
+
+def _write_sim_entry(folder: Path, name: str, angles_deg: list[float], views: list) -> tuple[ObjectEntry, int]:
+    """Write one simulated type's view PNGs (and, texture-less, masks) under models/NAME; its entry and bytes.
+
+    A texture-less entry's colour is the median of its object pixels over every view, as the views show it.
+    """
+    import numpy as np
+
+    from clutter_search.sim.objects import DATABASE_TYPES
+
+    obj = DATABASE_TYPES[name]
+    model_dir = folder / MODELS_DIR / name
+    model_dir.mkdir(parents=True, exist_ok=True)
+    n_bytes = 0
+    model_views = []
+    for angle, (image, mask) in zip(angles_deg, views, strict=True):
+        fname = view_filename(angle)
+        n_bytes += _write_png(model_dir / fname, image)
+        mask_path = None
+        if obj.textureless:
+            mask_path = model_dir / fname.replace("view_", "mask_", 1)
+            n_bytes += _write_png(mask_path, mask)
+        model_views.append(ModelView(float(angle), model_dir / fname, mask_path))
+    color = None
+    if obj.textureless:
+        pixels = np.concatenate([image[mask > 0] for image, mask in views])
+        color = tuple(int(v) for v in np.median(pixels, axis=0).round())
+    return ObjectEntry(name, obj.shape, tuple(obj.size_m), tuple(model_views), MODEL_DISTANCE_M,
+                       obj.textureless, color), n_bytes

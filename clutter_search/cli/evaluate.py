@@ -7,7 +7,13 @@ import logging
 import sys
 from pathlib import Path
 
-from clutter_search.cli.arguments import RESOLUTION_HELP, add_inject_option, positive_int
+from clutter_search.cli.arguments import (
+    RESOLUTION_HELP,
+    add_difficulty_options,
+    add_inject_option,
+    difficulty_from_args,
+    positive_int,
+)
 from clutter_search.search import SearchConfig
 
 logger = logging.getLogger(__name__)
@@ -38,8 +44,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--scenes", type=positive_int, default=None, metavar="N", help="random scenes to run")
     p.add_argument("--first-seed", type=int, default=0, metavar="S", help="seed of the first scene (default: 0)")
-    p.add_argument("--objects", type=object_range, default=(4, 10), metavar="MIN-MAX",
-                   help="objects per scene, drawn per scene (default: 4-10)")
+    p.add_argument("--objects", type=object_range, default=None, metavar="MIN-MAX",
+                   help="objects per scene, drawn per scene (default: the --difficulty preset's, 4-10)")
+    add_difficulty_options(p)
     p.add_argument("--planners", default=None, metavar="A,B", help="planners to compare (default: all)")
     target = p.add_mutually_exclusive_group()
     target.add_argument("--target", default=None, metavar="NAME", help="target mode: find this object type")
@@ -87,10 +94,13 @@ def _plan(args: argparse.Namespace):
     db = load_db(db_path if db_path is not None else default_db_path())
     check_choice("target", args.target, list(db.names))
     inject = tuple(str(spec) for spec in parse_injects(args.inject))
-    config = EvaluationConfig(objects_min=args.objects[0], objects_max=args.objects[1], target=args.target,
+    difficulty = difficulty_from_args(args)
+    objects = args.objects if args.objects is not None else difficulty.objects
+    config = EvaluationConfig(objects_min=objects[0], objects_max=objects[1], target=args.target,
                               target_draw=args.target_mode, teleport=args.teleport,
                               frames=args.frames, max_steps=args.max_steps, resolution=args.resolution,
-                              db_digest=db_digest(db), inject=inject)
+                              db_digest=db_digest(db), inject=inject, unknown=difficulty.unknown,
+                              textureless=difficulty.textureless)
     return plan_sweep(config, scenes=args.scenes, first_seed=args.first_seed, planners=planners, db_path=db_path)
 
 

@@ -281,7 +281,8 @@ def _resumed_spec(spec: Any, args: argparse.Namespace, command: str) -> Any:
         spec = replace(spec, arm="teleport" if args.teleport or start.get("arm") == "teleport" else "sim",
                        resolution=args.resolution if given("resolution") else start.get("resolution"),
                        noise=False if args.no_noise else start.get("noise"))
-    if any(given(dest) for dest in ("scene", "scene_file", "seed", "objects")):
+    if any(given(dest) for dest in ("scene", "scene_file", "seed", "objects", "difficulty", "unknown",
+                                    "textureless")):
         return replace(spec, scene=scene_from_args(args))
     if spec.needs_world and start.get("scene") is not None:
         return replace(spec, scene=scene_from_record(start["scene"], f"{args.resume}: the start record's scene"))

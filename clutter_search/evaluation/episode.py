@@ -152,15 +152,13 @@ class EpisodeRunner:
 
     def __call__(self, task: EpisodeTask, attempt: int) -> EpisodeOutcome:
         """Run ``task``; an exception becomes a row with reason ``error: ...`` (and the log so far)."""
-        from clutter_search.sim import random_scene
-
         scratch = Path(tempfile.mkdtemp(prefix="clutter-search-episode-"))
         reason = "no end record"
         target = self.config.target
         t0 = time.monotonic()
         try:
             try:
-                scene = random_scene(task.seed, task.n_objects)
+                scene = task.scene()
                 if self.config.target_draw is not None:
                     hidden = self.config.target_draw == "hidden"
                     visible = start_visibility(scene, self.config.resolution) if hidden else None

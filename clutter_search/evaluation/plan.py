@@ -31,6 +31,28 @@ TARGET_DRAWS = ("random", "hidden")
 
 
 @dataclass(frozen=True)
+class Difficulty:
+    """A preset of random scenes (``--difficulty`` of simulate, sim snapshot and evaluate)."""
+
+    #: Fewest and most objects of a scene, inclusive: a sweep draws each scene's count in it
+    #: (:func:`object_count`), and so does a single scene given by its seed alone.
+    objects: tuple[int, int]
+    #: Objects of distractor types (``sim.DISTRACTOR_TYPES``, each type once) among them.
+    unknown: int = 0
+    #: Texture-less objects (``sim.TEXTURELESS_TYPES``, each type once) among them.
+    textureless: int = 0
+
+
+#: The presets by name. "default" is what every command does without the option (a single scene has 6
+#: objects unless --objects says otherwise); "hard" puts two things the database does not know and two
+#: texture-less packs among 8-14 objects (the glossy packs are among them as always).
+DIFFICULTIES: dict[str, Difficulty] = {
+    "default": Difficulty((4, 10)),
+    "hard": Difficulty((8, 14), unknown=2, textureless=2),
+}
+
+
+@dataclass(frozen=True)
 class EvaluationConfig:
     """Everything that makes two episodes of the same scene and planner comparable.
 
@@ -60,6 +82,10 @@ class EvaluationConfig:
     db_digest: str = ""
     #: ``--inject`` specs (``fault_injection``, canonical text) injected into every episode.
     inject: tuple[str, ...] = ()
+    #: Objects of each scene that the database does not know (distractor types, ``random_scene(unknown=)``).
+    unknown: int = 0
+    #: Texture-less objects of each scene (``random_scene(textureless=)``).
+    textureless: int = 0
 
     def __post_init__(self) -> None:
         if not 1 <= self.objects_min <= self.objects_max:
@@ -68,6 +94,11 @@ class EvaluationConfig:
             raise ValueError("give either a target or a target mode, not both")
         if self.target_draw is not None and self.target_draw not in TARGET_DRAWS:
             raise ValueError(f"unknown target mode {self.target_draw!r}; valid: {', '.join(TARGET_DRAWS)}")
+        if self.unknown < 0 or self.textureless < 0:
+            raise ValueError(f"unknown and textureless must be >= 0, got {self.unknown} and {self.textureless}")
+        if self.unknown + self.textureless > self.objects_min:
+            raise ValueError(f"unknown={self.unknown} and textureless={self.textureless} objects do not fit among "
+                             f"the {self.objects_min} of the smallest scene")
         from clutter_search.fault_injection import parse_injects
 
         parse_injects(self.inject)
@@ -77,10 +108,12 @@ class EvaluationConfig:
         return self.target is not None or self.target_draw is not None
 
     def as_dict(self) -> dict[str, Any]:
-        """The fields; ``inject`` only when set, so sweeps without faults keep the digest they had before it."""
+        """The fields; ``inject``, ``unknown`` and ``textureless`` only when set, so sweeps without them keep
+        the digest they had before these fields existed."""
         fields = dataclasses.asdict(self)
-        if not self.inject:
-            del fields["inject"]
+        for name in ("inject", "unknown", "textureless"):
+            if not fields[name]:
+                del fields[name]
         return fields
 
     def digest(self) -> str:
@@ -104,7 +137,9 @@ class EvaluationConfig:
                   else f"a {self.target_draw} object type of each scene")
         objects = (f"{self.objects_min}" if self.objects_min == self.objects_max
                    else f"{self.objects_min}-{self.objects_max}")
-        return (f"objects {objects}, target: {target}, "
+        hard = "".join(f", {n} {what}" for n, what in ((self.unknown, "unknown"), (self.textureless, "texture-less"))
+                       if n)
+        return (f"objects {objects}{hard}, target: {target}, "
                 f"{'teleport' if self.teleport else 'simulated UR5e'}, {self.frames} frame(s) per step, "
                 f"at most {self.max_steps} steps, {self.resolution} resolution"
                 + (f", injected: {', '.join(self.inject)}" if self.inject else ""))
@@ -122,6 +157,9 @@ class EpisodeTask:
     seed: int
     n_objects: int
     planner: str
+    #: Of the n_objects, how many of distractor and of texture-less types (``EvaluationConfig``).
+    unknown: int = 0
+    textureless: int = 0
 
     @property
     def key(self) -> tuple[int, str]:
@@ -129,8 +167,16 @@ class EpisodeTask:
 
     @property
     def scene_name(self) -> str:
-        """The scene's name, as ``sim.random_scene`` gives it."""
-        return f"random-{self.seed}-{self.n_objects}"
+        """The scene's name, as ``sim.random_scene`` gives it (``sim.scenes.random_scene_name``)."""
+        from clutter_search.sim.scenes import random_scene_name
+
+        return random_scene_name(self.seed, self.n_objects, self.unknown, self.textureless)
+
+    def scene(self) -> Any:
+        """The task's ``sim.SceneSpec``."""
+        from clutter_search.sim import random_scene
+
+        return random_scene(self.seed, self.n_objects, unknown=self.unknown, textureless=self.textureless)
 
     @property
     def run_id(self) -> str:
@@ -187,7 +233,8 @@ def plan_sweep(config: EvaluationConfig, *, scenes: int, first_seed: int, planne
     if scenes < 1:
         raise ValueError(f"scenes must be at least 1, got {scenes}")
     if check_fit:
-        random_scene(first_seed, config.objects_max)
-    tasks = [EpisodeTask(seed, object_count(seed, config.objects_min, config.objects_max), planner)
+        random_scene(first_seed, config.objects_max, unknown=config.unknown, textureless=config.textureless)
+    tasks = [EpisodeTask(seed, object_count(seed, config.objects_min, config.objects_max), planner,
+                         config.unknown, config.textureless)
              for seed in range(first_seed, first_seed + scenes) for planner in planners]
     return Sweep(config, db_path, tuple(tasks))

@@ -19,6 +19,8 @@ FITTED_SHAPES = ("box", "cylinder")
 SHAPES = (*FITTED_SHAPES, "unknown")
 #: Folder, inside the installed package, of the shipped database's copy in a wheel (setup.py writes it).
 SHIPPED_DB_DIR = "shipped_db"
+#: Fewest object pixels a texture-less entry's silhouette mask may have: a smaller outline is no shape to match.
+MASK_MIN_PIXELS = 100
 
 
 class ObjectDBError(ValueError):
@@ -64,10 +66,15 @@ class ModelView:
     #: The image file. Absolute in a loaded database (so it can be opened from any working directory);
     #: a relative path means relative to the database's folder. The XML always stores it relative to that folder.
     image_path: Path
+    #: The object's silhouette in this view: a single-channel 8-bit PNG of the image's size, 255 on the
+    #: object and 0 elsewhere; None when the view has none. Paths as ``image_path``.
+    mask_path: Path | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "angle_deg", float(self.angle_deg))
         object.__setattr__(self, "image_path", Path(self.image_path))
+        if self.mask_path is not None:
+            object.__setattr__(self, "mask_path", Path(self.mask_path))
 
 
 @dataclass(frozen=True)
@@ -84,11 +91,18 @@ class ObjectEntry:
     views: tuple[ModelView, ...]
     #: Camera distance the views were taken at, metres.
     distance_m: float = 1.0
+    #: A plain pack with no print: recognised by its outline, size and colour, never by features, so every
+    #: view has a silhouette mask and the entry a colour.
+    textureless: bool = False
+    #: The object's colour as its views show it, (blue, green, red) 0-255 (the median of its pixels), or None.
+    color_bgr: tuple[int, int, int] | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "views", tuple(self.views))
         if self.size_m is not None:
             object.__setattr__(self, "size_m", tuple(float(v) for v in self.size_m))
+        if self.color_bgr is not None:
+            object.__setattr__(self, "color_bgr", tuple(self.color_bgr))
 
     @property
     def model_count(self) -> int:
@@ -144,6 +158,15 @@ class ObjectDB:
     def relative_image_path(self, view: ModelView) -> str:
         """A view's image path as the XML stores it: POSIX, relative to the folder."""
         return relative_image_path(self.folder, view.image_path)
+
+    def mask_path(self, view: ModelView) -> Path | None:
+        """Absolute path of a view's silhouette mask, or None."""
+        return None if view.mask_path is None else self.folder / view.mask_path
+
+    def files(self, view: ModelView) -> tuple[Path, ...]:
+        """Absolute paths of a view's files: its image, then its mask if it has one."""
+        mask = self.mask_path(view)
+        return (self.image_path(view),) if mask is None else (self.image_path(view), mask)
 
 
 def relative_image_path(folder: Path, image_path: str | os.PathLike[str]) -> str:

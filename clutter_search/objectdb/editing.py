@@ -13,7 +13,14 @@ from pathlib import Path
 
 import cv2
 
-from clutter_search.objectdb.database import MODELS_DIR, ModelView, ObjectDB, ObjectDBError, ObjectEntry
+from clutter_search.objectdb.database import (
+    MODELS_DIR,
+    ModelView,
+    ObjectDB,
+    ObjectDBError,
+    ObjectEntry,
+    relative_image_path,
+)
 from clutter_search.objectdb.reader import load_db
 from clutter_search.objectdb.validation import check_entry, check_image_path, check_name
 from clutter_search.objectdb.writer import save_db
@@ -122,18 +129,18 @@ def remove_object(db_path: str | os.PathLike[str], name: str, *, delete_images: 
     new_db = ObjectDB(db.path, tuple(o for o in db.objects if o.name != name))
     save_db(new_db)
     if delete_images:
-        still_used = {db.image_path(v) for o in new_db.objects for v in o.views}
+        still_used = {f for o in new_db.objects for v in o.views for f in db.files(v)}
         folder = db.folder.resolve()
         dirs = set()
-        for view in entry.views:
-            if db.image_path(view) in still_used:
+        for file in (f for view in entry.views for f in db.files(view)):
+            if file in still_used:
                 continue
             try:
-                full = check_image_path(db.folder, db.relative_image_path(view), path=db_path, field="image")
+                full = check_image_path(db.folder, relative_image_path(db.folder, file), path=db_path, field="image")
                 full.unlink()
                 dirs.add(full.parent)
             except (ValueError, OSError) as exc:
-                logger.warning("could not delete %s: %s", view.image_path, exc)
+                logger.warning("could not delete %s: %s", file, exc)
         for d in sorted(dirs, key=lambda p: len(p.parts), reverse=True):
             while d != folder and d.is_relative_to(folder):
                 try:
@@ -146,11 +153,12 @@ def remove_object(db_path: str | os.PathLike[str], name: str, *, delete_images: 
 
 
 def db_digest(db: ObjectDB) -> str:
-    """sha256 over the database file and every model image, as ``sha256:<hex>``."""
+    """sha256 over the database file and every model image and mask, as ``sha256:<hex>``."""
     h = hashlib.sha256()
     h.update(db.path.read_bytes())
     for entry in db.objects:
         for view in entry.views:
-            h.update(db.relative_image_path(view).encode("utf-8") + b"\0")
-            h.update(db.image_path(view).read_bytes())
+            for file in db.files(view):
+                h.update(relative_image_path(db.folder, file).encode("utf-8") + b"\0")
+                h.update(file.read_bytes())
     return f"sha256:{h.hexdigest()}"

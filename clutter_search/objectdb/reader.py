@@ -8,6 +8,7 @@ XML's structure is checked here; the entries' values by
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -28,8 +29,10 @@ _MAX_INT_DIGITS = 18
 _TOKEN_RE = re.compile(r'"([^"]*)"|(\S+)')
 _XML_DECL_RE = re.compile(rb"<\?xml[^>]*?encoding\s*=\s*[\"']([^\"']*)[\"']")
 _DTD_RE = re.compile(rb"<!(DOCTYPE|ENTITY|ELEMENT|ATTLIST|NOTATION)")
-_OBJECT_FIELDS = ("shape", "size_m", "distance_m", "views")
+_OBJECT_FIELDS = ("shape", "size_m", "distance_m", "textureless", "color_bgr", "views")
+#: Every view has these; "mask" (a silhouette) is optional, required only by a texture-less entry.
 _VIEW_FIELDS = ("angle_deg", "image")
+_VIEW_OPTIONAL = ("mask",)
 
 
 def load_db(path: str | os.PathLike[str], *, check_images: bool = True) -> ObjectDB:
@@ -264,8 +267,10 @@ def _parse_root(path: Path, root: etree._Element, *, check_images: bool) -> tupl
         problems.extend(image_problems)
         if not image_problems:
             folder = path.parent.absolute()
-            views = tuple(ModelView(v.angle_deg, folder / PurePosixPath(v.image_path)) for v in entry.views)
-            entry = ObjectEntry(entry.name, entry.shape, entry.size_m, views, entry.distance_m)
+            views = tuple(ModelView(v.angle_deg, folder / PurePosixPath(v.image_path),
+                                    None if v.mask_path is None else folder / PurePosixPath(v.mask_path))
+                          for v in entry.views)
+            entry = dataclasses.replace(entry, views=views)
         entries.append(entry)
     return ObjectDB(path, tuple(entries)), problems
 
@@ -278,6 +283,8 @@ class _RawView:
     angle_deg: float
     #: The <image> node's text: a POSIX path relative to the database's folder, not yet checked.
     image_path: str
+    #: The <mask> node's text, as image_path, or None without one.
+    mask_path: str | None = None
 
 
 def _parse_object(path: Path, name: str, elem: etree._Element) -> tuple[ObjectEntry, dict[str, int | None]]:
@@ -306,6 +313,18 @@ def _parse_object(path: Path, name: str, elem: etree._Element) -> tuple[ObjectEn
     if "distance_m" in fields:
         d_elem = fields["distance_m"]
         distance_m = _as_real(path, d_elem, f"{name}.distance_m", _one(path, d_elem, f"{name}.distance_m"))
+    textureless = False
+    if "textureless" in fields:
+        t_elem = fields["textureless"]
+        flag = _as_int(path, t_elem, f"{name}.textureless", _one(path, t_elem, f"{name}.textureless"))
+        if flag not in (0, 1):
+            raise ObjectDBError(path, f"{name}.textureless", "0 or 1", line=t_elem.sourceline, got=str(flag))
+        textureless = flag == 1
+    color_bgr = None
+    if "color_bgr" in fields:
+        c_elem = fields["color_bgr"]
+        color_bgr = tuple(_as_int(path, c_elem, f"{name}.color_bgr", t)
+                          for t in _tokens(path, c_elem, f"{name}.color_bgr"))
 
     views = []
     for i, view_elem in enumerate(_children(path, fields["views"], f"{name}.views")):
@@ -314,8 +333,8 @@ def _parse_object(path: Path, name: str, elem: etree._Element) -> tuple[ObjectEn
             raise ObjectDBError(path, where, "an unnamed <_> node", line=view_elem.sourceline, got=f"<{view_elem.tag}>")
         vf: dict[str, etree._Element] = {}
         for child in _children(path, view_elem, where):
-            if child.tag not in _VIEW_FIELDS or child.tag in vf:
-                raise ObjectDBError(path, f"{where}.{child.tag}", "angle_deg and image, once each",
+            if child.tag not in _VIEW_FIELDS + _VIEW_OPTIONAL or child.tag in vf:
+                raise ObjectDBError(path, f"{where}.{child.tag}", "angle_deg and image (and a mask), once each",
                                     line=child.sourceline, got=f"<{child.tag}>")
             vf[child.tag] = child
             lines[f"{where}.{child.tag}"] = child.sourceline
@@ -325,7 +344,8 @@ def _parse_object(path: Path, name: str, elem: etree._Element) -> tuple[ObjectEn
                                     line=view_elem.sourceline, got="none")
         a_elem = vf["angle_deg"]
         angle = _as_real(path, a_elem, f"{where}.angle_deg", _one(path, a_elem, f"{where}.angle_deg"))
-        views.append(_RawView(angle, _one(path, vf["image"], f"{where}.image")))
-    entry = ObjectEntry(name, shape, size_m, tuple(views), distance_m)
+        mask = _one(path, vf["mask"], f"{where}.mask") if "mask" in vf else None
+        views.append(_RawView(angle, _one(path, vf["image"], f"{where}.image"), mask))
+    entry = ObjectEntry(name, shape, size_m, tuple(views), distance_m, textureless, color_bgr)
     check_entry(entry, path=path, lines=lines)
     return entry, lines

@@ -65,9 +65,17 @@ def serialize_db(db: ObjectDB, folder: str | os.PathLike[str] | None = None) -> 
         if o.size_m is not None:
             body.append(f"  <size_m>{_fmt_seq([_fmt_real(v) for v in o.size_m], '    ')}</size_m>")
         body.append(f"  <distance_m>{_fmt_real(o.distance_m)}</distance_m>")
+        # written only where set, so the entries that have none read as they always did
+        if o.textureless:
+            body.append("  <textureless>1</textureless>")
+        if o.color_bgr is not None:
+            body.append(f"  <color_bgr>{_fmt_seq([str(int(v)) for v in o.color_bgr], '    ')}</color_bgr>")
         views = "".join(
             f"\n    <_>\n      <angle_deg>{_fmt_real(v.angle_deg)}</angle_deg>"
-            f"\n      <image>{_fmt_string(relative_image_path(folder, v.image_path))}</image></_>"
+            f"\n      <image>{_fmt_string(relative_image_path(folder, v.image_path))}</image>"
+            + ("" if v.mask_path is None else
+               f"\n      <mask>{_fmt_string(relative_image_path(folder, v.mask_path))}</mask>")
+            + "</_>"
             for v in o.views
         )
         body.append(f"  <views>{views or chr(10) + '    '}</views></{o.name}>")

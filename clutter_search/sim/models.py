@@ -37,6 +37,21 @@ def render_model_views(
 ) -> list[np.ndarray]:
     """Render ``type_name`` at each view angle: list of hxwx3 uint8 BGR crops
     (object plus ``margin_px``) on a plain background."""
+    return [bgr for bgr, _ in render_model_silhouettes(type_name, angles_deg, distance_m, camera_config=camera_config,
+                                                       light=light, margin_px=margin_px)]
+
+
+def render_model_silhouettes(
+    type_name: str,
+    angles_deg: Iterable[float] = range(0, 360, 30),
+    distance_m: float = 1.0,
+    *,
+    camera_config: Bumblebee2Config = Bumblebee2Config(),
+    light: LightConfig = LightConfig(),
+    margin_px: int = MODEL_MARGIN_PX,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """As :func:`render_model_views`, each crop with the object's silhouette in it:
+    (hxwx3 uint8 BGR, hxw uint8 mask, 255 where the object's pixels are, else 0)."""
     obj = object_type(type_name)
     angles = [float(a) for a in angles_deg]
     client = p.connect(p.DIRECT)
@@ -59,7 +74,8 @@ def render_model_views(
             h, w = r.seg.shape
             x0, y0 = max(0, xs.min() - margin_px), max(0, ys.min() - margin_px)
             x1, y1 = min(w, xs.max() + 1 + margin_px), min(h, ys.max() + 1 + margin_px)
-            views.append(np.ascontiguousarray(r.bgr[y0:y1, x0:x1]))
+            mask = np.where(r.seg[y0:y1, x0:x1] == body, 255, 0).astype(np.uint8)
+            views.append((np.ascontiguousarray(r.bgr[y0:y1, x0:x1]), mask))
         logger.debug("rendered %d model views of %s", len(views), type_name)
         return views
     finally:

@@ -1,11 +1,14 @@
-"""The simulated grocery set: object types with real sizes and label textures.
+"""The simulated objects' looks: texture atlases of the object set (:mod:`clutter_search.sim.object_set`).
 
-Each type is a box or an upright cylinder. Its look is a texture atlas built
-deterministically from a real photograph bundled with scikit-image plus
-label-like text (brand, product line, ingredient lines, a barcode), so every
-side is distinctive and rich in SURF/SIFT features. Atlases are generated
-at first use into a cache directory keyed by a content hash (see
-:func:`texture_path`); nothing generated is committed.
+Each type is a box or an upright cylinder. A printed type's look is a texture
+atlas built deterministically from a real photograph bundled with
+scikit-image plus label-like text (brand, product line, ingredient lines, a
+barcode), so every side is distinctive and rich in SURF/SIFT features; a
+distractor that shares artwork with a known pack gets that pack's region
+pasted in. A texture-less type is its one colour with a faint paper or
+plastic grain (for stereo, far below a feature detector's threshold) and a
+faint seam. Atlases are generated at first use into a cache directory keyed
+by a content hash (see :func:`texture_path`); nothing generated is committed.
 
 Atlas layout (pixels; ``rho`` texels per metre, width W, depth D, height H):
 boxes ``[front | right | back | left]`` in a row of height H, then
@@ -21,7 +24,6 @@ import logging
 import math
 import os
 import zlib
-from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
@@ -29,6 +31,15 @@ import cv2
 import numpy as np
 
 from clutter_search.atomic_io import atomic_path
+from clutter_search.sim.object_set import (  # noqa: F401 (the object set's names, where they always were)
+    ALL_TYPES,
+    DATABASE_TYPES,
+    DISTRACTOR_TYPES,
+    OBJECT_TYPES,
+    TEXTURELESS_TYPES,
+    ObjectType,
+    object_type,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -41,75 +52,6 @@ TEXELS_PER_M = 2000.0
 STORED_SCALE = 0.5
 #: Bump when the texture generator changes, so cached atlases are rebuilt.
 _TEXTURE_VERSION = 6
-
-
-@dataclass(frozen=True)
-class ObjectType:
-    """One kind of grocery item.
-
-    size_m: (width, depth, height) in metres along the object's x, y, z;
-    for cylinders (diameter, diameter, height). glossy: plastic wrap or
-    glass that washes out at the mirror angle (see glossy.py). photo: name of
-    a scikit-image bundled image (``skimage.data.<photo>()``) used as artwork.
-    label: the brand text printed on the front and back. color_bgr: the
-    package's dominant print colour. mass_kg: for the physics.
-    """
-
-    name: str
-    shape: str
-    size_m: tuple[float, float, float]
-    glossy: bool
-    photo: str
-    label: str
-    color_bgr: tuple[int, int, int]
-    mass_kg: float = 0.3
-
-    def __post_init__(self) -> None:
-        if self.shape not in ("box", "cylinder"):
-            raise ValueError(f"ObjectType {self.name!r}: shape must be 'box' or 'cylinder', got {self.shape!r}")
-        if len(self.size_m) != 3 or min(self.size_m) <= 0:
-            raise ValueError(f"ObjectType {self.name!r}: size_m must be three positive metres, got {self.size_m!r}")
-        if self.shape == "cylinder" and self.size_m[0] != self.size_m[1]:
-            raise ValueError(f"ObjectType {self.name!r}: a cylinder's size_m is (diameter, diameter, height)")
-
-    @property
-    def footprint_radius_m(self) -> float:
-        """Radius of the circle around the footprint (for spacing objects)."""
-        return 0.5 * math.hypot(self.size_m[0], self.size_m[1])
-
-
-def _t(name, shape, size, glossy, photo, label, color, mass):
-    return ObjectType(name, shape, size, glossy, photo, label, color, mass)
-
-
-#: The simulated object set, by name. Sizes are those of real packages.
-OBJECT_TYPES: dict[str, ObjectType] = {
-    t.name: t
-    for t in (
-        _t("tea_box", "box", (0.125, 0.065, 0.078), False, "coffee", "GREEN TEA", (40, 120, 30), 0.10),
-        _t("cereal_box", "box", (0.190, 0.070, 0.270), False, "astronaut", "CRUNCHY", (20, 60, 200), 0.40),
-        _t("juice_carton", "box", (0.095, 0.065, 0.195), False, "chelsea", "ORANGE", (0, 140, 250), 1.05),
-        _t("milk_carton", "box", (0.070, 0.070, 0.235), False, "moon", "MILK", (200, 90, 20), 1.05),
-        _t("butter_box", "box", (0.120, 0.065, 0.058), False, "brick", "BUTTER", (40, 200, 230), 0.25),
-        _t("cheese_pack", "box", (0.130, 0.090, 0.045), True, "immunohistochemistry", "CHEDDAR", (0, 180, 255), 0.20),
-        _t("cookie_box", "box", (0.160, 0.055, 0.110), True, "retina", "COOKIES", (30, 30, 160), 0.25),
-        _t("cream_carton", "box", (0.060, 0.060, 0.120), False, "camera", "CREAM", (150, 60, 120), 0.25),
-        _t("soda_can", "cylinder", (0.066, 0.066, 0.122), False, "rocket", "FIZZ", (30, 30, 220), 0.35),
-        _t("coffee_can", "cylinder", (0.100, 0.100, 0.140), False, "hubble_deep_field", "ROAST", (20, 40, 90), 0.45),
-        _t("water_bottle", "cylinder", (0.070, 0.070, 0.230), True, "grass", "SPRING", (200, 150, 40), 0.55),
-        _t("ketchup_bottle", "cylinder", (0.065, 0.065, 0.190), True, "coins", "KETCHUP", (20, 20, 190), 0.50),
-        _t("jam_jar", "cylinder", (0.075, 0.075, 0.100), True, "gravel", "BERRY JAM", (60, 20, 140), 0.40),
-        _t("yogurt_cup", "cylinder", (0.075, 0.075, 0.090), False, "colorwheel", "YOGURT", (180, 180, 30), 0.15),
-    )
-}
-
-
-def object_type(name: str) -> ObjectType:
-    """The type called ``name``; ValueError listing the valid names otherwise."""
-    try:
-        return OBJECT_TYPES[name]
-    except KeyError:
-        raise ValueError(f"unknown object type {name!r}; valid: {', '.join(sorted(OBJECT_TYPES))}") from None
 
 
 # --------------------------------------------------------------------------
@@ -165,9 +107,14 @@ def _photo(name: str) -> np.ndarray:
 
 
 def _texture_key(obj: ObjectType) -> str:
-    text = repr((_TEXTURE_VERSION, TEXELS_PER_M, STORED_SCALE, obj.name, obj.shape, obj.size_m, obj.photo, obj.label,
-                 obj.color_bgr))
-    return hashlib.sha256(text.encode()).hexdigest()[:16]
+    fields = (_TEXTURE_VERSION, TEXELS_PER_M, STORED_SCALE, obj.name, obj.shape, obj.size_m, obj.photo, obj.label,
+              obj.color_bgr)
+    # the printed groceries keep the keys they had before the object set grew (their caches stay valid)
+    if obj.textureless:
+        fields += ("textureless", _PLAIN_VERSION)
+    if obj.shares is not None:
+        fields += (obj.shares, _texture_key(object_type(obj.shares.source)))
+    return hashlib.sha256(repr(fields).encode()).hexdigest()[:16]
 
 
 def texture_path(obj: ObjectType) -> Path:
@@ -194,12 +141,61 @@ def stored_atlas(obj: ObjectType) -> np.ndarray:
 def make_atlas(obj: ObjectType) -> np.ndarray:
     """Render the texture atlas of ``obj``: HxWx3 uint8 BGR, deterministic."""
     rng = np.random.default_rng(zlib.crc32(obj.name.encode()))
+    if obj.textureless:
+        return _plain_atlas(obj, rng)
     aw, ah = atlas_size(obj)
     atlas = np.zeros((ah, aw, 3), np.uint8)
     faces = list(atlas_layout(obj).items())
     for index, (face, (x0, y0, w, h)) in enumerate(faces):
         atlas[y0 : y0 + h, x0 : x0 + w] = _face_texture(obj, face, index, w, h, rng)
+    if obj.shares is not None:
+        _paste_shared(atlas, obj)
     return atlas
+
+
+def _paste_shared(atlas: np.ndarray, obj: ObjectType) -> None:
+    """Copy the shared region of the known type's faces onto the same faces of ``obj``'s atlas (in place)."""
+    shared = obj.shares
+    source = object_type(shared.source)
+    source_atlas = make_atlas(source)
+    source_tiles, tiles = atlas_layout(source), atlas_layout(obj)
+    fx0, fy0, fx1, fy1 = shared.region
+    for face in shared.faces:
+        sx, sy, sw, sh = source_tiles[face]
+        x, y, w, h = tiles[face]
+        patch = source_atlas[sy + round(fy0 * sh): sy + round(fy1 * sh), sx + round(fx0 * sw): sx + round(fx1 * sw)]
+        x0, y0 = x + round(fx0 * w), y + round(fy0 * h)
+        x1, y1 = x + round(fx1 * w), y + round(fy1 * h)
+        atlas[y0:y1, x0:x1] = cv2.resize(patch, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA)
+
+
+#: Bump when the texture-less generator changes (part of those types' texture keys only).
+_PLAIN_VERSION = 1
+#: Standard deviation of a texture-less surface's grain, grey levels: paper or plastic fibre that stereo can
+#: match at the pixel scale, far below what SURF or SIFT keep as a keypoint.
+_PLAIN_GRAIN = 2.5
+#: How much darker a texture-less pack's seam (glue flap, lid rim, mould line) is than its surface.
+_SEAM_DARKEN = 0.9
+
+
+def _plain_atlas(obj: ObjectType, rng: np.random.Generator) -> np.ndarray:
+    """A texture-less type's atlas: its colour, a faint grain and one faint seam per side face."""
+    aw, ah = atlas_size(obj)
+    grain = cv2.GaussianBlur(rng.normal(0.0, 1.0, (ah, aw)).astype(np.float32), (0, 0), 1.5)
+    grain *= _PLAIN_GRAIN / max(float(grain.std()), 1e-6)
+    atlas = np.array(obj.color_bgr, np.float32) + grain[..., None]
+    seam = max(2, round(0.002 * TEXELS_PER_M))  # 2 mm
+    for face, (x0, y0, w, h) in atlas_layout(obj).items():
+        if face in ("top", "bottom"):
+            continue
+        tile = atlas[y0 : y0 + h, x0 : x0 + w]
+        if face == "back" or face == "side":  # the glue flap of a carton or bag, a jar's mould line
+            tile[:, w // 2 : w // 2 + seam] *= _SEAM_DARKEN
+        else:  # the lid's rim or a fold, round the pack
+            tile[h // 8 : h // 8 + seam] *= _SEAM_DARKEN
+        if face == "side":
+            tile[h // 8 : h // 8 + seam] *= _SEAM_DARKEN
+    return np.clip(np.round(atlas), 0, 255).astype(np.uint8)
 
 
 def _photo_crop(obj: ObjectType, w: int, h: int, rng: np.random.Generator) -> np.ndarray:

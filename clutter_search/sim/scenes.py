@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from clutter_search.interfaces import ShelfGeometry
-from clutter_search.sim.objects import OBJECT_TYPES, object_type
+from clutter_search.sim.objects import DISTRACTOR_TYPES, OBJECT_TYPES, TEXTURELESS_TYPES, object_type
 
 
 @dataclass(frozen=True)
@@ -79,7 +79,7 @@ def _mirror_yaw(type_name: str, x: float, y: float) -> float:
     from clutter_search.sim.camera import Bumblebee2Config, LightConfig
     from clutter_search.sim.glossy import mirror_yaw_deg
 
-    obj = OBJECT_TYPES[type_name]
+    obj = object_type(type_name)
     cam = Bumblebee2Config().left2shelf()[:3, 3]
     yaw = 0.0
     for _ in range(3):  # the face centre moves with yaw; iterate to the fixed point
@@ -150,11 +150,13 @@ def scene_by_name(name: str, *, seed: int | None = None, n_objects: int = 6) -> 
 _ROW_Y_M = (0.08, 0.19, 0.31)
 _WALL_GAP_M = 0.012
 _OBJECT_GAP_M = 0.015
+#: Sideways step of the compacting slide (scenes with unknown or texture-less objects), metres.
+_SLIDE_STEP_M = 0.005
 
 
 def _footprint(type_name: str, x: float, y: float, yaw_deg: float, grow_m: float) -> np.ndarray:
     """4x2 corners of the (grown) footprint rectangle in the shelf x-y plane."""
-    w, d, _ = OBJECT_TYPES[type_name].size_m
+    w, d, _ = object_type(type_name).size_m
     hw, hd = 0.5 * w + grow_m, 0.5 * d + grow_m
     c, s = math.cos(math.radians(yaw_deg)), math.sin(math.radians(yaw_deg))
     local = np.array([[-hw, -hd], [hw, -hd], [hw, hd], [-hw, hd]])
@@ -172,55 +174,102 @@ def _overlap(a: np.ndarray, b: np.ndarray) -> bool:
     return True
 
 
-def random_scene(seed: int, n_objects: int, shelf: ShelfGeometry = ShelfGeometry()) -> SceneSpec:
+def random_scene_name(seed: int, n_objects: int, unknown: int = 0, textureless: int = 0) -> str:
+    """The name :func:`random_scene` gives: ``random-SEED-N``, then ``-uK`` and ``-tT`` where they are not 0."""
+    return f"random-{seed}-{n_objects}" + (f"-u{unknown}" if unknown else "") + (f"-t{textureless}" if textureless
+                                                                               else "")
+
+
+def random_scene(seed: int, n_objects: int, shelf: ShelfGeometry = ShelfGeometry(), *, unknown: int = 0,
+                 textureless: int = 0) -> SceneSpec:
     """A random arrangement in front-to-back rows, so objects occlude each other.
 
-    Types are drawn with replacement (two of the same type happen), yaw within
-    +-25 deg; footprints (rectangles, grown by half the minimum gap) never
-    overlap and stay inside the compartment. Same seed, same scene.
+    Types are drawn with replacement (two of the same type happen) from the
+    textured groceries (:data:`OBJECT_TYPES`), yaw within +-25 deg;
+    footprints (rectangles, grown by half the minimum gap) never overlap and
+    stay inside the compartment. Same seed, same scene. Of the
+    ``n_objects``, ``unknown`` are of distractor types and ``textureless``
+    of texture-less types, each such type at most once; they are drawn, and
+    placed, first. With both 0 the scene is the one this function gave
+    before those types existed (the same generator draws).
+    ValueError when more are asked for than the set has (listing what
+    exists) or than ``n_objects``, or when the objects cannot be placed.
     """
     if n_objects < 0:
         raise ValueError(f"n_objects must be >= 0, got {n_objects}")
+    fits = shelf.height_m - 0.02
+    distractors = sorted(n for n, t in DISTRACTOR_TYPES.items() if t.size_m[2] <= fits)
+    plain = sorted(n for n, t in TEXTURELESS_TYPES.items() if t.size_m[2] <= fits)
+    for what, asked, names in (("unknown", unknown, distractors), ("textureless", textureless, plain)):
+        if not 0 <= asked <= len(names):
+            raise ValueError(f"{what}={asked}: the object set has {len(names)} such types that fit a "
+                             f"{shelf.height_m} m compartment, each used at most once: {', '.join(names)}")
+    if unknown + textureless > n_objects:
+        raise ValueError(f"unknown={unknown} and textureless={textureless} objects do not fit among {n_objects}")
     rng = np.random.default_rng(seed)
+    first: list[str] = []
+    if unknown or textureless:  # no draw otherwise: the default scenes keep their generator stream
+        first = [str(n) for n in rng.choice(distractors, unknown, replace=False)]
+        first += [str(n) for n in rng.choice(plain, textureless, replace=False)]
+    name = random_scene_name(seed, n_objects, unknown, textureless)
     for _restart in range(30):  # a greedy fill can paint itself into a corner: start over
-        placements = _fill_rows(rng, n_objects, shelf)
+        placements = _fill_rows(rng, n_objects, shelf, first, compact=bool(first))
         if placements is not None:
-            return SceneSpec(f"random-{seed}-{n_objects}", tuple(placements), seed=seed)
+            return SceneSpec(name, tuple(placements), seed=seed)
     raise ValueError(f"cannot fit {n_objects} objects on a {shelf.width_m} x {shelf.depth_m} m shelf (seed {seed})")
 
 
-def _fill_rows(rng: np.random.Generator, n_objects: int, shelf: ShelfGeometry) -> list[ObjectPlacement] | None:
-    """Place n_objects greedily in the rows; None if one does not fit."""
+def _fill_rows(rng: np.random.Generator, n_objects: int, shelf: ShelfGeometry, first: list[str],
+               compact: bool) -> list[ObjectPlacement] | None:
+    """Place n_objects greedily in the rows, the types ``first`` first; None if one does not fit.
+
+    compact: slide each object sideways, in a drawn direction, until it nearly touches a neighbour or a wall
+    (random spots alone jam the shelf at about 12 objects; the default scenes do not slide, to keep their draws).
+    """
     names = sorted(n for n in OBJECT_TYPES if OBJECT_TYPES[n].size_m[2] <= shelf.height_m - 0.02)
     footprints: list[np.ndarray] = []
     placements: list[ObjectPlacement] = []
     counts: dict[str, int] = {}
     lo = np.array([_WALL_GAP_M, _WALL_GAP_M])
     hi = np.array([shelf.width_m - _WALL_GAP_M, shelf.depth_m - _WALL_GAP_M])
-    for _ in range(n_objects):
+
+    def free(name: str, x: float, y: float, yaw: float) -> np.ndarray | None:
+        """The grown footprint at (x, y, yaw) if the object stands inside the walls and clear of the others."""
+        inner = _footprint(name, x, y, yaw, 0.0)
+        if np.any(inner < lo) or np.any(inner > hi):
+            return None
+        fp = _footprint(name, x, y, yaw, 0.5 * _OBJECT_GAP_M)
+        return None if any(_overlap(fp, other) for other in footprints) else fp
+
+    for slot in range(n_objects):
         for _type_try in range(12):
-            name = str(rng.choice(names))
+            name = first[slot] if slot < len(first) else str(rng.choice(names))
             spot = None
             for _spot_try in range(25):
                 row = int(rng.integers(0, len(_ROW_Y_M)))
                 y = round(_ROW_Y_M[row] + float(rng.uniform(-0.02, 0.02)), 4)
                 x = round(float(rng.uniform(0.0, shelf.width_m)), 4)
                 yaw = round(float(rng.uniform(-25.0, 25.0)), 2)
-                fp = _footprint(name, x, y, yaw, 0.5 * _OBJECT_GAP_M)
-                inner = _footprint(name, x, y, yaw, 0.0)
-                if np.any(inner < lo) or np.any(inner > hi):
-                    continue
-                if any(_overlap(fp, other) for other in footprints):
-                    continue
-                spot = (x, y, yaw, fp)
-                break
+                fp = free(name, x, y, yaw)
+                if fp is not None:
+                    spot = (x, y, yaw, fp)
+                    break
             if spot is not None:
                 break
         else:
             return None
         x, y, yaw, fp = spot
+        if compact:
+            step = _SLIDE_STEP_M if rng.random() < 0.5 else -_SLIDE_STEP_M
+            while (moved := free(name, round(x + step, 4), y, yaw)) is not None:
+                x, fp = round(x + step, 4), moved
+            # the front and back rows move out to the walls, leaving the middle row its room
+            step = -_SLIDE_STEP_M if y < _ROW_Y_M[1] - 0.02 else _SLIDE_STEP_M if y > _ROW_Y_M[1] + 0.02 else 0.0
+            while step and (moved := free(name, x, round(y + step, 4), yaw)) is not None:
+                y, fp = round(y + step, 4), moved
         footprints.append(fp)
         instance = counts.get(name, 0)
         counts[name] = instance + 1
         placements.append(ObjectPlacement(name, instance, x, y, yaw))
     return placements
+

@@ -23,7 +23,7 @@ from clutter_search.kinematics import matrix_from_pos_quat, quat_from_matrix
 from clutter_search.sim.camera import Bumblebee2Config, LightConfig, RenderResult, SimBumblebee2
 from clutter_search.sim.glossy import GlossyBody, apply_washout
 from clutter_search.sim.meshes import create_textured_visual, hull_points
-from clutter_search.sim.objects import OBJECT_TYPES, ObjectType
+from clutter_search.sim.objects import ObjectType, object_type
 from clutter_search.sim.scenes import SceneSpec
 from clutter_search.sim.shelf import BOARD_M, build_shelf
 
@@ -85,7 +85,7 @@ def _convex_mask(points_px: np.ndarray, width: int, height: int) -> np.ndarray:
 def _check_placements(scene: SceneSpec, shelf: ShelfGeometry) -> None:
     """ValueError naming the instance unless every placement stands inside the compartment."""
     for pl in scene.placements:
-        obj = OBJECT_TYPES[pl.type_name]
+        obj = object_type(pl.type_name)
         if pl.level not in (0, 1):
             raise ValueError(f"scene {scene.name!r}: {pl.key} level must be 0 or 1, got {pl.level}")
         if not (0.0 < pl.x_m < shelf.width_m and 0.0 < pl.y_m < shelf.depth_m):
@@ -157,7 +157,7 @@ class SimWorld:
         self.shelf_body_ids = build_shelf(self.client, self.shelf, self.shelf2world, SHELF_FLOOR_HEIGHT_M)
 
     def _add_object(self, type_name: str, instance: int, x: float, y: float, yaw_deg: float, level: int) -> int:
-        obj = OBJECT_TYPES[type_name]
+        obj = object_type(type_name)
         key = f"{type_name}#{instance}"
         z = level * (self.shelf.height_m + BOARD_M) + 0.5 * obj.size_m[2] + 1e-3
         pose = self.shelf2world @ pose_from_xyz_yaw(x, y, z, math.radians(yaw_deg))

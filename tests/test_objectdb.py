@@ -24,10 +24,10 @@ from clutter_search.objectdb import (
     db_digest,
     default_db_path,
     load_db,
+    relative_image_path,
     remove_object,
     save_db,
     serialize_db,
-    relative_image_path,
     validate_db,
 )
 from clutter_search.objectdb import editing, reader

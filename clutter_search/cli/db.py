@@ -95,8 +95,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                            description="Render each simulated object type's model views (--views of them, evenly "
                            "spaced in yaw, at 1.0 m, by default at twice the camera resolution) and write them as "
                            "models/<name>/view_XXX.png next to the database (texture-less types also their "
-                           "silhouettes, mask_XXX.png), which is replaced by one listing exactly the simulated database types "
-                           "(not the distractors); view files of other angles in those folders are deleted.")
+                           "silhouettes, mask_XXX.png), which is replaced by one listing exactly the simulated "
+                           "database types (not the distractors); view files of other angles in those folders are "
+                           "deleted.")
     p.add_argument("--out", type=Path, help="database file to write (default: --db)")
     p.add_argument("--only", default=None, metavar="A,B",
                    help="render only these types and replace (or add) their entries; every other entry of the "

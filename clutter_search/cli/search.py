@@ -285,7 +285,8 @@ def _resumed_spec(spec: Any, args: argparse.Namespace, command: str) -> Any:
                        noise=False if args.no_noise else start.get("noise"),
                        camera_effects=args.camera_effects if given("camera_effects")
                        else start.get("camera_effects", "none"))
-    if any(given(dest) for dest in ("scene", "scene_file", "seed", "objects")):
+    if any(given(dest) for dest in ("scene", "scene_file", "seed", "objects", "difficulty", "unknown",
+                                    "textureless")):
         return replace(spec, scene=scene_from_args(args))
     if spec.needs_world and start.get("scene") is not None:
         return replace(spec, scene=scene_from_record(start["scene"], f"{args.resume}: the start record's scene"))

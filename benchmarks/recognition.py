@@ -25,14 +25,23 @@ taken at 1 m); per scene the full perception cycle
   :func:`unknown_types`) are left out of the database but still placed in
   the scenes, as the things on a real shelf the database does not know: a
   detection on one of them is a false positive (``--details`` lists which
-  known type it was taken for), recall counts the known types only.
+  known type it was taken for), recall counts the known types only;
+- with ``--distractors K``, K objects of the distractor types no database
+  knows (some made to be taken for known ones) join each scene: detections
+  on them are false positives;
+- with ``--textureless T``, T plain packs join each scene and the contour
+  recogniser looks for them (the database's texture-less entries); its
+  detections are scored apart, against the texture-less types only, and the
+  SURF ones against the textured types only;
+- ``--camera-effects``: the scene camera's real-camera effects
+  (sim/camera_effects.py); the database stays as it was built.
 
 Part 2, thesis 5.1.1: one object, database of a single view (1 m, 0 deg),
 camera moved 0.2-1.6 m away (Table 5.1) and object turned -60..60 deg at
 1 m (Table 5.2); inliers and found, printed beside the thesis's numbers.
 
     .venv/bin/python benchmarks/recognition.py [--scenes 50] [--feature surf|sift] [--model-scale 2]
-        [--db object_db.xml] [--unknown 4] [--camera-effects all]
+        [--db object_db.xml] [--unknown 4] [--distractors 2] [--textureless 2] [--camera-effects all]
 """
 
 from __future__ import annotations
@@ -44,14 +53,25 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 
+from clutter_search.contour_recognition import ContourModel, ContourRecognizer, contour_models
 from clutter_search.localization import LocalizationConfig, point_from_pixel
 from clutter_search.model_features import ModelFeatureCache, ModelImage, default_cache_dir
 from clutter_search.perception_cycle import PerceptionCycle
 from clutter_search.recognition import RecognitionConfig, Recognizer
-from clutter_search.sim import OBJECT_TYPES, Bumblebee2Config, ObjectPlacement, SceneSpec, SimWorld, random_scene
+from clutter_search.sim import (
+    ALL_TYPES,
+    OBJECT_TYPES,
+    TEXTURELESS_TYPES,
+    Bumblebee2Config,
+    ObjectPlacement,
+    SceneSpec,
+    SimWorld,
+    random_scene,
+)
 from clutter_search.sim.camera_effects import CameraEffects
 from clutter_search.sim.models import render_model_views
 from clutter_search.sim.objects import texture_path
@@ -216,7 +236,7 @@ def score_scene(world: SimWorld, result, tally: Tally, loc_cfg: LocalizationConf
         t = truths[key]
         truth_angle = apparent_yaw_deg(t.pose_shelf, cam2shelf)
         tally.angle_err.append(abs(wrap_deg(det.view_angle_deg - truth_angle)))
-        tally.angle_err_by_shape.setdefault(OBJECT_TYPES[t.name].shape, []).append(tally.angle_err[-1])
+        tally.angle_err_by_shape.setdefault(ALL_TYPES[t.name].shape, []).append(tally.angle_err[-1])
         if tally.angle_err[-1] > 15:
             tally.other_notes.append(f"{scene_name}: {key} view angle {det.view_angle_deg:.0f}, "
                                      f"truth {truth_angle:.0f} ({det.inliers} inliers)")
@@ -230,7 +250,7 @@ def score_scene(world: SimWorld, result, tally: Tally, loc_cfg: LocalizationConf
                 tally.other_notes.append(f"{scene_name}: {key} position off {tally.pos_err[-1] * 100:.1f} cm "
                                          f"at ({u:.0f},{v:.0f}), z {loc.point_cam[2]:.3f} vs {zt:.3f}")
             ray = loc.point_shelf[:2] - cam2shelf[:2, 3]
-            half_depth = 0.5 * OBJECT_TYPES[t.name].size_m[1]
+            half_depth = 0.5 * ALL_TYPES[t.name].size_m[1]
             centre = loc.point_shelf[:2] + half_depth * ray / np.linalg.norm(ray)
             tally.centre_err.append(float(np.linalg.norm(centre - t.pose_shelf[:2, 3])))
         truth_b = truly_blocked(world, key, seg, z_true, loc_cfg.obstacle_margin_m)
@@ -248,25 +268,45 @@ def score_scene(world: SimWorld, result, tally: Tally, loc_cfg: LocalizationConf
                                         f"washed out {washed.get(key, 0.0):.0%})")
 
 
-def run_scenes(args, recognizer: Recognizer, unknown: frozenset[str] = frozenset()) -> Tally:
-    tally = Tally()
+def run_scenes(args, recognizer: Recognizer, unknown: frozenset[str] = frozenset(),
+               contour: tuple[ContourModel, ...] = ()) -> tuple[Tally, Tally]:
+    """(textured tally, texture-less tally) over the scenes. The textured one scores the SURF detections
+    against the database's textured types (texture-less and distractor instances count as unknown); the
+    texture-less one the contour recogniser's against the texture-less types."""
+    tally, plain_tally = Tally(), Tally()
     loc_cfg = LocalizationConfig()
+    plain = frozenset(TEXTURELESS_TYPES)
+    not_plain = frozenset(ALL_TYPES) - plain
     for i in range(args.scenes):
         seed = args.seed + i
         n = 4 + (i % 5)
-        scene = random_scene(seed, n)
+        scene = random_scene(seed, n + args.textureless + args.distractors, unknown=args.distractors,
+                             textureless=args.textureless)
         camera = Bumblebee2Config(effects=CameraEffects.parse(args.camera_effects))
         with SimWorld(scene, camera_config=camera, noise=True) as world:
             frame = world.camera.capture()
             rect = StereoRectifier(world.camera.calibration, source="sim")
-            with PerceptionCycle(rect, recognizer, world.cam2shelf, localization=loc_cfg) as perceive:
+            finder = ContourRecognizer(contour, world.shelf, world.cam2shelf) if contour else None
+            with PerceptionCycle(rect, recognizer, world.cam2shelf, localization=loc_cfg, contour=finder) as perceive:
                 t0 = time.perf_counter()
                 result = perceive(frame)
                 tally.times.append(time.perf_counter() - t0)
-            score_scene(world, result, tally, loc_cfg, scene.name, unknown)
+            score_scene(world, _only(result, "surf"), tally, loc_cfg, scene.name, unknown | plain | _distractors())
+            if contour:
+                score_scene(world, _only(result, "contour"), plain_tally, loc_cfg, scene.name, not_plain)
         logging.getLogger("bench").info("%s: %d detections, tp %d fp %d", scene.name, len(result.detections),
                                         tally.tp, tally.fp)
-    return tally
+    return tally, plain_tally
+
+
+def _distractors() -> frozenset[str]:
+    return frozenset(ALL_TYPES) - frozenset(OBJECT_TYPES) - frozenset(TEXTURELESS_TYPES)
+
+
+def _only(result, source: str) -> SimpleNamespace:
+    """The perception result with only one recogniser's detections and locations."""
+    return SimpleNamespace(detections=[d for d in result.detections if d.source == source],
+                           locations=[loc for loc in result.locations if loc.detection.source == source])
 
 
 # --------------------------------------------------------------------------
@@ -324,6 +364,13 @@ def main() -> int:
     parser.add_argument("--unknown", type=int, default=0, metavar="K",
                         help="leave K object types (every n-th sorted name) out of the database but keep them in "
                         "the scenes; detections on them are false positives, recall is over the known types")
+    parser.add_argument("--textureless", type=int, default=0, metavar="T",
+                        help="T texture-less packs in each scene (besides its 4-8 textured ones), found by the contour "
+                        "recogniser from the database's texture-less entries (--db, else the shipped one); scored "
+                        "apart from the textured types")
+    parser.add_argument("--distractors", type=int, default=0, metavar="K",
+                        help="K distractor objects (types no database knows, some made to look like known ones) in "
+                        "each scene; detections on them are false positives")
     parser.add_argument("--camera-effects", default="none", metavar="LIST",
                         help="real-camera effects of the scene camera: none (default), all, or some of "
                         "lamp,defocus,vignetting,exposure,bayer (the model views stay as the database has them)")
@@ -352,52 +399,67 @@ def main() -> int:
     if unknown:
         print(f"unknown (left out of the database, kept in the scenes): {', '.join(sorted(unknown))}")
     if args.scenes:
-        tally = run_scenes(args, recognizer, unknown)
-        det = tally.tp + tally.fp
-        precision = tally.tp / det if det else 1.0
-        recall = tally.found_relevant / tally.relevant if tally.relevant else 1.0
-        ae = np.array(tally.angle_err or [np.nan])
-        pe = np.array(tally.pos_err or [np.nan])
-        ce = np.array(tally.centre_err or [np.nan])
-        print(f"{args.scenes} random scenes, {tally.relevant} instances with visible fraction >= 0.5, "
-              f"{det} detections")
-        print(f"  precision            {precision:7.2%}  (goal >= 99%)   tp {tally.tp}, fp {tally.fp}")
-        if unknown:
-            taken = ", ".join(f"{n} {c}" for n, c in sorted(tally.taken_for.items(), key=lambda x: -x[1]))
-            print(f"    on unknown objects fp {tally.fp_on_unknown}" + (f"; taken for: {taken}" if taken else ""))
-        print(f"  recall (vis >= 0.5)  {recall:7.2%}  (goal >= 95%)   {tally.found_relevant}/{tally.relevant}"
-              + ("  (known types only)" if unknown else ""))
-        readable = tally.relevant - tally.washed
-        print(f"    without glossy washout {(tally.found_relevant - tally.washed_found) / max(1, readable):7.2%}  "
-              f"{tally.found_relevant - tally.washed_found}/{readable}; washed-out (>50% of pixels) found "
-              f"{tally.washed_found}/{tally.washed} (the push exists for these)")
-        print(f"  view-angle error     median {np.median(ae):5.1f} deg, p95 {np.percentile(ae, 95):5.1f}, "
-              f"max {ae.max():5.1f}; within 15 deg: {np.mean(ae <= 15):.1%}  (goal <= 15 deg)")
-        for shape, errs in sorted(tally.angle_err_by_shape.items()):
-            e = np.array(errs)
-            print(f"    {shape:18s} median {np.median(e):5.1f} deg, p95 {np.percentile(e, 95):5.1f}, "
-                  f"max {e.max():5.1f}; within 15 deg: {np.mean(e <= 15):.1%}  (n={len(e)})")
-        print(f"  position error       median {np.median(pe) * 100:5.2f} cm, p95 {np.percentile(pe, 95) * 100:5.2f}, "
-              f"max {pe.max() * 100:5.2f}; within 2 cm: {np.mean(pe <= 0.02):.1%}  (n={len(tally.pos_err)}, "
-              "surface point, 0.6-1.2 m; goal <= 2 cm)")
-        print(f"  centre error (x-y)   median {np.median(ce) * 100:5.2f} cm, p95 {np.percentile(ce, 95) * 100:5.2f}, "
-              f"within 2 cm: {np.mean(ce <= 0.02):.1%}")
-        b = tally.blocked
-        print(f"  obstacle check       truth blocked: {b.get((True, True), 0)} flagged / "
-              f"{b.get((True, True), 0) + b.get((True, False), 0)}; truth free: {b.get((False, True), 0)} "
-              f"falsely flagged / {b.get((False, True), 0) + b.get((False, False), 0)}")
-        print(f"  perception cycle     median {np.median(tally.times):.2f} s")
-        if args.details:
-            for note in tally.fp_notes:
-                print("  FP  ", note)
-            for note in tally.miss_notes:
-                print("  MISS", note)
-            for note in tally.other_notes:
-                print("  OFF ", note)
+        contour = ()
+        if args.textureless:
+            from clutter_search.objectdb import load_db
+            from clutter_search.wiring import default_db_path
+
+            contour = contour_models(load_db(args.db or default_db_path()))
+        tally, plain_tally = run_scenes(args, recognizer, unknown, contour)
+        print(f"{args.scenes} random scenes" + (f", {args.distractors} distractors" if args.distractors else "")
+              + (f", {args.textureless} texture-less" if args.textureless else "") + " each")
+        print_tally("textured objects (SURF)", tally, args.details, bool(unknown or args.distractors),
+                    goals=("99%", "95%"))
+        if contour:
+            print_tally("texture-less objects (contour)", plain_tally, args.details, True, goals=("98%", "85%"))
     if not args.no_tables:
         run_tables(args, cache)
     return 0
 
+
+def print_tally(title: str, tally: Tally, details: bool, unknown: bool, goals: tuple[str, str]) -> None:
+    """The figures of one tally: precision and recall against their goals, errors, obstacle check, times."""
+    det = tally.tp + tally.fp
+    precision = tally.tp / det if det else 1.0
+    recall = tally.found_relevant / tally.relevant if tally.relevant else 1.0
+    ae = np.array(tally.angle_err or [np.nan])
+    pe = np.array(tally.pos_err or [np.nan])
+    ce = np.array(tally.centre_err or [np.nan])
+    print(f"{title}: {tally.relevant} instances with visible fraction >= 0.5, {det} detections")
+    print(f"  precision            {precision:7.2%}  (goal >= {goals[0]})   tp {tally.tp}, fp {tally.fp}")
+    if unknown:
+        taken = ", ".join(f"{n} {c}" for n, c in sorted(tally.taken_for.items(), key=lambda x: -x[1]))
+        print(f"    on unknown objects fp {tally.fp_on_unknown}" + (f"; taken for: {taken}" if taken else ""))
+    print(f"  recall (vis >= 0.5)  {recall:7.2%}  (goal >= {goals[1]})   {tally.found_relevant}/{tally.relevant}"
+          + ("  (known types only)" if unknown else ""))
+    readable = tally.relevant - tally.washed
+    print(f"    without glossy washout {(tally.found_relevant - tally.washed_found) / max(1, readable):7.2%}  "
+          f"{tally.found_relevant - tally.washed_found}/{readable}; washed-out (>50% of pixels) found "
+          f"{tally.washed_found}/{tally.washed} (the push exists for these)")
+    print(f"  view-angle error     median {np.median(ae):5.1f} deg, p95 {np.percentile(ae, 95):5.1f}, "
+          f"max {ae.max():5.1f}; within 15 deg: {np.mean(ae <= 15):.1%}  (goal <= 15 deg)")
+    for shape, errs in sorted(tally.angle_err_by_shape.items()):
+        e = np.array(errs)
+        print(f"    {shape:18s} median {np.median(e):5.1f} deg, p95 {np.percentile(e, 95):5.1f}, "
+              f"max {e.max():5.1f}; within 15 deg: {np.mean(e <= 15):.1%}  (n={len(e)})")
+    print(f"  position error       median {np.median(pe) * 100:5.2f} cm, p95 {np.percentile(pe, 95) * 100:5.2f}, "
+          f"max {pe.max() * 100:5.2f}; within 2 cm: {np.mean(pe <= 0.02):.1%}  (n={len(tally.pos_err)}, "
+          "surface point, 0.6-1.2 m; goal <= 2 cm)")
+    print(f"  centre error (x-y)   median {np.median(ce) * 100:5.2f} cm, p95 {np.percentile(ce, 95) * 100:5.2f}, "
+          f"within 2 cm: {np.mean(ce <= 0.02):.1%}")
+    b = tally.blocked
+    print(f"  obstacle check       truth blocked: {b.get((True, True), 0)} flagged / "
+          f"{b.get((True, True), 0) + b.get((True, False), 0)}; truth free: {b.get((False, True), 0)} "
+          f"falsely flagged / {b.get((False, True), 0) + b.get((False, False), 0)}")
+    if tally.times:
+        print(f"  perception cycle     median {np.median(tally.times):.2f} s")
+    if details:
+        for note in tally.fp_notes:
+            print("  FP  ", note)
+        for note in tally.miss_notes:
+            print("  MISS", note)
+        for note in tally.other_notes:
+            print("  OFF ", note)
 
 if __name__ == "__main__":
     sys.exit(main())

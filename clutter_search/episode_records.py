@@ -25,7 +25,7 @@ def action_record(action: Action) -> dict[str, Any]:
 
 
 def location_record(loc: ObjectLocation, truth_key: str | None) -> dict[str, Any]:
-    """One tracked detection: image and shelf positions, view angle, blocked flag, its truth instance."""
+    """One tracked detection: image and shelf positions, view angle, recogniser (source), blocked flag, truth."""
     det = loc.detection
     return {
         "key": loc.key,
@@ -33,6 +33,7 @@ def location_record(loc: ObjectLocation, truth_key: str | None) -> dict[str, Any
         "instance": det.instance,
         "view_angle_deg": det.view_angle_deg,
         "inliers": det.inliers,
+        "source": det.source,
         "point_shelf": loc.point_shelf,
         "point_cam": loc.point_cam,
         "blocked": loc.blocked,

@@ -144,6 +144,9 @@ class Detection:
     best-matching view's angle (interpolated between neighbouring views);
     after localisation (``perception_cycle.PerceptionCycle``) the yaw fitted to the
     stereo points of the matched keypoints wherever that fit succeeds.
+    source: which recogniser found it: ``"surf"`` (features; also SIFT or
+    ORB) or ``"contour"`` (a texture-less object by its outline,
+    ``contour_recognition``: no inliers, the quad its blob's bounding box).
     """
 
     object_name: str
@@ -152,6 +155,7 @@ class Detection:
     inliers: int
     quad_px: np.ndarray
     centroid_px: tuple[float, float]
+    source: str = "surf"
 
 
 @dataclass(frozen=True)

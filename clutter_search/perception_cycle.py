@@ -25,9 +25,11 @@ from clutter_search.interfaces import (
     StereoCalibration,
     StereoFrame,
 )
+from clutter_search.contour_recognition import ContourRecognizer
 from clutter_search.localization import (
     LocalizationConfig,
     keypoint_depths,
+    localise,
     localise_all,
     object_depth,
     yaw_from_surface,
@@ -103,13 +105,17 @@ class PerceptionCycle:
     release the GIL inside OpenCV). shelf: the compartment; when given,
     features are looked for only where it can appear in the image
     (:func:`compartment_mask`), so the shelf's walls around it cost nothing.
+    contour: finds the texture-less objects (``contour_recognition``) in colour
+    frames after the SURF detections; their detections (``source="contour"``)
+    join the same lists. None: SURF only.
     """
 
     def __init__(self, rectifier: StereoRectifier, recognizer: Recognizer, cam2shelf: np.ndarray, *,
                  stereo_config: StereoConfig | None = None, localization: LocalizationConfig | None = None,
                  z_min_m: float = 0.4, z_max_m: float = 2.0, parallel: bool = True,
-                 shelf: ShelfGeometry | None = None) -> None:
+                 shelf: ShelfGeometry | None = None, contour: ContourRecognizer | None = None) -> None:
         self.rectifier = rectifier
+        self.contour = contour
         self.recognizer = recognizer
         self.cam2shelf = np.asarray(cam2shelf, dtype=np.float64)
         self.stereo_config = stereo_config or rectifier.config_for_depth_range(z_min_m, z_max_m, downscale=2)
@@ -172,11 +178,27 @@ class PerceptionCycle:
                       or object_depth(d, depth, self.localization, kp) is None]
         t_end = time.perf_counter()
         timings["localise"] = t_end - tl
+        if self.contour is not None and rect.left.ndim == 3:  # outlines and colour: a colour head only
+            self._add_contour_detections(rect.left, depth, detections, locations)
+            timings["contour"] = time.perf_counter() - t_end
+            t_end = time.perf_counter()
         timings["total"] = t_end - t0
         image = rect.left if rect.left.ndim == 3 else cv2.cvtColor(rect.left, cv2.COLOR_GRAY2BGR)
         return Observation(locations=list(locations), cam2shelf=self.cam2shelf, depth=depth, image=image,
                            disparity_px=disp, detections=detections,
                            timings_s={f"{k}_s": float(v) for k, v in timings.items()})
+
+    def _add_contour_detections(self, image: np.ndarray, depth: DepthImage, detections: list[Detection],
+                                locations: list) -> None:
+        """The contour recogniser's detections and their locations, appended (instances after the SURF ones)."""
+        first: dict[str, int] = {}
+        for det in detections:
+            first[det.object_name] = max(first.get(det.object_name, 0), det.instance + 1)
+        for det in self.contour.detect(image, depth, first):
+            detections.append(det)
+            loc = localise(det, depth, self.cam2shelf, self.localization)
+            if loc is not None:
+                locations.append(loc)
 
     def _with_fitted_yaw(self, match: MatchedDetection, depth: DepthImage, rect: StereoFrame) -> Detection:
         """The detection with the yaw of :func:`yaw_from_surface` as its view angle, where that fit works."""

@@ -42,6 +42,7 @@ from clutter_search.fault_injection import InjectSpec, never_fired, wrap_devices
 from clutter_search.frame_check import FrameCheckConfig, check_for
 from clutter_search.interfaces import Arm, ShelfGeometry, StereoCamera
 from clutter_search.objectdb import ObjectDB, db_digest, default_db_path, load_db
+from clutter_search.contour_recognition import ContourRecognizer, contour_models
 from clutter_search.perception_cycle import PerceptionCycle, build_recognizer
 from clutter_search.search import EpisodeResult, SearchConfig, run_episode
 from clutter_search.search_state import GridMapper
@@ -303,8 +304,10 @@ def run_spec(
             log.resume(resumed.record)
         else:
             log.start(**start)
+        models = contour_models(db)  # the texture-less entries, found by their outlines
+        contour = ContourRecognizer(models, shelf, cam2shelf) if models else None
         perceive = stack.enter_context(PerceptionCycle.for_camera(camera.calibration, cam2shelf, recognizer,
-                                                                         shelf=shelf))
+                                                                         shelf=shelf, contour=contour))
         mapper = GridMapper(shelf, {e.name: e.size_m for e in db})
         if spec.confirm is not None:
             arm = _confirming(arm, spec.confirm, mapper, log)

@@ -145,3 +145,12 @@ def test_cli_options_reach_the_camera_and_the_episode_record(tmp_path, capsys):
           "--max-steps", "1", "--no-images", "--camera-effects", "bayer,exposure", "--out", str(runs)])
     (log,) = runs.glob("*/episode.jsonl")
     assert read_episode(log).start["camera_effects"] == "bayer,exposure"
+
+
+def test_evaluate_sweeps_carry_the_effects_in_their_configuration():
+    from clutter_search.evaluation.plan import EvaluationConfig
+
+    plain, real = EvaluationConfig(), EvaluationConfig(camera_effects="all")
+    assert "camera_effects" not in plain.as_dict()  # the digests of sweeps from before the field stay
+    assert real.as_dict()["camera_effects"] == "all" and real.digest() != plain.digest()
+    assert "camera effects: all" in real.describe()

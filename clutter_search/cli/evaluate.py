@@ -9,6 +9,7 @@ from pathlib import Path
 
 from clutter_search.cli.arguments import (
     RESOLUTION_HELP,
+    add_camera_effects_option,
     add_difficulty_options,
     add_inject_option,
     difficulty_from_args,
@@ -59,6 +60,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-steps", type=positive_int, default=SearchConfig.max_steps,
                    help=f"actions before an episode gives up (default: {SearchConfig.max_steps})")
     p.add_argument("--resolution", default="full", help=RESOLUTION_HELP)
+    add_camera_effects_option(p)
     p.add_argument("--db", type=Path, default=None, help="object database (default: the shipped one)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR", help="results folder (created; resumed)")
     p.add_argument("--address", default=None, metavar="HOST:PORT",
@@ -100,7 +102,7 @@ def _plan(args: argparse.Namespace):
                               target_draw=args.target_mode, teleport=args.teleport,
                               frames=args.frames, max_steps=args.max_steps, resolution=args.resolution,
                               db_digest=db_digest(db), inject=inject, unknown=difficulty.unknown,
-                              textureless=difficulty.textureless)
+                              textureless=difficulty.textureless, camera_effects=args.camera_effects)
     return plan_sweep(config, scenes=args.scenes, first_seed=args.first_seed, planners=planners, db_path=db_path)
 
 

@@ -166,7 +166,7 @@ class EpisodeRunner:
                 spec = EpisodeSpec(scene=scene, planner=task.planner, config=self.config.search_config(target),
                                    camera="sim", arm="teleport" if self.config.teleport else "sim",
                                    resolution=self.config.resolution, noise=True,
-                                   inject=self.config.inject_specs())
+                                   camera_effects=self.config.camera_effects, inject=self.config.inject_specs())
                 run_spec(spec, scratch, run_id=task.run_id, db=self.db, recognizer=self.recognizer)
             except Exception as exc:  # one broken episode is a row, not the end of the sweep
                 logger.exception("%s failed", task)

@@ -86,6 +86,8 @@ class EvaluationConfig:
     unknown: int = 0
     #: Texture-less objects of each scene (``random_scene(textureless=)``).
     textureless: int = 0
+    #: The simulated camera's real-camera effects (``sim.camera_effects.CameraEffects.parse``: none, all, names).
+    camera_effects: str = "none"
 
     def __post_init__(self) -> None:
         if not 1 <= self.objects_min <= self.objects_max:
@@ -108,12 +110,14 @@ class EvaluationConfig:
         return self.target is not None or self.target_draw is not None
 
     def as_dict(self) -> dict[str, Any]:
-        """The fields; ``inject``, ``unknown`` and ``textureless`` only when set, so sweeps without them keep
-        the digest they had before these fields existed."""
+        """The fields; ``inject``, ``unknown``, ``textureless`` and ``camera_effects`` only when set, so sweeps
+        without them keep the digest they had before these fields existed."""
         fields = dataclasses.asdict(self)
         for name in ("inject", "unknown", "textureless"):
             if not fields[name]:
                 del fields[name]
+        if fields["camera_effects"] == "none":
+            del fields["camera_effects"]
         return fields
 
     def digest(self) -> str:
@@ -142,7 +146,8 @@ class EvaluationConfig:
         return (f"objects {objects}{hard}, target: {target}, "
                 f"{'teleport' if self.teleport else 'simulated UR5e'}, {self.frames} frame(s) per step, "
                 f"at most {self.max_steps} steps, {self.resolution} resolution"
-                + (f", injected: {', '.join(self.inject)}" if self.inject else ""))
+                + (f", injected: {', '.join(self.inject)}" if self.inject else "")
+                + (f", camera effects: {self.camera_effects}" if self.camera_effects != "none" else ""))
 
 
 @dataclass(frozen=True)

@@ -2,8 +2,8 @@
 
 The database stays where the design card puts it, ``object_db.xml`` and ``models/`` at the top of the
 checkout, which an editable install reads in place. A wheel has no checkout, so building one copies the file
-and exactly the images it names into the package, as ``clutter_search/shipped_db/`` (the folder
-``clutter_search.objectdb.default_db_path`` falls back to), keeping the image paths relative to the XML.
+and exactly the images (views and silhouette masks) it names into the package, as ``clutter_search/shipped_db/``
+(the folder ``clutter_search.objectdb.default_db_path`` falls back to), keeping the image paths relative to the XML.
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ PACKAGED_DIR = Path("clutter_search", "shipped_db")
 
 
 def shipped_db_files() -> list[str]:
-    """The database file and every image its <image> nodes name, as paths relative to the checkout."""
+    """The database file and every image its <image> and <mask> nodes name, as paths relative to the checkout."""
     tree = ET.parse(ROOT / DB_FILE)
-    images = {node.text.strip().strip('"') for node in tree.iter("image") if node.text}
+    images = {node.text.strip().strip('"') for tag in ("image", "mask") for node in tree.iter(tag) if node.text}
     missing = sorted(p for p in images if not (ROOT / p).is_file())
     if missing:
         raise FileNotFoundError(f"{DB_FILE} names {len(missing)} missing image(s), e.g. {missing[0]}")

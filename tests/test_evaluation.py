@@ -430,3 +430,41 @@ def test_a_worker_is_replaced_by_a_fresh_process_after_its_share_of_tasks(ray_he
     assert pids[0] == pids[1] != pids[2] == pids[3] != pids[4] and len(set(pids)) == 3
     with pytest.raises(ValueError, match="tasks_per_worker"):
         next(run_tasks([0], _PidRunner, engine, tasks_per_worker=0))
+
+
+def test_config_of_hard_scenes_and_its_resume_check(tmp_path):
+    """--unknown / --textureless / --difficulty reach the sweep's configuration and its tasks' scenes; a
+    results file of other values is refused; a configuration without them keeps the digest it had."""
+    import argparse
+
+    from clutter_search.cli import evaluate
+    from clutter_search.sim import DISTRACTOR_TYPES, TEXTURELESS_TYPES
+
+    assert CONFIG.digest() == "7f39815a0d8ccdda"  # as before the fields existed (main 3c77090)
+    parser = argparse.ArgumentParser()
+    evaluate.register(parser.add_subparsers())
+    args = parser.parse_args(["evaluate", "--scenes", "2", "--first-seed", "3", "--difficulty", "hard",
+                              "--out", str(tmp_path)])
+    sweep = evaluate._plan(args)
+    config = sweep.config
+    assert (config.objects_min, config.objects_max, config.unknown, config.textureless) == (8, 14, 2, 2)
+    task = sweep.tasks[0]
+    assert task.run_id.startswith(f"random-3-{task.n_objects}-u2-t2-")
+    names = [p.type_name for p in task.scene().placements]
+    assert task.scene().name == task.scene_name and len(names) == task.n_objects
+    assert sum(n in DISTRACTOR_TYPES for n in names) == 2 and sum(n in TEXTURELESS_TYPES for n in names) == 2
+    args = parser.parse_args(["evaluate", "--scenes", "2", "--objects", "6", "--unknown", "1", "--out", "x"])
+    assert (lambda c: (c.objects_min, c.unknown, c.textureless))(evaluate._plan(args).config) == (6, 1, 0)
+    path = tmp_path / "results.sqlite"
+    ResultsStore.create_or_check(path, config.as_dict(), config.digest()).close()
+    other = EvaluationConfig(**{**config.as_dict(), "unknown": 1})
+    with pytest.raises(ResultsError, match="unknown: 2 there, 1 here"):
+        ResultsStore.create_or_check(path, other.as_dict(), other.digest())
+    with pytest.raises(ValueError, match="do not fit among the 3"):
+        EvaluationConfig(objects_min=3, objects_max=5, unknown=2, textureless=2)
+
+
+def test_evaluate_refuses_more_unknown_objects_than_the_set_has(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["evaluate", "--scenes", "1", "--objects", "10-12", "--unknown", "8", "--out", str(out)]) == 2
+    assert "unknown=8: the object set has 6" in capsys.readouterr().err

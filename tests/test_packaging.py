@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from clutter_search.objectdb import DB_ENV_VAR, load_db
+from clutter_search.objectdb import DB_ENV_VAR, load_db, relative_image_path
 
 ROOT = Path(__file__).resolve().parent.parent
 #: What a build never reads; left out of the copied sources (shipped_db: a stray in-place build's output).
@@ -76,12 +76,13 @@ def _user_env(tmp: Path) -> dict[str, str]:
 
 def test_the_wheel_carries_the_shipped_database(installed):
     shipped = load_db(ROOT / "object_db.xml")
-    expected = {"object_db.xml"} | {shipped.relative_image_path(v) for o in shipped for v in o.views}
+    expected = {"object_db.xml"} | {relative_image_path(shipped.folder, f) for o in shipped for v in o.views
+                                    for f in shipped.files(v)}
     prefix = "clutter_search/shipped_db/"
     with zipfile.ZipFile(installed["wheel"]) as wheel:
         carried = {n[len(prefix):] for n in wheel.namelist() if n.startswith(prefix)}
         assert wheel.read(prefix + "object_db.xml") == (ROOT / "object_db.xml").read_bytes()
-    assert carried == expected and len(expected) == 169
+    assert carried == expected and len(expected) == 1 + 18 * 12 + 4 * 12  # the file, the views, the masks
 
 
 def test_the_wheel_is_what_gets_imported(installed, tmp_path):
@@ -109,7 +110,7 @@ def test_validate_and_an_episode_run_from_an_empty_folder(installed, tmp_path):
     cli = installed["venv"] / "bin" / "clutter-search"
     shipped = installed["site"] / "clutter_search" / "shipped_db" / "object_db.xml"
     out = _run([cli, "db", "validate"], cwd=work, env=env, timeout=RUN_TIMEOUT_S).stdout
-    assert out.strip() == f"{shipped}: ok (14 objects, 168 model images)"
+    assert out.strip() == f"{shipped}: ok (18 objects, 216 model images)"
 
     # target mode on an object in plain view: the shortest episode that succeeds (exit 0) and still runs
     # the whole perception on the shipped views; sift is OpenCV's, so it does not wait for the native SURF's

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import cv2
 import numpy as np
@@ -71,3 +72,53 @@ def test_snapshot_refuses_a_folder_that_is_not_empty(tmp_path, caplog):
     assert main(["sim", "snapshot", "--out", str(tmp_path)]) == 2
     assert "is not empty" in caplog.text
     assert sorted(p.name for p in tmp_path.iterdir()) == ["old.txt"]
+
+
+def test_snapshot_of_a_hard_scene_holds_unknown_and_textureless_objects(tmp_path, capsys):
+    from clutter_search.sim import DISTRACTOR_TYPES, TEXTURELESS_TYPES
+    from clutter_search.evaluation.plan import object_count
+
+    out = tmp_path / "hard"
+    assert main(["sim", "snapshot", "--seed", "5", "--difficulty", "hard", "--no-noise", "--size", "256x192",
+                 "--out", str(out)]) == 0
+    doc = json.loads((out / "scene.json").read_text())
+    n = object_count(5, 8, 14)  # as `evaluate --difficulty hard` draws scene 5's count
+    assert doc["scene"] == f"random-5-{n}-u2-t2" and len(doc["objects"]) == n
+    names = [o["name"] for o in doc["objects"]]
+    assert sum(n in DISTRACTOR_TYPES for n in names) == 2 and sum(n in TEXTURELESS_TYPES for n in names) == 2
+    # the options given override the preset's
+    out = tmp_path / "mixed"
+    assert main(["sim", "snapshot", "--seed", "5", "--objects", "6", "--unknown", "1", "--textureless", "3",
+                 "--no-noise", "--size", "256x192", "--out", str(out)]) == 0
+    names = [o["name"] for o in json.loads((out / "scene.json").read_text())["objects"]]
+    assert len(names) == 6 and sum(n in DISTRACTOR_TYPES for n in names) == 1
+    assert sum(n in TEXTURELESS_TYPES for n in names) == 3
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--seed", "1", "--unknown", "9"], "unknown=9: the object set has 6 .*cereal_honey"),
+    (["--seed", "1", "--textureless", "5"], "textureless=5: the object set has 4 .*egg_carton"),
+    (["--seed", "1", "--objects", "3", "--difficulty", "hard"], "do not fit among 3"),
+    (["--difficulty", "hard"], "make a random scene: give --seed N"),
+    (["--scene", "thesis-a", "--unknown", "1"], "make a random scene: give --seed N"),
+])
+def test_snapshot_refuses_what_the_set_cannot_give(tmp_path, caplog, argv, message):
+    assert main(["sim", "snapshot", *argv, "--out", str(tmp_path / "x")]) == 2
+    assert re.search(message, caplog.text), caplog.text
+
+
+def test_simulate_options_reach_the_scene():
+    """simulate parses the same options into the scene it runs (parsed here, not run)."""
+    import argparse
+
+    from clutter_search.cli import search
+    from clutter_search.cli.arguments import scene_from_args
+
+    parser = argparse.ArgumentParser()
+    search.register(parser.add_subparsers())
+    args = parser.parse_args(["simulate", "--seed", "8", "--objects", "9", "--unknown", "2", "--textureless", "1"])
+    assert scene_from_args(args).name == "random-8-9-u2-t1"
+    args = parser.parse_args(["simulate", "--seed", "8"])
+    assert scene_from_args(args).name == "random-8-6"  # the default scene of before
+    with pytest.raises(SystemExit):
+        parser.parse_args(["simulate", "--seed", "8", "--difficulty", "extreme"])

@@ -23,6 +23,7 @@ from clutter_search.objectdb import (
     default_db_path,
     is_shipped_db,
     load_db,
+    relative_image_path,
     remove_object,
     save_db,
     validate_db,
@@ -150,7 +151,8 @@ def _cmd_list(args: argparse.Namespace) -> int:
     db = load_db(_db_path(args))
     width = max((len(n) for n in db.names), default=4)
     for entry in db:
-        print(f"{entry.name:<{width}}  {entry.shape:<8}  {_fmt_size(entry):<20}  {entry.model_count} views")
+        plain = "  texture-less" if entry.textureless else ""
+        print(f"{entry.name:<{width}}  {entry.shape:<8}  {_fmt_size(entry):<20}  {entry.model_count} views{plain}")
     print(f"{len(db)} objects in {db.path}")
     return 0
 
@@ -162,9 +164,14 @@ def _cmd_show(args: argparse.Namespace) -> int:
     print(f"shape:      {entry.shape}")
     print(f"size:       {_fmt_size(entry)} (width x depth x height)")
     print(f"distance:   {entry.distance_m:g} m")
+    if entry.textureless:
+        print("texture:    none (recognised by outline, size and colour; each view has a silhouette mask)")
+    if entry.color_bgr is not None:
+        print(f"colour:     {' '.join(map(str, entry.color_bgr))} (blue green red)")
     print(f"views:      {entry.model_count}")
     for view in entry.views:
-        print(f"  {view.angle_deg:7.2f} deg  {db.relative_image_path(view)}")
+        mask = "" if view.mask_path is None else f"  mask {relative_image_path(db.folder, view.mask_path)}"
+        print(f"  {view.angle_deg:7.2f} deg  {db.relative_image_path(view)}{mask}")
     return 0
 
 

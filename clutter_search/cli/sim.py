@@ -122,15 +122,19 @@ def write_snapshot(out: Path, world, frame, truth) -> None:
 
 
 def _list(args) -> int:
-    from clutter_search.sim.objects import OBJECT_TYPES
+    from clutter_search.sim.objects import DISTRACTOR_TYPES, OBJECT_TYPES, TEXTURELESS_TYPES
     from clutter_search.sim.scenes import SCENES
 
-    print("scenes:", ", ".join([*SCENES, "random (--seed N --objects N)"]))
-    print("object types:")
-    for t in OBJECT_TYPES.values():
-        w, d, h = t.size_m
-        glossy = "  glossy" if t.glossy else ""
-        print(f"  {t.name:<16} {t.shape:<8} {w * 100:.1f} x {d * 100:.1f} x {h * 100:.1f} cm{glossy}")
+    print("scenes:", ", ".join([*SCENES, "random (--seed N --objects N [--unknown K --textureless T | "
+                                         "--difficulty hard])"]))
+    for title, types in (("object types (printed; random scenes draw from these)", OBJECT_TYPES),
+                         ("texture-less types (in the database; --textureless T)", TEXTURELESS_TYPES),
+                         ("distractor types (not in the database; --unknown K)", DISTRACTOR_TYPES)):
+        print(f"{title}:")
+        for t in types.values():
+            w, d, h = t.size_m
+            notes = ("  glossy" if t.glossy else "") + (f"  shares {t.shares.source}'s artwork" if t.shares else "")
+            print(f"  {t.name:<16} {t.shape:<8} {w * 100:.1f} x {d * 100:.1f} x {h * 100:.1f} cm{notes}")
     return 0
 
 

@@ -115,18 +115,23 @@ def check_parse(path: Path, blob: bytes, parse: Callable[[Path], object], error:
 def db_dir(scratch) -> Path:
     folder = scratch("fuzz-db")
     shutil.copytree(DATA / "objectdb" / "models", folder / "models")
+    # the texture-less fixture's views and masks beside them (models/tub/)
+    shutil.copytree(DATA / "objectdb_plain" / "models", folder / "models", dirs_exist_ok=True)
     return folder
 
 
 VALID_DB = (DATA / "objectdb" / "object_db.xml").read_bytes()
+#: A texture-less entry: colour, and a silhouette mask per view (checked when images are).
+VALID_PLAIN_DB = (DATA / "objectdb_plain" / "object_db.xml").read_bytes()
 
 
 @fuzz
+@pytest.mark.parametrize("valid", [VALID_DB, VALID_PLAIN_DB], ids=["textured", "textureless"])
 @given(program=programs)
-def test_load_db_raises_only_objectdberror(db_dir, program):
+def test_load_db_raises_only_objectdberror(db_dir, valid, program):
     choose = Choices(program)
     for _ in range(INPUTS_PER_EXAMPLE):
-        blob = mutate(choose, VALID_DB, xml_mutation)
+        blob = mutate(choose, valid, xml_mutation)
         check_images = bool(choose.below(2))
         result = check_parse(db_dir / "object_db.xml", blob, lambda p: load_db(p, check_images=check_images),
                              ObjectDBError)

@@ -28,6 +28,37 @@ cv2.FILE_STORAGE_READ)`` reads it as well as this module does::
 view angles are degrees in [0, 360). Image paths are POSIX paths relative to
 the database's folder and may not leave it.
 
+A texture-less object (a plain one-colour pack, nothing for SURF to match)
+is marked so and carries what an outline matcher needs::
+
+    <tub>
+      <shape>cylinder</shape>
+      <size_m>
+        0.095 0.095 0.085</size_m>
+      <distance_m>1.</distance_m>
+      <textureless>1</textureless>
+      <color_bgr>
+        236 240 240</color_bgr>
+      <views>
+        <_>
+          <angle_deg>0.</angle_deg>
+          <image>models/tub/view_000.png</image>
+          <mask>models/tub/mask_000.png</mask></_>
+        ...</views></tub>
+
+``textureless`` is 0 or 1 (absent: 0); ``color_bgr`` the object's colour as
+its views show it, blue green red 0-255 (the median of its pixels over every
+view; optional on other entries); ``mask`` per view the object's silhouette
+in that view: an 8-bit single-channel PNG of the view image's width and
+height, 255 on the object and 0 elsewhere, path rules as ``image``. A
+texture-less entry needs ``size_m``, ``color_bgr`` and a mask on every view;
+at load (images checked) each mask must be readable, of the view's size,
+only 0 and 255, with at least ``MASK_MIN_PIXELS`` object pixels and some
+background, or ObjectDBError names the file, the field
+(``tub.views[3].mask``) and the reason. The features recogniser leaves
+texture-less entries out (``model_features.model_images_from_db``). Entries
+without these fields are written exactly as before they existed.
+
 Reading is done with lxml with entity resolution, network access, DTD
 loading and huge trees off; any DOCTYPE or entity declaration is rejected
 before parsing. Every problem raises (or, from :func:`validate_db`, is
@@ -44,6 +75,7 @@ for names, entries and image paths, one check for read and added entries),
 from clutter_search.objectdb.database import (
     DB_ENV_VAR,
     FITTED_SHAPES,
+    MASK_MIN_PIXELS,
     MODELS_DIR,
     RESERVED_KEYS,
     SHAPES,
@@ -59,12 +91,13 @@ from clutter_search.objectdb.database import (
 )
 from clutter_search.objectdb.editing import add_object, create_db, db_digest, remove_object, view_filename
 from clutter_search.objectdb.reader import MAX_DB_BYTES, load_db, validate_db
-from clutter_search.objectdb.validation import check_entry, check_image_path, check_name
+from clutter_search.objectdb.validation import check_entry, check_image_path, check_mask, check_name
 from clutter_search.objectdb.writer import save_db, serialize_db
 
 __all__ = [
     "DB_ENV_VAR",
     "FITTED_SHAPES",
+    "MASK_MIN_PIXELS",
     "MAX_DB_BYTES",
     "MODELS_DIR",
     "RESERVED_KEYS",
@@ -78,6 +111,7 @@ __all__ = [
     "add_object",
     "check_entry",
     "check_image_path",
+    "check_mask",
     "check_name",
     "create_db",
     "db_digest",

@@ -468,3 +468,24 @@ def test_evaluate_refuses_more_unknown_objects_than_the_set_has(tmp_path, capsys
     out = tmp_path / "o"
     assert main(["evaluate", "--scenes", "1", "--objects", "10-12", "--unknown", "8", "--out", str(out)]) == 2
     assert "unknown=8: the object set has 6" in capsys.readouterr().err
+
+
+def test_the_fit_check_tries_the_next_seeds_only_for_a_full_shelf(monkeypatch):
+    import clutter_search.sim as sim
+    from clutter_search.sim.scenes import ShelfFullError
+
+    tried = []
+
+    def fake_scene(seed, n, **kwargs):
+        tried.append(seed)
+        if seed < 11:  # 5, 6, 7 and 10 do not fit
+            raise ShelfFullError(f"cannot fit {n} objects (seed {seed})")
+
+    monkeypatch.setattr(sim, "random_scene", fake_scene)
+    config = EvaluationConfig(objects_min=8, objects_max=14, unknown=2, textureless=2)
+    assert len(plan_sweep(config, scenes=2, first_seed=10, planners=("optimal",)).tasks) == 2
+    assert tried == [10, 11]
+    tried.clear()
+    with pytest.raises(ShelfFullError, match="seed 7"):
+        plan_sweep(config, scenes=2, first_seed=5, planners=("optimal",))
+    assert tried == [5, 6, 7]

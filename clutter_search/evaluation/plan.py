@@ -225,16 +225,35 @@ def plan_sweep(config: EvaluationConfig, *, scenes: int, first_seed: int, planne
     """Tasks scene by scene, each scene with every planner (so partial sweeps compare planners).
 
     check_fit: build one scene of ``objects_max`` objects first, so that a
-    count the shelf cannot hold fails here (ValueError) rather than in every
-    episode (a failing ``random_scene`` takes some 15 s to give up).
+    count the shelf cannot hold, or more unknown or texture-less objects than
+    the set has, fail here (ValueError) rather than in every episode (a
+    failing ``random_scene`` takes some 15 s to give up). Near the shelf's
+    capacity (14 objects of a hard scene fit on about 4 seeds in 5) one seed
+    may fail where the next fits: up to ``_FIT_SEEDS`` seeds are tried.
     """
-    from clutter_search.sim import random_scene
-
     if scenes < 1:
         raise ValueError(f"scenes must be at least 1, got {scenes}")
     if check_fit:
-        random_scene(first_seed, config.objects_max, unknown=config.unknown, textureless=config.textureless)
+        _check_fit(config, first_seed)
     tasks = [EpisodeTask(seed, object_count(seed, config.objects_min, config.objects_max), planner,
                          config.unknown, config.textureless)
              for seed in range(first_seed, first_seed + scenes) for planner in planners]
     return Sweep(config, db_path, tuple(tasks))
+
+
+#: Seeds :func:`plan_sweep` tries before it calls a scene size impossible.
+_FIT_SEEDS = 3
+
+
+def _check_fit(config: EvaluationConfig, first_seed: int) -> None:
+    """The last ShelfFullError unless one of the first _FIT_SEEDS scenes of objects_max objects can be built."""
+    from clutter_search.sim import random_scene
+    from clutter_search.sim.scenes import ShelfFullError
+
+    for seed in range(first_seed, first_seed + _FIT_SEEDS):
+        try:
+            random_scene(seed, config.objects_max, unknown=config.unknown, textureless=config.textureless)
+            return
+        except ShelfFullError as exc:  # any other ValueError (more than the set has) is the same for every seed
+            last = exc
+    raise last

@@ -174,6 +174,10 @@ def _overlap(a: np.ndarray, b: np.ndarray) -> bool:
     return True
 
 
+class ShelfFullError(ValueError):
+    """:func:`random_scene` found no arrangement of the objects on the shelf (another seed may have one)."""
+
+
 def random_scene_name(seed: int, n_objects: int, unknown: int = 0, textureless: int = 0) -> str:
     """The name :func:`random_scene` gives: ``random-SEED-N``, then ``-uK`` and ``-tT`` where they are not 0."""
     return f"random-{seed}-{n_objects}" + (f"-u{unknown}" if unknown else "") + (f"-t{textureless}" if textureless
@@ -216,7 +220,8 @@ def random_scene(seed: int, n_objects: int, shelf: ShelfGeometry = ShelfGeometry
         placements = _fill_rows(rng, n_objects, shelf, first, compact=bool(first))
         if placements is not None:
             return SceneSpec(name, tuple(placements), seed=seed)
-    raise ValueError(f"cannot fit {n_objects} objects on a {shelf.width_m} x {shelf.depth_m} m shelf (seed {seed})")
+    raise ShelfFullError(f"cannot fit {n_objects} objects on a {shelf.width_m} x {shelf.depth_m} m shelf "
+                         f"(seed {seed})")
 
 
 def _fill_rows(rng: np.random.Generator, n_objects: int, shelf: ShelfGeometry, first: list[str],

@@ -177,3 +177,10 @@ def test_a_hard_scene_settles_upright_with_its_truth():
     for t in truth:
         assert t.pose_shelf[2, 2] > 0.999, t.key
         assert t.pose_shelf[2, 3] == pytest.approx(0.5 * object_type(t.name).size_m[2], abs=3e-3), t.key
+
+
+def test_a_hard_seed_whose_first_draw_cannot_be_placed_takes_its_next_draw():
+    # seed 10000's first draw of 14 hard objects jams the shelf (checked on the code before streams)
+    first = random_scene(10000, 14, unknown=2, textureless=2)
+    assert len(first.placements) == 14 and first.name == "random-10000-14-u2-t2"
+    assert random_scene(10000, 14, unknown=2, textureless=2) == first

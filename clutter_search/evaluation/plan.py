@@ -232,9 +232,9 @@ def plan_sweep(config: EvaluationConfig, *, scenes: int, first_seed: int, planne
     check_fit: build one scene of ``objects_max`` objects first, so that a
     count the shelf cannot hold, or more unknown or texture-less objects than
     the set has, fail here (ValueError) rather than in every episode (a
-    failing ``random_scene`` takes some 15 s to give up). Near the shelf's
-    capacity (14 objects of a hard scene fit on about 4 seeds in 5) one seed
-    may fail where the next fits: up to ``_FIT_SEEDS`` seeds are tried.
+    failing ``random_scene`` takes a while to give up). Near the shelf's
+    capacity one seed may fail where the next fits: up to ``_FIT_SEEDS``
+    seeds are tried (a hard scene already tries several draws of its seed).
     """
     if scenes < 1:
         raise ValueError(f"scenes must be at least 1, got {scenes}")

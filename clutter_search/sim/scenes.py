@@ -197,7 +197,9 @@ def random_scene(seed: int, n_objects: int, shelf: ShelfGeometry = ShelfGeometry
     placed, first. With both 0 the scene is the one this function gave
     before those types existed (the same generator draws).
     ValueError when more are asked for than the set has (listing what
-    exists) or than ``n_objects``, or when the objects cannot be placed.
+    exists) or than ``n_objects``; ShelfFullError (a ValueError) when the
+    objects cannot be placed (with unknown or texture-less objects, after up
+    to ``_HARD_STREAMS`` draws of the seed).
     """
     if n_objects < 0:
         raise ValueError(f"n_objects must be >= 0, got {n_objects}")
@@ -210,18 +212,27 @@ def random_scene(seed: int, n_objects: int, shelf: ShelfGeometry = ShelfGeometry
                              f"{shelf.height_m} m compartment, each used at most once: {', '.join(names)}")
     if unknown + textureless > n_objects:
         raise ValueError(f"unknown={unknown} and textureless={textureless} objects do not fit among {n_objects}")
-    rng = np.random.default_rng(seed)
-    first: list[str] = []
-    if unknown or textureless:  # no draw otherwise: the default scenes keep their generator stream
-        first = [str(n) for n in rng.choice(distractors, unknown, replace=False)]
-        first += [str(n) for n in rng.choice(plain, textureless, replace=False)]
     name = random_scene_name(seed, n_objects, unknown, textureless)
-    for _restart in range(30):  # a greedy fill can paint itself into a corner: start over
-        placements = _fill_rows(rng, n_objects, shelf, first, compact=bool(first))
-        if placements is not None:
-            return SceneSpec(name, tuple(placements), seed=seed)
+    # Near the shelf's capacity (14 objects with unknown or texture-less ones) a third of the seeds draw types
+    # that cannot all be placed; such a seed's scene is the first of its streams [seed], [seed, 1], ... that
+    # fits, so the count stays what was asked. The default scenes keep their single stream (and their draws).
+    streams = _HARD_STREAMS if unknown or textureless else 1
+    for stream in range(streams):
+        rng = np.random.default_rng(seed if stream == 0 else [seed, stream])
+        first: list[str] = []
+        if unknown or textureless:  # no draw otherwise: the default scenes keep their generator stream
+            first = [str(n) for n in rng.choice(distractors, unknown, replace=False)]
+            first += [str(n) for n in rng.choice(plain, textureless, replace=False)]
+        for _restart in range(30):  # a greedy fill can paint itself into a corner: start over
+            placements = _fill_rows(rng, n_objects, shelf, first, compact=bool(first))
+            if placements is not None:
+                return SceneSpec(name, tuple(placements), seed=seed)
     raise ShelfFullError(f"cannot fit {n_objects} objects on a {shelf.width_m} x {shelf.depth_m} m shelf "
-                         f"(seed {seed})")
+                         f"(seed {seed}" + (f", {streams} draws" if streams > 1 else "") + ")")
+
+
+#: Draws (generator streams) a scene with unknown or texture-less objects tries before it gives up.
+_HARD_STREAMS = 6
 
 
 def _fill_rows(rng: np.random.Generator, n_objects: int, shelf: ShelfGeometry, first: list[str],

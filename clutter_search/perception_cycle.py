@@ -153,12 +153,14 @@ class PerceptionCycle:
         future = self._pool.submit(disparity) if self._pool is not None else None
         disp = disparity() if future is None else None
         tr = time.perf_counter()
-        matched = self.recognizer.detect_matched(rect.left, self.feature_mask)
+        # The weak detections' faces are compared once the depth tells what stands in front of them.
+        matched = self.recognizer.detect_matched(rect.left, self.feature_mask, verify=False)
         timings["recognise"] = time.perf_counter() - tr
         if future is not None:
             disp = future.result()
         tl = time.perf_counter()
         depth = depth_in_range(disp, self.rectifier, *self.z_range_m)
+        matched = self.recognizer.verify(matched, rect.left, depth.z_m)
         grey = StereoFrame(*(cv2.cvtColor(im, cv2.COLOR_BGR2GRAY) if im.ndim == 3 else im
                              for im in (rect.left, rect.right)), rect.stamp_s, True) if matched else rect
         detections = [self._with_fitted_yaw(m, depth, grey) for m in matched]

@@ -35,6 +35,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from clutter_search.appearance_check import AppearanceConfig, face_agrees, verified
 from clutter_search.features import Feature, create_feature
 from clutter_search.interfaces import Detection
 from clutter_search.model_features import (
@@ -108,6 +109,12 @@ class RecognitionConfig:
     #: (9 px) misses the detail of objects half a 1024 px image's size (SIFT doubles its input for the
     #: same reason; bilinear doubling lost fridge-default's soda can at 512x384, bicubic keeps it). 0: never.
     upsample_below_width_px: int = 800
+    #: Instances with fewer inliers than this have their whole face compared with the image
+    #: (:mod:`~clutter_search.appearance_check`): a few matches on a label corner an unknown pack shares
+    #: with a known one are not enough. 0: never.
+    verify_below_inliers: int = 12
+    #: How the face is compared, and what it must reach.
+    appearance: AppearanceConfig = AppearanceConfig()
 
     def __post_init__(self) -> None:
         if self.grouping not in ("ransac", "boxes"):
@@ -116,6 +123,8 @@ class RecognitionConfig:
             raise ValueError(f"ratio must be in (0, 1], got {self.ratio}")
         if self.min_inliers < 4:
             raise ValueError(f"min_inliers must be at least 4 (a homography), got {self.min_inliers}")
+        if self.verify_below_inliers < 0:
+            raise ValueError(f"verify_below_inliers must be 0 (never) or more, got {self.verify_below_inliers}")
 
     @property
     def scene_params(self) -> tuple[tuple[str, Any], ...]:
@@ -143,6 +152,7 @@ class _Candidate:
     inliers: int
     quad: np.ndarray
     centroid: tuple[float, float]
+    model2scene: np.ndarray = field(repr=False)
     scene_idx: np.ndarray = field(repr=False)
     model_px: np.ndarray = field(repr=False)
     scene_px: np.ndarray = field(repr=False)
@@ -301,8 +311,13 @@ class Recognizer:
         """Detections in an HxW or HxWx3 uint8 image (the rectified left image)."""
         return [m.detection for m in self.detect_matched(image, mask)]
 
-    def detect_matched(self, image: np.ndarray, mask: np.ndarray | None = None) -> list[MatchedDetection]:
-        """:meth:`detect`, each detection with its keypoint matches."""
+    def detect_matched(self, image: np.ndarray, mask: np.ndarray | None = None,
+                       verify: bool = True) -> list[MatchedDetection]:
+        """:meth:`detect`, each detection with its keypoint matches.
+
+        verify: compare the faces of weak instances with the image before the views compete, with no
+        depth (everything in the quad must agree); False leaves that to :meth:`verify`, given the depth.
+        """
         grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
         factor = 1
         while grey.shape[1] * factor < self.config.upsample_below_width_px:
@@ -316,17 +331,18 @@ class Recognizer:
             return []
         pts = np.array([k.pt for k in kps], dtype=np.float64)
         sizes = np.array([k.size for k in kps], dtype=np.float64)
-        found = self._from_features(pts, desc, sizes)
+        found = self._from_features(pts, desc, sizes, grey if verify else None)
         # Matched in the doubled image, whose pixels the thresholds (areas, scales, RANSAC) are tuned for;
         # reported in the image's own. Pixel i of the doubled image is at (i + 0.5) / factor - 0.5.
         return found if factor == 1 else [_scaled(m, 1.0 / factor) for m in found]
 
     def _from_features(self, scene_points: np.ndarray, scene_desc: np.ndarray,
-                       scene_sizes: np.ndarray) -> list[MatchedDetection]:
+                       scene_sizes: np.ndarray, grey: np.ndarray) -> list[MatchedDetection]:
         """Detections from the scene's features.
 
         scene_points: Nx2 px; scene_desc: NxD; scene_sizes: N keypoint
-        diameters in px (only the "boxes" grouping uses them, for scale).
+        diameters in px (only the "boxes" grouping uses them, for scale);
+        grey: HxW uint8 the image they come from, for the appearance check (None: no check).
         """
         s_idx, m_idx, views = self.match(scene_desc)
         order = np.argsort(views, kind="stable")
@@ -340,6 +356,9 @@ class Recognizer:
             candidates.extend(self._instances(int(v[0]), scene_points[s], self._model_points[m], s, scale))
         if self.config.min_inlier_fraction > 0:
             candidates = [c for c in candidates if self._dense_enough(c, scene_points)]
+        if grey is not None and self.config.verify_below_inliers:
+            candidates = [c for c in candidates if c.inliers >= self.config.verify_below_inliers
+                          or face_agrees(self.views[c.view], c.inliers, c.model2scene, grey, self.config.appearance)]
         return self._select(candidates)
 
     def _dense_enough(self, c: _Candidate, scene_points: np.ndarray) -> bool:
@@ -356,13 +375,24 @@ class Recognizer:
                          m.angle_deg, c.inliers, inside)
         return ok
 
+    def verify(self, matched: Sequence[MatchedDetection], image: np.ndarray,
+               depth_z_m: np.ndarray | None = None) -> list[MatchedDetection]:
+        """The detections whose faces agree with the image; those with verify_below_inliers or more unchecked.
+
+        For :meth:`detect_matched` with ``verify=False``, once the depth is known
+        (:func:`~clutter_search.appearance_check.verified`). image: the HxW or HxWx3 uint8 image they were
+        found in; depth_z_m: HxW float depth (metres, NaN where none) registered to it, or None.
+        """
+        return verified(self.views, matched, image, depth_z_m, self.config.verify_below_inliers,
+                        self.config.appearance)
+
     def _instances(self, view: int, scene_pts: np.ndarray, model_pts: np.ndarray,
                    scene_idx: np.ndarray, scale: np.ndarray) -> list[_Candidate]:
         out = []
         for H, inl, quad in view_instances(self.config, self.views[view], scene_pts, model_pts, scale):
             c = scene_pts[inl].mean(axis=0)
             out.append(_Candidate(int(self._view_object[view]), view, int(inl.sum()), quad,
-                                  (float(c[0]), float(c[1])), scene_idx[inl], model_pts[inl], scene_pts[inl]))
+                                  (float(c[0]), float(c[1])), H, scene_idx[inl], model_pts[inl], scene_pts[inl]))
         return out
 
     def _select(self, candidates: list[_Candidate]) -> list[MatchedDetection]:

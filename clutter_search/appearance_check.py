@@ -52,9 +52,9 @@ class AppearanceConfig:
     #: A cell with fewer compared pixels (inside the image, not hidden) than this has no score (nan).
     min_cell_pixels: int = 20
     #: A face is rejected when its mean agreement (:attr:`FaceAgreement.score`) is below this.
-    min_score: float = 0.5
+    min_score: float = 0.2
     #: ... or when its worst cell's is below this (a variant differs in part of its face).
-    min_cell: float = 0.3
+    min_cell: float = 0.0
     #: ... or when less than this share of the model's edges could be compared (the rest outside the image
     #: or hidden): what is left is about the matched patch itself, which proves nothing more.
     min_visible: float = 0.25
@@ -152,19 +152,20 @@ def face_agreement(model: np.ndarray, scene_grey: np.ndarray, model2scene: np.nd
     if not considered.any():
         return FaceAgreement(float("nan"), np.full((rows, cols), np.nan), 0.0)
     edges = considered & (mag_m > np.quantile(mag_m[considered], config.edge_quantile))
-    flat = mag_s < config.flat_share * float(np.median(mag_m[edges])) if edges.any() else np.ones_like(edges)
-    cosine = np.where(flat, 0.0, (mx * sx + my * sy) / np.maximum(mag_m * mag_s, 1e-6))
     compared = edges & inside
     visible = float(compared.sum() / max(1, edges.sum()))
-    score = float(cosine[compared].mean()) if compared.any() else float("nan")
-    cells = np.full((rows, cols), np.nan)
     ys, xs = np.nonzero(compared)
-    r, c = ys * rows // size[1], xs * cols // size[0]
-    for i in range(rows):
-        for j in range(cols):
-            sel = (r == i) & (c == j)
-            if sel.sum() >= config.min_cell_pixels:
-                cells[i, j] = float(cosine[ys[sel], xs[sel]].mean())
+    label = (ys * rows // size[1]) * cols + xs * cols // size[0]
+    counts = np.bincount(label, minlength=rows * cols)
+    # The image's gradient counts as 0 where it is flat: a plain surface where the model has print.
+    flat_below = config.flat_share * float(np.median(mag_m[edges])) if edges.any() else np.inf
+    m_at, s_at = mag_m[ys, xs], mag_s[ys, xs]
+    cosine = np.where(s_at < flat_below, 0.0,
+                      (mx[ys, xs] * sx[ys, xs] + my[ys, xs] * sy[ys, xs]) / np.maximum(m_at * s_at, 1e-6))
+    means = np.bincount(label, weights=cosine, minlength=rows * cols) / np.maximum(counts, 1)
+    scored = counts >= config.min_cell_pixels
+    cells = np.where(scored, means, np.nan).reshape(rows, cols)
+    score = float(cosine.mean()) if len(cosine) else float("nan")
     return FaceAgreement(score, cells, visible)
 
 

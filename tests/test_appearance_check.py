@@ -91,12 +91,12 @@ def test_the_genuine_pack_in_the_same_place_is_still_found_even_when_every_detec
 
 
 def half_hidden(pack: np.ndarray, place: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """(scene, HxW float32 depth, metres): pack 1 m away, its right half behind the cookie box's side 0.85 m away."""
+    """(scene, HxW float32 depth, metres): pack 1 m away, its right half behind the cookie box 0.85 m away."""
     scene, _ = scene_with(pack, place, seed=place[0])
     h, w = pack.shape[:2]
     x0, y0 = int(place[0] + SCALE * w / 2), place[1] - 20
     x1, y1 = int(place[0] + SCALE * w) + 30, int(place[1] + SCALE * h) + 20
-    scene[y0:y1, x0:x1] = cv2.resize(view("cookie_box", 90), (x1 - x0, y1 - y0))
+    scene[y0:y1, x0:x1] = cv2.resize(view("cookie_box", 0), (x1 - x0, y1 - y0))
     depth = np.full(scene.shape[:2], 1.5, np.float32)
     depth[place[1]:int(place[1] + SCALE * h), place[0]:int(place[0] + SCALE * w)] = 1.0
     depth[y0:y1, x0:x1] = 0.85

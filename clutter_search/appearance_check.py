@@ -13,6 +13,9 @@ flat there: about 1 for the object itself, about 0 for unrelated artwork.
 
 The score is also given per cell of a grid over the face, because the part
 that differs may be a minority of the model's edges; see :func:`face_agreement`.
+Something standing in front of the object also differs from the model: given
+the depth, pixels clearly nearer than the matched keypoints are not compared
+(:func:`verified`, which the perception cycle calls once the disparity is done).
 """
 
 from __future__ import annotations

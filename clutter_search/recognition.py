@@ -20,7 +20,9 @@ instances by binning matched points in 40x40 px boxes. Here:
   :class:`~clutter_search.model_geometry.ModelGeometry`), from which
   localization fits the yaw to the stereo points to a few degrees;
 - homographies that are not plausible images of the model (not convex, too
-  small, too skewed, mirrored, too few or too clustered inliers) are dropped.
+  small, too skewed, mirrored, too few or too clustered inliers) are dropped;
+- an instance with few inliers must also agree with its model view over the
+  whole face, not only where it matched (:mod:`~clutter_search.appearance_check`).
 """
 
 from __future__ import annotations
@@ -337,7 +339,7 @@ class Recognizer:
         return found if factor == 1 else [_scaled(m, 1.0 / factor) for m in found]
 
     def _from_features(self, scene_points: np.ndarray, scene_desc: np.ndarray,
-                       scene_sizes: np.ndarray, grey: np.ndarray) -> list[MatchedDetection]:
+                       scene_sizes: np.ndarray, grey: np.ndarray | None) -> list[MatchedDetection]:
         """Detections from the scene's features.
 
         scene_points: Nx2 px; scene_desc: NxD; scene_sizes: N keypoint

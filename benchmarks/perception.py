@@ -11,7 +11,7 @@ to 144 (12 x 12); goal: less than 2x.
 Features are looked for where the compartment can appear in the image, as
 the loop does (``compartment_mask``); --whole-image for the whole image.
 
-    .venv/bin/python benchmarks/perception.py [--feature surf] [--repeat 5] [--whole-image]
+    .venv/bin/python benchmarks/perception.py [--feature surf] [--repeat 5] [--whole-image] [--textureless 2]
 """
 
 from __future__ import annotations
@@ -48,6 +48,9 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=5, help="timing repetitions (best of)")
     parser.add_argument("--seed", type=int, default=7, help="random scene seed")
     parser.add_argument("--model-scale", type=int, default=2, help="model views rendered at this x resolution")
+    parser.add_argument("--textureless", type=int, default=0, metavar="T",
+                        help="T texture-less packs join the scene's 8 objects and the contour recogniser (the shipped "
+                        "database's texture-less entries) runs in the cycle too")
     parser.add_argument("--serial", action="store_true", help="disparity after recognition, not beside it")
     parser.add_argument("--whole-image", action="store_true",
                         help="features from the whole image, not only where the compartment can appear (the loop's)")
@@ -60,16 +63,25 @@ def main() -> int:
     cache = ModelFeatureCache(default_cache_dir())
     config = RecognitionConfig(feature=args.feature)
 
-    with SimWorld(random_scene(args.seed, 8), noise=True) as world:
+    scene = random_scene(args.seed, 8 + args.textureless, textureless=args.textureless)
+    with SimWorld(scene, noise=True) as world:
         frame = world.camera.capture()
         calib = world.camera.calibration
         cam2shelf = world.cam2shelf
         shelf = None if args.whole_image else world.shelf
+        contour = None
+        if args.textureless:
+            from clutter_search.contour_recognition import ContourRecognizer, contour_models
+            from clutter_search.objectdb import load_db
+            from clutter_search.wiring import default_db_path
+
+            contour = ContourRecognizer(contour_models(load_db(default_db_path())), world.shelf, cam2shelf)
     rect = StereoRectifier(calib, source="sim")
     grey = cv2.cvtColor(frame.left, cv2.COLOR_BGR2GRAY)
     sift = cv2.SIFT_create()
     w, h = calib.image_size
-    print(f"scene random-{args.seed}-8 at {w}x{h}, cycle feature {args.feature}, "
+    print(f"scene {scene.name} at {w}x{h}, cycle feature {args.feature}, "
+          + ("with the contour recogniser, " if contour is not None else "") +
           f"{'serial' if args.serial else 'disparity beside recognition'}, "
           f"features {'from the whole image' if args.whole_image else 'where the compartment can appear'}")
 
@@ -78,7 +90,8 @@ def main() -> int:
                          ("144 models (12 objects x 12 views)", all_views)):
         recognizer = Recognizer(views, config, cache, {n: OBJECT_TYPES[n].size_m for n in names},
                                 {n: OBJECT_TYPES[n].shape for n in names})  # shapes: the yaw fit runs
-        with PerceptionCycle(rect, recognizer, cam2shelf, parallel=not args.serial, shelf=shelf) as perceive:
+        with PerceptionCycle(rect, recognizer, cam2shelf, parallel=not args.serial, shelf=shelf,
+                             contour=contour) as perceive:
             perceive(frame)  # warm-up: thread pool, first-call allocations
             stage_runs = []
 
@@ -92,7 +105,7 @@ def main() -> int:
                 t_cycle.append(best_of(cycle, 1))
         base, cyc = min(t_sift), min(t_cycle)
         stages = {k: statistics.median(r.timings_s.get(f"{k}_s", 0.0) for r in stage_runs)
-                  for k in ("rectify", "disparity", "recognise", "localise")}
+                  for k in ("rectify", "disparity", "recognise", "localise", "contour")}
         n_det = len(stage_runs[-1].detections)
         rows[label] = cyc
         print(f"{label:36s} cycle {cyc * 1e3:7.1f} ms  SIFT {base * 1e3:6.1f} ms  ratio {cyc / base:5.2f} "

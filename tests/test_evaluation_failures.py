@@ -42,6 +42,17 @@ def test_a_removal_of_another_type_than_tracked_is_a_false_positive_acted_on(tmp
     assert failure_cause({"reason": "done"}, episode) == "false positive acted on"
 
 
+def test_a_failed_removal_of_a_detection_with_no_truth_is_a_false_positive_acted_on(tmp_path):
+    detections = [{"key": "cereal_box#0", "truth_key": None}, {"key": "tea_box#0", "truth_key": "tea_box#0"}]
+    steps = [{"detections": detections,
+              "action": {"kind": "remove", "key": "cereal_box#0"}, "result": {"ok": False}}]
+    episode = read_episode(_log(tmp_path / "r", steps, _end(truth_missed=["milk_carton#0"])))
+    assert failure_cause({"reason": "done"}, episode) == "false positive acted on"
+    steps[0]["action"]["key"] = "tea_box#0"  # acting on a true detection is no false positive
+    episode = read_episode(_log(tmp_path / "s", steps, _end(truth_missed=["milk_carton#0"])))
+    assert failure_cause({"reason": "done"}, episode) == "known object left hidden"
+
+
 def test_a_missed_object_is_never_recognised_when_it_was_in_view_and_left_hidden_when_not(tmp_path):
     steps = [{"truth": {"instances": ["a#0", "b#0"], "visible": ["a#0"], "hidden": ["b#0"]}},
              {"truth": {"instances": ["a#0", "b#0"], "visible": ["a#0"], "hidden": ["b#0"]}}]

@@ -5,9 +5,10 @@ The causes, in the order they are given (the first that applies):
 - ``error``: the episode raised (the row's reason is ``error: ...``);
 - ``arm fault``, ``camera fault``: a device ended it;
 - ``step limit``: the loop ran out of steps;
-- ``false positive acted on``: the arm removed or pushed an object the loop
-  had taken for another type (the logged removal's ground-truth instance is
-  of another type than its tracked key);
+- ``false positive acted on``: the arm removed, or tried to remove, an
+  object the loop had taken for another type or that was not there (the
+  step's tracked detection has no ground-truth instance, or one of another
+  type; or a logged removal's ground-truth instance is of another type);
 - ``known object never recognised``: a known object the episode missed was
   in view at some step (the step's ground truth lists it visible) and never
   recognised;
@@ -60,13 +61,26 @@ def failure_cause(row: Row, episode: Episode | None) -> str:
         return "other"
     acted = end.get("removal_sequence") or []
     truth = end.get("removal_sequence_truth") or []
-    if any(t is not None and _type_of(t) != _type_of(k) for k, t in zip(acted, truth)):
+    if any(t is not None and _type_of(t) != _type_of(k) for k, t in zip(acted, truth)) or any(
+            _acts_on_false_detection(step) for step in episode.steps):
         return "false positive acted on"
     missed = set(end.get("truth_missed") or [])
     if not missed:
         return "other"
     seen = {key for step in episode.steps for key in ((step.get("truth") or {}).get("visible") or [])}
     return "known object never recognised" if missed & seen else "known object left hidden"
+
+
+def _acts_on_false_detection(step: Mapping[str, Any]) -> bool:
+    """The step's action is on a tracked object whose ground truth is no instance or one of another type."""
+    key = (step.get("action") or {}).get("key")
+    if key is None:
+        return False
+    for det in step.get("detections") or []:
+        if det.get("key") == key and "truth_key" in det:
+            truth = det["truth_key"]
+            return truth is None or _type_of(truth) != _type_of(key)
+    return False
 
 
 def failure_lines(rows: Sequence[Row], runs_dir: Path) -> list[str]:

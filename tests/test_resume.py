@@ -269,3 +269,15 @@ def test_a_step_without_what_a_resume_needs_is_refused_not_a_traceback(parts, tm
     err = capsys.readouterr().err
     assert "Traceback" not in err and f"cannot resume {run_dir / 'episode.jsonl'}: step 1 lacks" in err, err
     assert _digest(run_dir) == before
+
+
+def test_resume_names_its_run_directory_by_the_folder_or_its_log(tmp_path):
+    from clutter_search.cli.search import resumed_run_dir
+
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "episode.jsonl").write_text("")
+    # an interrupted resume reports on this folder, whether --resume named it or its episode.jsonl
+    assert resumed_run_dir(run_dir) == run_dir
+    assert resumed_run_dir(run_dir / "episode.jsonl") == run_dir
+    assert resumed_run_dir(None) is None

@@ -158,6 +158,13 @@ class _ProgressLine:
         self._wrapped = []
 
 
+def resumed_run_dir(resume: Path | None) -> Path | None:
+    """The run directory ``--resume`` names: the folder itself, or the folder of the ``episode.jsonl`` given."""
+    if resume is None:
+        return None
+    return resume.parent if resume.is_file() else resume
+
+
 def _report_interrupted(out: Path, before: set[Path], write_html: bool, resumed: Path | None) -> None:
     """After Ctrl-C: the episode's log is complete up to the interrupt; say where, and write its report."""
     from clutter_search.report import write_report
@@ -241,8 +248,7 @@ def _run(args: argparse.Namespace, command: str, **devices: Any) -> int:
             if progress is not None:
                 progress.close()
     except KeyboardInterrupt:
-        _report_interrupted(out, before, not args.no_report,
-                            None if args.resume is None or args.resume.is_file() else args.resume)
+        _report_interrupted(out, before, not args.no_report, resumed_run_dir(args.resume))
         raise
     except ValueError as exc:
         print(f"clutter-search {command}: {exc}", file=sys.stderr)

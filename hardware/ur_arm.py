@@ -113,7 +113,10 @@ class URArm(CommandChannel, ToolControl):
         if result["outcome"] != "contact":
             if self.config.gripper_output is not None:
                 self._suction(False)  # the controller is well: the pump need not run on after this fault
-            self._raise(ArmFault(f"no contact within {self.config.envelope.max_touch_travel_m} m ({step.note})",
+            # the touch's own length: max_touch_travel_m past the pre-touch pose, plus the guarded way before it
+            travel = float(np.linalg.norm(step.target))
+            self._raise(ArmFault(f"no contact within {travel:.3f} m of touch travel, the last "
+                                 f"{self.config.envelope.max_touch_travel_m} m past the pre-touch pose ({step.note})",
                                  code="no_contact"))
         return result
 

@@ -263,6 +263,10 @@ def test_no_contact_within_touch_travel_aborts(controller):
         with pytest.raises(ArmFault) as info:
             arm.push(np.array([0.30, 0.10, 0.05]), np.array([0.0, 1.0, 0.0]), 0.05)
         assert info.value.code == "no_contact"
+        # the message gives the touch's whole travel (it may start before the pre-touch pose) and the last part
+        travel = float(info.value.reason.split("no contact within ")[1].split(" m")[0])
+        assert travel >= patient_config().envelope.max_touch_travel_m
+        assert f"the last {patient_config().envelope.max_touch_travel_m} m past the pre-touch pose" in info.value.reason
     assert not admin.request("state")["moving"]
 
 

@@ -30,7 +30,10 @@ def _guarded(free_to_m: float | None) -> str:
     """How the way in goes, for the description: fast as far as the map knows it free, then at touch speed."""
     if free_to_m is None:
         return "; no map: the whole way into the shelf at touch speed"
-    return f"; fast for {free_to_m * 100:.1f} cm into the shelf (known free), then at touch speed"
+    # the arm picks its approach after this is asked: one turned off the asked line (around an obstacle) was not
+    # measured by the map, and goes at touch speed from the opening (approach_plan.guard_distance_m)
+    return (f"; fast for {free_to_m * 100:.1f} cm into the shelf (known free along this line), then at touch speed"
+            " (a turned approach: at touch speed from the opening)")
 
 
 class ConfirmingArm:

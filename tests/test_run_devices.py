@@ -186,6 +186,9 @@ def test_step_shows_each_motion_and_a_refusal_ends_the_episode(tmp_path, capsys,
     found = re.search(r"next motion 2: remove cereal_box at shelf \((\+0\.\d+), ([+-]0\.\d+), \+0\.\d+\) m = base \(",
                       err)
     assert found
+    # how the way in goes: fast only as far as the map knows this line free, and a turned approach guarded
+    assert re.search(r"fast for \d+\.\d cm into the shelf \(known free along this line\), then at touch speed "
+                     r"\(a turned approach: at touch speed from the opening\)", err)
     (run_dir,) = (tmp_path / "runs").iterdir()
     # the remove drawn on the top view: the approach from the shelf's front edge to the face, ringed there
     assert "next motion 1: move home\n" in err  # no path to draw for home

@@ -64,8 +64,10 @@ class SimArmConfig:
     push_max_tilt_deg: float = 4.0
     #: speed of the push's creep and stroke, m/s
     push_speed_mps: float = 0.03
-    #: a push stopped by a body ending more than this before the contact point met another object: ``blocked``, m
-    push_obstruction_m: float = 0.02
+    #: a push whose touched body ends (its far side along the push) more than this before the contact point met
+    #: another object in front: ``blocked``, m. Not the real arm's ``URArmConfig.push_obstruction_m``, which
+    #: measures where the touch stopped: the simulation knows the body it met, the real arm only its stop.
+    push_body_short_m: float = 0.02
     #: a remove whose tool tip is stopped more than this before the face met something in front: ``blocked``, m
     remove_obstruction_m: float = 0.025
     #: after the first touch the cup moves this fraction of the body's half-width off its centre (turns it); 0: stays

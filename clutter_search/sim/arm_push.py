@@ -62,7 +62,7 @@ def push_at(
     lo, hi = motion.aabb_shelf(hit)
     along = approach.direction
     short_m = float(point @ along - np.maximum(lo * along, hi * along).sum())
-    if short_m > cfg.push_obstruction_m:
+    if short_m > cfg.push_body_short_m:
         # the touched body ends before the contact point: it stands in front of the target
         # (a target whose face is off in depth still reaches past it), pushing would shove it
         raise ArmFault(

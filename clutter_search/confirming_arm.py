@@ -12,6 +12,7 @@ asked about.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -30,6 +31,8 @@ def _guarded(free_to_m: float | None) -> str:
     """How the way in goes, for the description: fast as far as the map knows it free, then at touch speed."""
     if free_to_m is None:
         return "; no map: the whole way into the shelf at touch speed"
+    if math.isinf(free_to_m):
+        return "; fast to the pre-touch pose (the whole way known free), then at touch speed"
     # the arm picks its approach after this is asked: one turned off the asked line (around an obstacle) was not
     # measured by the map, and goes at touch speed from the opening (approach_plan.guard_distance_m)
     return (f"; fast for {free_to_m * 100:.1f} cm into the shelf (known free along this line), then at touch speed"

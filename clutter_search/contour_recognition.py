@@ -5,19 +5,25 @@ plain one-colour pack gives SURF nothing to match, but stereo still sees it
 stand out of the shelf, and the database knows its size, its outline from
 every model view, and its colour. Per frame:
 
-1. **Blobs.** Pixels whose stereo point lies inside the compartment, above
-   its floor and in front of its back wall (shelf frame, from ``cam2shelf``),
-   joined with the pixels without depth around them (plain faces leave holes
-   in the disparity), cut along depth steps and colour edges, then split into
-   connected regions of at least ``min_area_px``.
-2. **Colour.** A blob is a candidate for a model when most of its pixels have
-   the model's chromaticity (colour with the brightness divided out: lamp,
-   exposure and vignetting change brightness, not chromaticity) and its
-   brightness lies within a wide band around the model's.
-3. **Size.** The blob's top edge, from its stereo points, must stand at the
-   model's height above the floor (the camera looks at the shelf from the
-   front and slightly down, so the top edge is the part least often hidden),
-   and the blob must be no wider than the model's outline.
+1. **Standing pixels** (at half resolution): those whose stereo point lies
+   inside the compartment, above its floor and in front of its back wall
+   (shelf frame, from ``cam2shelf``), joined with the pixels without depth
+   closed in by them (plain faces leave holes in the disparity), less the
+   pixels on a depth step.
+2. **Blobs, per model.** The standing pixels of the model's chromaticity
+   (colour with the brightness divided out: lamp, exposure and vignetting
+   change brightness, not chromaticity) and of a brightness within a wide
+   band around the model's, split into connected regions of at least
+   ``min_area_px``. Columns where the surface goes on above the top edge at
+   the blob's depth are cut away (a plain band of a larger printed face); the
+   blob grows upward through its colour where stereo left its top rows
+   without depth.
+3. **Size.** The blob's top edge must stand at the model's height above the
+   floor (the camera looks at the shelf from the front and slightly down, so
+   the top edge is the part least often hidden): the height must lie between
+   the blob's highest stereo points and the ray through its outline's top at
+   the depth next to it. The blob must be no wider or taller than the
+   model's outline.
 4. **Outline.** Each model view's silhouette, scaled to the blob's depth,
    is slid along the blob's top edge; the best placement must hold nearly
    all of the blob and cover a fair share of the silhouette (at least half
@@ -133,9 +139,7 @@ class ContourConfig:
     work_width_px: int = 512
     #: A pixel has the model's colour when its chromaticity is this near (sum of absolute differences).
     chroma_tol: float = 0.05
-    #: Share of the blob's pixels that must have the model's colour (a print fails it).
-    uniform_min: float = 0.8
-    #: The blob's median brightness over the model's must lie in this band (lamp, exposure, vignetting, shading).
+    #: A pixel's brightness over the model's must lie in this band (lamp, exposure, vignetting, shading).
     brightness_range: tuple[float, float] = (0.5, 1.7)
     #: Valid stereo points needed in a blob (share of its pixels) to measure it.
     depth_share_min: float = 0.15
@@ -240,7 +244,9 @@ class ContourRecognizer:
         the pixels that may stand on the floor, their depths and heights, their colour. None: nothing stands."""
         c = self.config
         f = max(1, round(depth.z_m.shape[1] / c.work_width_px))
-        z = np.where(depth.valid, depth.z_m, np.nan).astype(np.float32)[::f, ::f]
+        H, W = (n // f * f for n in depth.z_m.shape)  # whole working pixels only (image and depth alike)
+        image = image[:H, :W]
+        z = np.where(depth.valid[:H, :W], depth.z_m[:H, :W], np.nan).astype(np.float32)[::f, ::f]
         h, w = z.shape
         K = depth.K.copy()
         K[:2] /= f
@@ -272,8 +278,8 @@ class ContourRecognizer:
         # holes of plain faces: pixels without depth closed in by standing ones
         filled = cv2.morphologyEx(standing.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)) > 0
         candidate = (filled | standing) & ~background & ~(cv2.dilate(step.astype(np.uint8), np.ones((3, 3))) > 0)
-        small = cv2.resize(image, (image.shape[1] // f, image.shape[0] // f), interpolation=cv2.INTER_AREA)
-        bgr = small[:h, :w][box].astype(np.float32)
+        small = cv2.resize(image, (W // f, H // f), interpolation=cv2.INTER_AREA)
+        bgr = small[box].astype(np.float32)
         brightness = bgr.sum(axis=2)
         chroma = bgr / np.maximum(brightness, 1.0)[:, :, None]
         return _Scene(candidate=candidate, z=z, zs=zs, chroma=chroma, brightness=brightness, K=K,
@@ -308,10 +314,14 @@ class ContourRecognizer:
                 continue
             mask, bx, by = _grown_up(mask, int(x0) + dx, int(y0) + dy, colour, scene.z, c.grow_up_rows)
             h, w = mask.shape
-            heights = scene.zs[by:by + h, bx:bx + w][mask]
-            heights = heights[np.isfinite(heights)]
-            blobs.append(_Blob(mask=mask, x0=bx, y0=by, z_m=z_m, top_m=self._top_height(scene, mask, bx, by),
-                               top_low_m=float(np.percentile(heights, 97))))
+            window = (slice(by, by + h), slice(bx, bx + w))
+            depths, heights = scene.z[window][mask], scene.zs[window][mask]
+            kept = np.isfinite(depths)
+            if kept.sum() < 8:  # the columns with depth were the ones cut away
+                continue
+            blobs.append(_Blob(mask=mask, x0=bx, y0=by, z_m=float(np.median(depths[kept])),
+                               top_m=self._top_height(scene, mask, bx, by),
+                               top_low_m=float(np.percentile(heights[kept], 97))))
         return blobs
 
     def _top_height(self, scene: _Scene, mask: np.ndarray, x0: int, y0: int, rows_per_column: int = 3) -> float:
@@ -393,8 +403,9 @@ def _without_patch_columns(z: np.ndarray, mask: np.ndarray, x0: int, y0: int, z_
                            rows: int = 3) -> tuple[np.ndarray, int, int] | None:
     """The blob without its columns where the surface goes on above the top edge, cropped, and its shift (x, y).
 
-    Per column, the ``rows`` pixels above the blob's first row: the surface goes on when most of those
-    with depth lie within step_m of z_m. An object's top edge has something farther, nearer or nothing
+    Per column, ``rows`` pixels above the blob's first row, the row right above it left out (stereo depth
+    bleeds across an edge by a pixel): the surface goes on when most of those with depth lie within step_m
+    of z_m. An object's top edge has something farther, nearer or nothing
     above it; a plain patch of a larger face (a label's white band next to a white tub) has more of its
     own face. Those columns go, the widest run of the others stays; None when none stay.
     """
@@ -466,13 +477,14 @@ def contour_models(db: ObjectDB) -> tuple[ContourModel, ...]:
         if not entry.textureless:
             continue
         views = []
-        for view in entry.views:
+        for i, view in enumerate(entry.views):
             image_path, mask_path = db.image_path(view), db.mask_path(view)
             image = cv2.imread(str(image_path), cv2.IMREAD_COLOR)
             mask = None if mask_path is None else cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE)
             if image is None or mask is None:
-                raise ObjectDBError(f"{db.path}: {entry.name} view {view.angle_deg:g} deg: cannot read "
-                                    f"{image_path if image is None else mask_path}")
+                what, path = ("image", image_path) if image is None else ("mask", mask_path)
+                raise ObjectDBError(db.path, f"{entry.name}.views[{i}].{what}", "a file OpenCV can read",
+                                    got=str(path))
             views.append((view.angle_deg, image, mask > 127))
         models.append(ContourModel.from_views(entry.name, entry.shape, entry.size_m, views))
     return tuple(models)

@@ -146,7 +146,8 @@ class Detection:
     stereo points of the matched keypoints wherever that fit succeeds.
     source: which recogniser found it: ``"surf"`` (features; also SIFT or
     ORB) or ``"contour"`` (a texture-less object by its outline,
-    ``contour_recognition``: no inliers, the quad its blob's bounding box).
+    ``contour_recognition``: no inliers, the quad the box of its placed
+    model silhouette, hidden part included).
     """
 
     object_name: str

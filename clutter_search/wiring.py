@@ -261,6 +261,7 @@ def run_spec(
         check_same_episode(episode, {**start, "object_db_digest": start["db_digest"]})
     if recognizer is None:
         recognizer = build_recognizer(db, spec.feature)
+    models = contour_models(db)  # the texture-less entries, found by their outlines (read before any log)
     with ExitStack() as stack:
         world = None
         if spec.needs_world:
@@ -304,7 +305,6 @@ def run_spec(
             log.resume(resumed.record)
         else:
             log.start(**start)
-        models = contour_models(db)  # the texture-less entries, found by their outlines
         contour = ContourRecognizer(models, shelf, cam2shelf) if models else None
         perceive = stack.enter_context(PerceptionCycle.for_camera(camera.calibration, cam2shelf, recognizer,
                                                                          shelf=shelf, contour=contour))

@@ -140,3 +140,21 @@ def test_grey_frames_skip_the_contour_recogniser(models):
                              contour=contour) as perceive:
             observation = perceive(grey)
     assert all(d.source == "surf" for d in observation.detections)
+
+
+def test_an_unreadable_silhouette_is_refused_naming_the_file_and_field(tmp_path):
+    import shutil
+
+    from clutter_search.objectdb import ObjectDBError
+
+    shipped = load_db(default_db_path())
+    copy = tmp_path / "db"
+    shutil.copytree(shipped.folder / "models" / "plain_jar", copy / "models" / "plain_jar")
+    shutil.copy(shipped.path, copy / "object_db.xml")
+    for other in shipped:
+        if other.name != "plain_jar":
+            shutil.copytree(shipped.folder / "models" / other.name, copy / "models" / other.name)
+    db = load_db(copy / "object_db.xml")
+    (copy / "models" / "plain_jar" / "mask_030.png").write_bytes(b"not a png")
+    with pytest.raises(ObjectDBError, match=r"plain_jar\.views\[1\]\.mask: expected a file OpenCV can read"):
+        contour_models(db)

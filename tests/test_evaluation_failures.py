@@ -44,12 +44,18 @@ def test_a_removal_of_another_type_than_tracked_is_a_false_positive_acted_on(tmp
 
 def test_a_failed_removal_of_a_detection_with_no_truth_is_a_false_positive_acted_on(tmp_path):
     detections = [{"key": "cereal_box#0", "truth_key": None}, {"key": "tea_box#0", "truth_key": "tea_box#0"}]
-    steps = [{"detections": detections,
+    steps = [{"truth": {"instances": ["tea_box#0", "milk_carton#0"], "visible": ["tea_box#0"],
+                        "hidden": ["milk_carton#0"]},
+              "detections": detections,
               "action": {"kind": "remove", "key": "cereal_box#0"}, "result": {"ok": False}}]
     episode = read_episode(_log(tmp_path / "r", steps, _end(truth_missed=["milk_carton#0"])))
     assert failure_cause({"reason": "done"}, episode) == "false positive acted on"
     steps[0]["action"]["key"] = "tea_box#0"  # acting on a true detection is no false positive
     episode = read_episode(_log(tmp_path / "s", steps, _end(truth_missed=["milk_carton#0"])))
+    assert failure_cause({"reason": "done"}, episode) == "known object left hidden"
+    del steps[0]["truth"]  # a log without ground truth tells nothing about false detections
+    steps[0]["action"]["key"] = "cereal_box#0"
+    episode = read_episode(_log(tmp_path / "t", steps, _end(truth_missed=["milk_carton#0"])))
     assert failure_cause({"reason": "done"}, episode) == "known object left hidden"
 
 

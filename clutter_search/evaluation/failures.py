@@ -72,9 +72,10 @@ def failure_cause(row: Row, episode: Episode | None) -> str:
 
 
 def _acts_on_false_detection(step: Mapping[str, Any]) -> bool:
-    """The step's action is on a tracked object whose ground truth is no instance or one of another type."""
+    """The step's action is on a tracked object whose ground truth is no instance or one of another type
+    (steps without a ground-truth record never count)."""
     key = (step.get("action") or {}).get("key")
-    if key is None:
+    if key is None or step.get("truth") is None:  # no ground truth in this log: nothing to tell
         return False
     for det in step.get("detections") or []:
         if det.get("key") == key and "truth_key" in det:

@@ -23,7 +23,7 @@ from clutter_search.atomic_io import atomic_write
 from clutter_search.evaluation.failures import failure_lines
 from clutter_search.evaluation.plan import EvaluationConfig
 from clutter_search.evaluation.stats import median_quartiles, wilson_interval
-from clutter_search.evaluation.store import RESULTS_NAME, ResultsStore
+from clutter_search.evaluation.store import RESULTS_NAME, RUNS_NAME, ResultsStore
 
 logger = logging.getLogger(__name__)
 
@@ -137,7 +137,7 @@ def summary_markdown(rows: Sequence[Row], config: EvaluationConfig, results: Pat
         by_n = success_by_objects(rows, planner)
         lines.append(f"| {planner} | " + " | ".join(
             f"{by_n[n][0]}/{by_n[n][1]}" if n in by_n else "-" for n in counts) + " |")
-    failures = failure_lines(rows, results.parent / "runs")
+    failures = failure_lines(rows, results.parent / RUNS_NAME)
     if failures:
         lines += ["", *failures]
     if config.target_mode:

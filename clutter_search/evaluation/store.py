@@ -27,6 +27,8 @@ from typing import Any
 logger = logging.getLogger(__name__)
 
 RESULTS_NAME = "results.sqlite"
+#: Folder of the episodes' own logs, ``DIR/runs/<run_id>/episode.jsonl``.
+RUNS_NAME = "runs"
 SCHEMA_VERSION = 1
 
 

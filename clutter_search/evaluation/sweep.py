@@ -22,11 +22,10 @@ from clutter_search.episode_log import LOG_NAME
 from clutter_search.evaluation.engine import Finished, ray_session, run_tasks
 from clutter_search.evaluation.episode import EpisodeRunner, base_row
 from clutter_search.evaluation.plan import Sweep
-from clutter_search.evaluation.store import RESULTS_NAME, ResultsStore
+from clutter_search.evaluation.store import RESULTS_NAME, RUNS_NAME, ResultsStore
 
 logger = logging.getLogger(__name__)
 
-RUNS_NAME = "runs"
 
 
 @dataclass

@@ -57,6 +57,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
+from clutter_search.cli.arguments import add_camera_effects_option
 from clutter_search.contour_recognition import ContourModel, ContourRecognizer, contour_models
 from clutter_search.localization import LocalizationConfig, point_from_pixel
 from clutter_search.model_features import ModelFeatureCache, ModelImage, default_cache_dir
@@ -277,12 +278,12 @@ def run_scenes(args, recognizer: Recognizer, unknown: frozenset[str] = frozenset
     loc_cfg = LocalizationConfig()
     plain = frozenset(TEXTURELESS_TYPES)
     not_plain = frozenset(ALL_TYPES) - plain
+    camera = Bumblebee2Config(effects=CameraEffects.parse(args.camera_effects))
     for i in range(args.scenes):
         seed = args.seed + i
         n = 4 + (i % 5)
         scene = random_scene(seed, n + args.textureless + args.distractors, unknown=args.distractors,
                              textureless=args.textureless)
-        camera = Bumblebee2Config(effects=CameraEffects.parse(args.camera_effects))
         with SimWorld(scene, camera_config=camera, noise=True) as world:
             frame = world.camera.capture()
             rect = StereoRectifier(world.camera.calibration, source="sim")
@@ -371,9 +372,7 @@ def main() -> int:
     parser.add_argument("--distractors", type=int, default=0, metavar="K",
                         help="K distractor objects (types no database knows, some made to look like known ones) in "
                         "each scene; detections on them are false positives")
-    parser.add_argument("--camera-effects", default="none", metavar="LIST",
-                        help="real-camera effects of the scene camera: none (default), all, or some of "
-                        "lamp,defocus,vignetting,exposure,bayer (the model views stay as the database has them)")
+    add_camera_effects_option(parser)  # the model views stay as the database has them
     parser.add_argument("-v", "--verbose", action="store_true")
     args = parser.parse_args()
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s")

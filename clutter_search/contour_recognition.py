@@ -275,9 +275,9 @@ class ContourRecognizer:
             step = np.zeros(z.shape, bool)
             step[:, 1:] |= np.abs(np.diff(z, axis=1)) > c.depth_step_m
             step[1:, :] |= np.abs(np.diff(z, axis=0)) > c.depth_step_m
-        # holes of plain faces: pixels without depth closed in by standing ones
+        # holes of plain faces: pixels without depth closed in by standing ones (a closing keeps every standing one)
         filled = cv2.morphologyEx(standing.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)) > 0
-        candidate = (filled | standing) & ~background & ~(cv2.dilate(step.astype(np.uint8), np.ones((3, 3))) > 0)
+        candidate = filled & ~background & ~(cv2.dilate(step.astype(np.uint8), np.ones((3, 3))) > 0)
         small = cv2.resize(image, (W // f, H // f), interpolation=cv2.INTER_AREA)
         bgr = small[box].astype(np.float32)
         brightness = bgr.sum(axis=2)

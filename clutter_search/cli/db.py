@@ -1,4 +1,4 @@
-"""``clutter-search db``: list, show, validate and edit the object database."""
+"""``clutter-search db``: list, show, validate and edit the object database (``learn``: cli/db_learn.py, not a module of its own command)."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from clutter_search.atomic_io import atomic_write
+from clutter_search.cli import db_learn
 from clutter_search.cli.arguments import image_size, positive_int
 from clutter_search.objectdb import (
     DB_ENV_VAR,
@@ -25,6 +26,7 @@ from clutter_search.objectdb import (
     load_db,
     relative_image_path,
     remove_object,
+    rename_object,
     save_db,
     validate_db,
     view_filename,
@@ -90,6 +92,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--keep-images", action="store_true", help="leave the image files in place")
     p.add_argument("--yes", action="store_true", help="do not ask for confirmation")
     p.set_defaults(func=_guard(_cmd_remove))
+
+    p = actions.add_parser("rename", parents=[common], help="rename an object (and its models/ folder)")
+    p.add_argument("old", help="the object's name now")
+    p.add_argument("new", help="its new name: letters, digits, '_' or '-', starting with a letter")
+    p.set_defaults(func=_guard(_cmd_rename))
+
+    db_learn.add_learn_action(actions, common, _guard)
 
     p = actions.add_parser("build-sim", parents=[common],
                            help="render every simulated object's model views at 1.0 m and write the database",
@@ -219,6 +228,13 @@ def _cmd_add(args: argparse.Namespace) -> int:
     db = add_object(path, args.name, args.images, args.angles, shape=args.shape, size_m=args.size,
                     distance_m=args.distance)
     print(f"added {args.name} ({len(args.images)} views) to {path}; {len(db)} objects")
+    return 0
+
+
+def _cmd_rename(args: argparse.Namespace) -> int:
+    path = _db_path(args)
+    db = rename_object(path, args.old, args.new)
+    print(f"renamed {args.old} to {args.new} in {path}; {len(db)} objects")
     return 0
 
 

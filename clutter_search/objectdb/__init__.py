@@ -89,7 +89,15 @@ from clutter_search.objectdb.database import (
     is_shipped_db,
     relative_image_path,
 )
-from clutter_search.objectdb.editing import add_object, create_db, db_digest, remove_object, view_filename
+from clutter_search.objectdb.editing import (
+    add_entry,
+    add_object,
+    create_db,
+    db_digest,
+    remove_object,
+    rename_object,
+    view_filename,
+)
 from clutter_search.objectdb.reader import MAX_DB_BYTES, load_db, validate_db
 from clutter_search.objectdb.validation import check_entry, check_image_path, check_mask, check_name
 from clutter_search.objectdb.writer import save_db, serialize_db
@@ -108,6 +116,7 @@ __all__ = [
     "ObjectDB",
     "ObjectDBError",
     "ObjectEntry",
+    "add_entry",
     "add_object",
     "check_entry",
     "check_image_path",
@@ -120,6 +129,7 @@ __all__ = [
     "load_db",
     "relative_image_path",
     "remove_object",
+    "rename_object",
     "save_db",
     "serialize_db",
     "validate_db",

@@ -1,5 +1,5 @@
-"""Editing the object database: creating an empty one, adding an object from its images, removing one, and its
-digest."""
+"""Editing the object database: creating an empty one, adding an object from its image files or as learned
+(:func:`add_entry`), renaming and removing one, and its digest."""
 
 from __future__ import annotations
 
@@ -8,10 +8,12 @@ import logging
 import os
 import shutil
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 from clutter_search.objectdb.database import (
     MODELS_DIR,
@@ -82,20 +84,64 @@ def add_object(db_path: str | os.PathLike[str], name: str, images: Sequence[str 
             raise ObjectDBError(src, f"{name}.views[{i}].image", "an image file cv2.imread can read",
                                 got="missing" if not src.exists() else "unreadable")
 
-    if os.path.lexists(dest):
-        raise ObjectDBError(db_path, f"{name}.views", f"no existing {dest} (not part of the database; move it away)")
-    made_models = not models.exists()
-    staging: Path | None = None
-    moved = False
-    try:
-        models.mkdir(exist_ok=True)
-        staging = Path(tempfile.mkdtemp(dir=models, prefix=f".{name}."))
+    def write(staging: Path) -> None:
         for src, view in zip(sources, entry.views, strict=True):
             staged = staging / view.image_path.name
             if src.suffix.lower() == ".png":
                 shutil.copyfile(src, staged)
             elif not cv2.imwrite(str(staged), cv2.imread(str(src), cv2.IMREAD_UNCHANGED)):
                 raise ObjectDBError(src, f"{name}.views", "an image that can be stored as PNG")
+
+    new_db = _install_entry(db, entry, write)
+    logger.info("added %s (%d views) to %s", name, len(entry.views), db_path)
+    return new_db
+
+
+def add_entry(db_path: str | os.PathLike[str], entry: ObjectEntry, images: Sequence[np.ndarray],
+              masks: Sequence[np.ndarray | None]) -> ObjectDB:
+    """Add ``entry`` whose views' images and masks are given as arrays; returns the new database.
+
+    entry: its views' paths are ``models/<name>/view_XXX.png`` (and ``mask_XXX.png``) under the database's
+    folder. images: per view hxw(x3|x4) uint8; masks: per view hxw uint8 0/255 or None. Nothing is
+    changed unless everything is written: the files go to a staging folder moved into place, then the
+    database file is replaced atomically; on any error (or KeyboardInterrupt) both are as before.
+    """
+    db_path = Path(db_path)
+    db = load_db(db_path)
+    check_name(entry.name, path=db_path)
+    if entry.name in db:
+        raise ObjectDBError(db_path, "name", "a name not yet in the database", got=repr(entry.name))
+    check_entry(entry, path=db_path)
+    if len(images) != len(entry.views) or len(masks) != len(entry.views):
+        raise ObjectDBError(db_path, f"{entry.name}.views", "one image and one mask (or None) per view",
+                            got=f"{len(entry.views)} views, {len(images)} images, {len(masks)} masks")
+
+    def write(staging: Path) -> None:
+        for view, image, mask in zip(entry.views, images, masks, strict=True):
+            for path, pixels in ((view.image_path, image), (view.mask_path, mask)):
+                if path is not None and not cv2.imwrite(str(staging / Path(path).name), pixels):
+                    raise ObjectDBError(db_path, f"{entry.name}.views", f"an image that can be stored as {path}")
+
+    new_db = _install_entry(db, entry, write)
+    logger.info("added %s (%d views) to %s", entry.name, len(entry.views), db_path)
+    return new_db
+
+
+def _install_entry(db: ObjectDB, entry: ObjectEntry, write: Callable[[Path], None]) -> ObjectDB:
+    """Write an entry's files with ``write(staging_folder)``, move them to ``models/<name>`` and save the database
+    with the entry appended; on any error the folder and file are left as they were."""
+    models = db.folder / MODELS_DIR
+    dest = models / entry.name
+    if os.path.lexists(dest):
+        raise ObjectDBError(db.path, f"{entry.name}.views",
+                            f"no existing {dest} (not part of the database; move it away)")
+    made_models = not models.exists()
+    staging: Path | None = None
+    moved = False
+    try:
+        models.mkdir(exist_ok=True)
+        staging = Path(tempfile.mkdtemp(dir=models, prefix=f".{entry.name}."))
+        write(staging)
         os.rename(staging, dest)
         moved = True
         new_db = ObjectDB(db.path, db.objects + (entry,))
@@ -111,7 +157,48 @@ def add_object(db_path: str | os.PathLike[str], name: str, images: Sequence[str 
             except OSError:
                 pass
         raise
-    logger.info("added %s (%d views) to %s", name, len(entry.views), db_path)
+    return new_db
+
+
+def rename_object(db_path: str | os.PathLike[str], old: str, new: str) -> ObjectDB:
+    """Rename object ``old`` to ``new``; returns the new database.
+
+    Its views in ``models/<old>/`` move to ``models/<new>/`` (a folder holding anything else, or views
+    elsewhere, stay where they are and keep their paths). The folder is renamed first and the database file
+    replaced atomically after; if that fails the folder is renamed back.
+    """
+    db_path = Path(db_path)
+    db = load_db(db_path, check_images=False)
+    check_name(new, path=db_path)
+    entry = db.get(old)
+    if entry is None:
+        raise ObjectDBError(db_path, "name", f"one of {', '.join(db.names) or '(empty database)'}", got=repr(old))
+    if new in db:
+        raise ObjectDBError(db_path, "new name", "a name not yet in the database", got=repr(new))
+    folder = db.folder / MODELS_DIR / old
+    dest = db.folder / MODELS_DIR / new
+    files = {f for view in entry.views for f in db.files(view)}
+    others = {f for o in db.objects if o.name != old for v in o.views for f in db.files(v)}
+    movable = folder.is_dir() and not (files & others) and set(folder.iterdir()) <= files
+    if movable and os.path.lexists(dest):
+        raise ObjectDBError(db_path, "new name", f"a name with no {dest} yet (not part of the database; move it "
+                            "away)")
+
+    def moved(path: Path | None) -> Path | None:
+        return None if path is None or not movable or path.parent != folder else dest / path.name
+
+    views = tuple(replace(v, image_path=moved(db.image_path(v)), mask_path=moved(db.mask_path(v))) for v in entry.views)
+    renamed = replace(entry, name=new, views=views)
+    new_db = ObjectDB(db.path, tuple(renamed if o.name == old else o for o in db.objects))
+    if movable:
+        os.rename(folder, dest)
+    try:
+        save_db(new_db)
+    except BaseException:
+        if movable:
+            os.rename(dest, folder)
+        raise
+    logger.info("renamed %s to %s in %s", old, new, db_path)
     return new_db
 
 

@@ -186,15 +186,21 @@ class ViewLearner:
 def refined_mask(image_bgr: np.ndarray, mask: np.ndarray, band_px: int, iterations: int = 2) -> np.ndarray:
     """HxW bool: ``mask`` (HxW bool, from depth) fitted to the image's edges by GrabCut, as its convex hull.
 
-    image_bgr: HxWx3 uint8. Pixels more than ``band_px`` inside the mask stay object, those outside it
-    background; GrabCut's colour models decide the band between (stereo's foreground fattening).
+    image_bgr: HxWx3 uint8. Pixels more than ``band_px`` inside the mask stay object, those more than
+    ``band_px`` outside it (``2 band_px`` below it) background; GrabCut's colour models decide the band
+    between (stereo's foreground fattening, the rows at the floor).
     """
     k = np.ones((2 * band_px + 1,) * 2, np.uint8)
     labels = np.full(mask.shape, cv2.GC_BGD, np.uint8)
+    grown = cv2.dilate(mask.astype(np.uint8), k) > 0
+    # the depth's mask lacks the object's lowest rows (points that near the floor are taken for it)
+    for rows in range(1, 2 * band_px + 1):
+        grown[rows:] |= mask[:-rows]
+    labels[grown] = cv2.GC_PR_BGD
     labels[mask] = cv2.GC_PR_FGD
     labels[cv2.erode(mask.astype(np.uint8), k) > 0] = cv2.GC_FGD
     ys, xs = np.nonzero(mask)
-    m = band_px + 10  # background around the band for GrabCut's colour model
+    m = 2 * band_px + 10  # background around the band for GrabCut's colour model
     y0, x0 = max(0, ys.min() - m), max(0, xs.min() - m)
     y1, x1 = ys.max() + 1 + m, xs.max() + 1 + m
     window = labels[y0:y1, x0:x1].copy()

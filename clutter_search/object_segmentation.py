@@ -62,6 +62,9 @@ class SegmentationConfig:
     #: A wall or ceiling plane's inliers span at least this far horizontally (2nd to 98th percentile), metres:
     #: more than any grocery's face is wide, so an object's flat face is never taken for one.
     wall_min_width_m: float = 0.25
+    #: A plane region running off the image is a wall when seen this slanted: |cos| of its normal to the
+    #: viewing ray below this (side walls and the ceiling are seen at a grazing angle).
+    wall_slant_max_cos: float = 0.6
     #: Planes (walls, ceiling, board edges, object faces) searched at most.
     max_planes: int = 7
     #: An object's blob reaches down to this height above the floor (2nd percentile of its points), metres:
@@ -177,8 +180,8 @@ class ViewSegmenter:
         normal, offset = floor
         height = np.where(usable, xyz @ normal + offset, np.nan)
         rest = usable & (height > c.above_floor_m)
-        rest &= ~self._walls(xyz, rest, normal, rng)
-        blob = self._object_blob(rest, z, height)
+        walls = self._walls(xyz, rest, normal, rng)
+        blob = self._object_blob(rest & ~walls, z, height, walls)
         mask = self._filled(blob)
         ys, xs = np.nonzero(mask)
         h, w = mask.shape
@@ -210,8 +213,9 @@ class ViewSegmenter:
         """HxW bool: points of ``rest`` on walls or the ceiling.
 
         A wall is the largest 8-connected region of a plane's inliers (at right angles to the floor, or
-        parallel to it) that is wider than any grocery or runs off the image; only that region goes, so an
-        object's face coplanar with a line on another surface is not taken with it.
+        parallel to it) that is wider than any grocery, or that runs off the image seen at a slant (a side
+        wall; an object's face that fills the view faces the camera and stays, to be refused); only that
+        region goes, so an object's face coplanar with a line on another surface is not taken with it.
         """
         c = self.config
         walls = np.zeros(rest.shape, bool)
@@ -230,13 +234,20 @@ class ViewSegmenter:
             region = _largest_region(on)
             if np.count_nonzero(region) < c.min_blob_px:
                 break
-            if _touches_border(region) or _horizontal_extent_m(xyz[region], normal, up) >= c.wall_min_width_m:
+            pts_region = xyz[region]
+            ray = pts_region.mean(axis=0) / np.linalg.norm(pts_region.mean(axis=0))
+            slanted = abs(float(normal @ ray)) < c.wall_slant_max_cos
+            if (_touches_border(region) and slanted) or \
+                    _horizontal_extent_m(pts_region, normal, up) >= c.wall_min_width_m:
                 walls |= region
             left &= ~region  # an object's face: kept, and not searched again
         return walls
 
-    def _object_blob(self, rest: np.ndarray, z: np.ndarray, height: np.ndarray) -> np.ndarray:
+    def _object_blob(self, rest: np.ndarray, z: np.ndarray, height: np.ndarray, walls: np.ndarray) -> np.ndarray:
         """HxW bool: of the blobs of ``rest`` that stand on the floor, the one nearest the camera.
+
+        A blob whose edge continues the depth of the walls around it is what the wall planes left of a
+        corner, not a thing in front of them.
 
         ViewRefused when there is none, or when another one that is wholly in view (not a wall's remains),
         large and about as near stands there too.
@@ -245,14 +256,21 @@ class ViewSegmenter:
         opened = cv2.morphologyEx((rest & ~_depth_edges(z, c.depth_step_m)).astype(np.uint8), cv2.MORPH_OPEN,
                                   np.ones((3, 3), np.uint8))
         n, labels, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
-        blobs = []
+        blobs, wall_like = [], 0
         for i in range(1, n):
             if stats[i, cv2.CC_STAT_AREA] < c.min_blob_px:
                 continue
             blob = labels == i
-            if np.percentile(height[blob], 2) < c.stands_below_m:
-                blobs.append((float(np.median(z[blob])), int(stats[i, cv2.CC_STAT_AREA]), i,
-                              _touches_border(blob)))
+            if np.percentile(height[blob], 2) >= c.stands_below_m:
+                continue
+            if _continues_walls(blob, walls, z, c):
+                wall_like += 1
+                continue
+            blobs.append((float(np.median(z[blob])), int(stats[i, cv2.CC_STAT_AREA]), i, _touches_border(blob)))
+        if not blobs and wall_like:
+            raise ViewRefused("no whole object in view: what stands there continues a wall or a plane that runs "
+                              "off the image (an object against a wall, or touching the image border): stand it "
+                              "in the middle of the view, clear of the walls")
         if not blobs:
             raise ViewRefused(f"no object in view: nothing stands on the floor with at least {c.min_blob_px} "
                               "pixels of stereo depth in front of the walls")
@@ -311,3 +329,13 @@ def _depth_edges(z: np.ndarray, step_m: float) -> np.ndarray:
     edges[:-1] |= dy
     edges[1:] |= dy
     return edges
+
+
+def _continues_walls(blob: np.ndarray, walls: np.ndarray, z: np.ndarray, config: SegmentationConfig) -> bool:
+    """Whether the wall pixels just around ``blob`` (HxW bool) lie at the depth of its own edge."""
+    k = np.ones((7, 7), np.uint8)
+    ring = (cv2.dilate(blob.astype(np.uint8), k) > 0) & walls
+    if np.count_nonzero(ring) < config.min_blob_px // 20:
+        return False
+    edge = blob & ~(cv2.erode(blob.astype(np.uint8), k) > 0)
+    return abs(float(np.median(z[ring])) - float(np.median(z[edge]))) < 2 * config.depth_step_m

@@ -1,4 +1,4 @@
-"""``clutter-search db``: list, show, validate and edit the object database (``learn``: cli/db_learn.py, not a module of its own command)."""
+"""``clutter-search db``: list, show, validate and edit the object database (``db learn``: cli/db_learn.py)."""
 
 from __future__ import annotations
 

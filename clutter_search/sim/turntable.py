@@ -11,6 +11,7 @@ above) is the one asked for.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import replace
 
 from clutter_search.interfaces import StereoCamera
@@ -27,17 +28,21 @@ class SimTurntable:
     """A SimWorld holding only ``type_name`` at :data:`STAND_XY_M`; a context manager.
 
     distance_m: camera (left optical centre) to the object's centre, metres.
-    camera_config: the camera; its mounting is replaced by the rig's.
+    camera_config: the camera; its mounting is replaced by the rig's. others: more things standing on the
+    shelf (what an operator must not leave there). offset_m: the object stands this far to the right of
+    the camera's axis, metres (an operator who put it off-centre).
     """
 
     def __init__(self, type_name: str, distance_m: float = 0.5, *,
-                 camera_config: Bumblebee2Config = Bumblebee2Config(), noise: bool = True) -> None:
+                 camera_config: Bumblebee2Config = Bumblebee2Config(), noise: bool = True,
+                 others: Sequence[ObjectPlacement] = (), offset_m: float = 0.0) -> None:
         self.type = object_type(type_name)
         x, y = STAND_XY_M
         pitch = math.radians(camera_config.pitch_deg)
         rig = (x + 0.5 * camera_config.baseline_m, y - distance_m * math.cos(pitch),
                0.5 * self.type.size_m[2] + distance_m * math.sin(pitch))
-        scene = SceneSpec(f"learn-{type_name}", (ObjectPlacement(type_name, 0, x, y, 0.0),))
+        self.xy_m = (x + offset_m, y)
+        scene = SceneSpec(f"learn-{type_name}", (ObjectPlacement(type_name, 0, *self.xy_m, 0.0), *others))
         self.world = SimWorld(scene, camera_config=replace(camera_config, rig_xyz_shelf_m=rig), noise=noise,
                               settle_steps=0)
         self.key = scene.placements[0].key
@@ -48,7 +53,7 @@ class SimTurntable:
 
     def turn(self, angle_deg: float) -> None:
         """Stand the object at the view angle ``angle_deg`` (degrees), at rest on the floor."""
-        x, y = STAND_XY_M
+        x, y = self.xy_m
         self.world.set_pose_shelf(self.key, pose_from_xyz_yaw(x, y, 0.5 * self.type.size_m[2] + 1e-3,
                                                               math.radians(angle_deg)))
 

@@ -78,8 +78,11 @@ class SegmentationConfig:
     rival_share: float = 0.25
     #: ... whose median depth is within this of the object blob's makes the view ambiguous, metres.
     rival_depth_m: float = 0.15
-    #: Closing of the object blob (fills stereo's holes in plain faces), pixels (odd).
-    close_px: int = 9
+    #: Closing of the object blob (fills stereo's holes in plain faces), working pixels (odd).
+    close_px: int = 5
+    #: The search runs on every work_step-th pixel of each row and column (the stereo is matched at half
+    #: resolution anyway; the image refines the mask's edges afterwards).
+    work_step: int = 2
     #: Seeds the RANSAC subsampling and hypotheses.
     seed: int = 0
 
@@ -167,26 +170,33 @@ class ViewSegmenter:
         self.config = config
 
     def segment(self, depth: DepthImage) -> ViewSegment:
-        """The object of one view's depth (rectified left camera); ViewRefused saying why there is none."""
+        """The object of one view's depth (rectified left camera); ViewRefused saying why there is none.
+
+        The search runs on every ``work_step``-th pixel (pixel thresholds are of the full image); the mask
+        is returned at the depth's full size.
+        """
         c = self.config
+        step = c.work_step
         rng = np.random.default_rng(c.seed)
-        xyz = points_from_depth(depth)
+        K = depth.K.copy()
+        K[:2] /= step  # pixel (step u, step v) of the full image is pixel (u, v) here
+        xyz = points_from_depth(DepthImage(depth.z_m[::step, ::step], depth.valid[::step, ::step], K))
+        self._min_px = max(1, c.min_blob_px // step**2)
         z = xyz[:, :, 2]
         usable = np.isfinite(z) & (z >= c.z_min_m) & (z <= c.z_max_m)
-        if np.count_nonzero(usable) < c.min_blob_px:
-            raise ViewRefused(f"the stereo depth is almost empty ({np.count_nonzero(usable)} points between "
-                              f"{c.z_min_m} and {c.z_max_m} m): is the lens covered or the scene dark?")
-        floor = self._floor(xyz[usable], rng)
-        normal, offset = floor
+        if np.count_nonzero(usable) < self._min_px:
+            raise ViewRefused(f"the stereo depth is almost empty ({np.count_nonzero(usable) * step**2} points "
+                              f"between {c.z_min_m} and {c.z_max_m} m): is the lens covered or the scene dark?")
+        normal, offset = self._floor(xyz[usable], rng)
         height = np.where(usable, xyz @ normal + offset, np.nan)
         rest = usable & (height > c.above_floor_m)
         walls = self._walls(xyz, rest, normal, rng)
         blob = self._object_blob(rest & ~walls, z, height, walls)
-        mask = self._filled(blob)
+        h, w = depth.z_m.shape
+        mask = cv2.resize(self._filled(blob).astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0
         ys, xs = np.nonzero(mask)
-        h, w = mask.shape
         bbox = (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
-        if bbox[0] == 0 or bbox[1] == 0 or bbox[2] == w or bbox[3] == h:
+        if bbox[0] == 0 or bbox[1] == 0 or bbox[2] >= w - step or bbox[3] >= h - step:
             raise ViewRefused(f"the object touches the image border (its box {bbox} in the {w}x{h} image): "
                               "part of it is cut off; move it (or the camera) so that all of it is in view")
         points = xyz[blob]
@@ -222,7 +232,7 @@ class ViewSegmenter:
         left = rest.copy()
         for _ in range(c.max_planes):
             pts = xyz[left]
-            if len(pts) < c.min_blob_px:
+            if len(pts) < self._min_px:
                 break
             take = rng.choice(len(pts), size=min(c.ransac_points, len(pts)), replace=False)
             found = fit_plane_ransac(pts[take], rng, c.ransac_iterations, c.plane_tolerance_m,
@@ -232,7 +242,7 @@ class ViewSegmenter:
             normal, d = found
             on = left & (np.abs(np.nan_to_num(xyz @ normal + d, nan=1.0)) < c.plane_tolerance_m)
             region = _largest_region(on)
-            if np.count_nonzero(region) < c.min_blob_px:
+            if np.count_nonzero(region) < self._min_px:
                 break
             pts_region = xyz[region]
             ray = pts_region.mean(axis=0) / np.linalg.norm(pts_region.mean(axis=0))
@@ -258,12 +268,12 @@ class ViewSegmenter:
         n, labels, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
         blobs, wall_like = [], 0
         for i in range(1, n):
-            if stats[i, cv2.CC_STAT_AREA] < c.min_blob_px:
+            if stats[i, cv2.CC_STAT_AREA] < self._min_px:
                 continue
             blob = labels == i
             if np.percentile(height[blob], 2) >= c.stands_below_m:
                 continue
-            if _continues_walls(blob, walls, z, c):
+            if _continues_walls(blob, walls, z, c.depth_step_m, self._min_px // 20):
                 wall_like += 1
                 continue
             blobs.append((float(np.median(z[blob])), int(stats[i, cv2.CC_STAT_AREA]), i, _touches_border(blob)))
@@ -331,11 +341,12 @@ def _depth_edges(z: np.ndarray, step_m: float) -> np.ndarray:
     return edges
 
 
-def _continues_walls(blob: np.ndarray, walls: np.ndarray, z: np.ndarray, config: SegmentationConfig) -> bool:
-    """Whether the wall pixels just around ``blob`` (HxW bool) lie at the depth of its own edge."""
-    k = np.ones((7, 7), np.uint8)
+def _continues_walls(blob: np.ndarray, walls: np.ndarray, z: np.ndarray, step_m: float, min_ring_px: int) -> bool:
+    """Whether the wall pixels just around ``blob`` (HxW bool; at least ``min_ring_px`` of them) lie at the depth
+    of its own edge (within twice ``step_m``)."""
+    k = np.ones((5, 5), np.uint8)
     ring = (cv2.dilate(blob.astype(np.uint8), k) > 0) & walls
-    if np.count_nonzero(ring) < config.min_blob_px // 20:
+    if np.count_nonzero(ring) < max(1, min_ring_px):
         return False
     edge = blob & ~(cv2.erode(blob.astype(np.uint8), k) > 0)
-    return abs(float(np.median(z[ring])) - float(np.median(z[edge]))) < 2 * config.depth_step_m
+    return abs(float(np.median(z[ring])) - float(np.median(z[edge]))) < 2 * step_m

@@ -60,8 +60,8 @@ class LearnConfig:
     #: The height is measured on the mask grown by this, pixels (the filtered depth's mask is a little low).
     height_grow_px: int = 6
     #: The depth's mask is refined to the image's edges (GrabCut) within this band inside its outline, pixels:
-    #: unfiltered stereo fattens the object by up to a dozen pixels a side.
-    refine_band_px: int = 14
+    #: unfiltered stereo fattens the object by up to twenty pixels on its left (the occluded side).
+    refine_band_px: int = 20
     #: Margin around the object's mask in the stored crop, pixels.
     margin_px: int = 8
     #: Columns of the mask's left and right ends whose stereo points give its width, pixels.

@@ -8,7 +8,7 @@ floor is the plane with most support whose normal is within
 by RANSAC on a subsample and refined by least squares on its inliers; points
 on or below it go. Then walls and the ceiling go: planes at right angles to
 the floor or parallel to it whose inliers span more than any grocery
-(``wall_min_extent_m``). What is left is grouped into 8-connected blobs; the
+(``wall_min_extent_m``). What is left is grouped into 4-connected blobs, cut where the depth jumps; the
 nearest large enough one standing on the floor is the object. Its mask is the blob's convex hull
 (stereo leaves holes in plain faces), and its points give
 its height above the floor and its extent across the line of sight.
@@ -263,9 +263,10 @@ class ViewSegmenter:
         large and about as near stands there too.
         """
         c = self.config
-        opened = cv2.morphologyEx((rest & ~_depth_edges(z, c.depth_step_m)).astype(np.uint8), cv2.MORPH_OPEN,
-                                  np.ones((3, 3), np.uint8))
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(opened, connectivity=8)
+        # 4-connected: a diagonal chain of stereo speckle does not join two things (an opening would also
+        # erase a plain side face's sparse points)
+        parts = (rest & ~_depth_edges(z, c.depth_step_m)).astype(np.uint8)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(parts, connectivity=4)
         blobs, wall_like = [], 0
         for i in range(1, n):
             if stats[i, cv2.CC_STAT_AREA] < self._min_px:

@@ -15,7 +15,8 @@ views into an :class:`~clutter_search.objectdb.ObjectEntry`:
   for a cylinder, ``w |cos a| + d |sin a|`` for a box. A cylinder when the
   widths' spread is below ``cylinder_max_spread`` of their median;
 - width and depth: a cylinder's diameter is the median width; a box's (w, d)
-  the least-squares fit of ``w |cos a| + d |sin a|`` to the widths;
+  the least-squares fit of ``w |cos a| + d |sin a|`` to the widths, fitted
+  again without views a face short of it (a plain face stereo missed);
 - texture-less when few of the object's pixels have a strong grey gradient
   (a plain pack: recognised by its outline, size and colour, not features);
   its colour the median of its pixels over every view.
@@ -69,6 +70,9 @@ class LearnConfig:
     #: A cylinder when the widths across the line of sight spread (max - min) by less than this share of their
     #: median; a box's spread is at least ``hypot(w, d) / max(w, d) - 1`` (over 0.4 for a cube).
     cylinder_max_spread: float = 0.15
+    #: A box's view this much narrower than its fitted outline lost a face (plain, no stereo): left out of the
+    #: fit, metres.
+    short_view_m: float = 0.015
     #: Grey gradient (Sobel magnitude, 8-bit levels) above which an object pixel counts as textured ...
     texture_gradient: float = 60.0
     #: ... and the share of such pixels below which the object is texture-less.
@@ -251,16 +255,36 @@ def learned_entry_fields(views: Sequence[LearnedView], shape: str = "auto",
         diameter = float(np.median(widths))
         size = (diameter, diameter, height)
     else:
-        basis = np.column_stack([np.abs(np.cos(angles)), np.abs(np.sin(angles))])
-        (w, d), *_ = np.linalg.lstsq(basis, widths, rcond=None)
-        if len(views) < 2 or not (w > 0 and d > 0):
-            w = d = float(np.median(widths))  # too few angles to tell width from depth
-        size = (float(w), float(d), height)
+        w, d = _box_sides(widths, angles, config.short_view_m)
+        size = (w, d, height)
     textureless = float(np.median([v.texture_share for v in views])) < config.textureless_max_share
     pixels = np.concatenate([v.image_bgra[v.image_bgra[:, :, 3] > 0][:, :3] for v in views])
     color = tuple(int(c) for c in np.median(pixels, axis=0).round())
     distance = float(np.median([v.distance_m for v in views]))
     return LearnedFields(shape, size, textureless, color, distance)
+
+
+def _box_sides(widths: np.ndarray, angles_rad: np.ndarray, short_m: float) -> tuple[float, float]:
+    """(width, depth) of a box, metres, from its widths across the line of sight (metres) at its view angles.
+
+    Least squares of ``w |cos a| + d |sin a|``, then again without the views ``short_m`` or more narrower
+    than the fit: a plain face without stereo texture can be missing from a view (it never makes one wider).
+    """
+    basis = np.column_stack([np.abs(np.cos(angles_rad)), np.abs(np.sin(angles_rad))])
+    keep = np.ones(len(widths), bool)
+    for _ in range(2):
+        if np.count_nonzero(keep) < 2:
+            break
+        (w, d), *_ = np.linalg.lstsq(basis[keep], widths[keep], rcond=None)
+        short = widths < basis @ (w, d) - short_m
+        if not short.any() or np.count_nonzero(~short) < 2:
+            break
+        logger.info("%d view(s) narrower than the box fits: %s deg", short.sum(),
+                    ", ".join(f"{math.degrees(a):g}" for a in angles_rad[short]))
+        keep = ~short
+    if np.count_nonzero(keep) < 2 or not (w > 0 and d > 0):
+        return float(np.median(widths)), float(np.median(widths))  # too few angles to tell width from depth
+    return float(w), float(d)
 
 
 def view_angles_deg(n_views: int) -> list[float]:

@@ -1,22 +1,28 @@
 """One learning view's object from stereo depth: the shelf floor by RANSAC, the walls, the blob nearest the camera.
 
 For ``clutter-search db learn`` (:mod:`clutter_search.object_learning`): the
-object stands alone on the shelf floor in front of the camera. The depth's
-points (rectified left camera, metres) are cut to the working range; the
-floor is the plane with most support whose normal is within
-``floor_max_tilt_deg`` of the camera's up (seed 004's table removal), fitted
-by RANSAC on a subsample and refined by least squares on its inliers; points
-on or below it go. Then walls and the ceiling go: planes at right angles to
-the floor or parallel to it whose inliers span more than any grocery
-(``wall_min_extent_m``). What is left is grouped into 4-connected blobs, cut where the depth jumps; the
-nearest large enough one standing on the floor is the object. Its mask is the blob's convex hull
-(stereo leaves holes in plain faces), and its points give
-its height above the floor and its extent across the line of sight.
+object stands alone on the shelf floor in front of the camera. The search
+runs on every ``work_step``-th pixel of the depth (rectified left camera,
+metres), cut to the working range:
+
+1. the floor: the plane with most support whose normal is within
+   ``floor_max_tilt_deg`` of the camera's up (seed 004's table removal),
+   RANSAC on a subsample, refined by least squares on its inliers; points on
+   or below it go;
+2. walls and the ceiling: planes at right angles to the floor or parallel to
+   it whose largest connected region is wider than any grocery
+   (``wall_min_width_m``) or runs off the image seen at a slant;
+3. the rest is grouped into 4-connected blobs, cut where the depth jumps;
+   the nearest large enough one that stands on the floor and does not
+   continue a wall's depth is the object. Its mask is the blob's convex hull
+   (stereo leaves holes in plain faces), at the depth's full size; its
+   points give its height above the floor.
 
 A view is refused (:class:`ViewRefused`, the reason in words) when no blob
-is large enough, when another blob of comparable size stands about as near
-(two things, or a hand, in view), or when the object's mask touches the
-image border (part of it is cut off).
+is large enough, when another blob of comparable size wholly in view stands
+about as near (two things in view), when what stands there continues a wall
+(against a wall, or a face running off the image), or when the object's
+mask touches the image border (part of it is cut off).
 """
 
 from __future__ import annotations

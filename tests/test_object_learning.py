@@ -96,3 +96,13 @@ def test_a_box_is_told_from_a_cylinder_by_its_widths_and_its_sides_are_fitted():
     assert fields.size_m[0] == fields.size_m[1] == pytest.approx(0.07, abs=0.003)
     # a given shape is kept whatever the widths say
     assert learned_entry_fields(_views(box, angles), "cylinder").shape == "cylinder"
+
+
+def test_a_box_view_that_lost_a_plain_face_does_not_shrink_the_box():
+    angles = [30.0 * k for k in range(12)]
+    widths = [0.155 * abs(math.cos(math.radians(a))) + 0.105 * abs(math.sin(math.radians(a))) for a in angles]
+    for k in (1, 4, 7, 10):  # the face stereo missed: only the other one is measured
+        widths[k] = 0.155 * abs(math.cos(math.radians(angles[k])))
+    fields = learned_entry_fields(_views(widths, angles))
+    assert fields.shape == "box"
+    assert fields.size_m[:2] == pytest.approx((0.155, 0.105), abs=0.003)

@@ -183,3 +183,9 @@ def test_rename_moves_the_models_folder_and_keeps_everything_else(db_path, capsy
         old.shape, old.size_m, [v.angle_deg for v in old.views])
     assert after["tea"] == before["tea"]
     assert validate_db(db_path) == []
+
+
+def test_learn_into_a_missing_database_says_how_to_start_one(tmp_path, capsys):
+    code, _, err = run(capsys, "db", "--db", str(tmp_path / "none.xml"), "learn", "cup", "--camera", "sim")
+    assert code == 1 and "start one with `clutter-search db new PATH`" in err
+    assert not any(tmp_path.iterdir())

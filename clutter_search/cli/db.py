@@ -220,11 +220,17 @@ def _cmd_new(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_add(args: argparse.Namespace) -> int:
+def existing_db_path(args: argparse.Namespace) -> Path:
+    """The database to add to: ObjectDBError saying how to start one when it does not exist."""
     path = _db_path(args)
     if not os.path.lexists(path):
         raise ObjectDBError(path, "file", "an existing database (start one with `clutter-search db new PATH`)",
                             got="no such file")
+    return path
+
+
+def _cmd_add(args: argparse.Namespace) -> int:
+    path = existing_db_path(args)
     db = add_object(path, args.name, args.images, args.angles, shape=args.shape, size_m=args.size,
                     distance_m=args.distance)
     print(f"added {args.name} ({len(args.images)} views) to {path}; {len(db)} objects")

@@ -82,9 +82,9 @@ def add_learn_action(actions: argparse._SubParsersAction, common: argparse.Argum
 
 
 def _cmd_learn(args: argparse.Namespace) -> int:
-    from clutter_search.cli.db import _db_path
+    from clutter_search.cli.db import existing_db_path
 
-    path = _db_path(args)
+    path = existing_db_path(args)
     db = load_db(path)  # a missing or broken database is said before any camera opens
     check_name(args.name, path=path)
     if args.name in db:

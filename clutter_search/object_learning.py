@@ -146,7 +146,8 @@ class ViewLearner:
         depth = self._depth(rect, self.stereo)
         segment = self.segmenter.segment(depth)
         c = self.config
-        height = self._height(segment, self._depth(rect, self.stereo_raw))
+        raw = depth if self.stereo == self.stereo_raw else self._depth(rect, self.stereo_raw)
+        height = self._height(segment, raw)
         left = rect.left if rect.left.ndim == 3 else cv2.cvtColor(rect.left, cv2.COLOR_GRAY2BGR)
         silhouette = refined_mask(left, segment.mask, c.refine_band_px)
         ys, xs = np.nonzero(silhouette)
@@ -187,7 +188,7 @@ class ViewLearner:
         return float(np.mean(mag[inner] > self.config.texture_gradient)) if inner.any() else 0.0
 
 
-def refined_mask(image_bgr: np.ndarray, mask: np.ndarray, band_px: int, iterations: int = 2) -> np.ndarray:
+def refined_mask(image_bgr: np.ndarray, mask: np.ndarray, band_px: int, iterations: int = 1) -> np.ndarray:
     """HxW bool: ``mask`` (HxW bool, from depth) fitted to the image's edges by GrabCut, as its convex hull.
 
     image_bgr: HxWx3 uint8. Pixels more than ``band_px`` inside the mask stay object, those more than

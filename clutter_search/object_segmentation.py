@@ -54,11 +54,11 @@ class SegmentationConfig:
     z_min_m: float = 0.2
     z_max_m: float = 1.5
     #: Points fitted by each RANSAC plane search (a random subsample of the valid ones).
-    ransac_points: int = 3000
+    ransac_points: int = 1200
     #: Plane hypotheses tried per search.
     ransac_iterations: int = 1000
-    #: Least share of the valid points on the floor plane.
-    floor_min_share: float = 0.1
+    #: Least share of the valid points within plane_tolerance_m of the floor (its far part is noisy: 12-15 % are).
+    floor_min_share: float = 0.05
     #: A point this near a plane lies on it, metres.
     plane_tolerance_m: float = 0.006
     #: The floor's normal lies within this angle of the camera's up (its -y axis), degrees.

@@ -229,13 +229,15 @@ class ViewSegmenter:
         """HxW bool: points of ``rest`` on walls or the ceiling.
 
         A wall is the largest 8-connected region of a plane's inliers (at right angles to the floor, or
-        parallel to it) that is wider than any grocery, or that runs off the image seen at a slant (a side
-        wall; an object's face that fills the view faces the camera and stays, to be refused); only that
-        region goes, so an object's face coplanar with a line on another surface is not taken with it.
+        parallel to it; never joined across a depth jump) that is wider than any grocery, or that runs off
+        the image seen at a slant (a side wall; an object's face that fills the view faces the camera and
+        stays, to be refused); only that region goes, so an object's face coplanar with a line on another
+        surface is not taken with it.
         """
         c = self.config
         walls = np.zeros(rest.shape, bool)
         left = rest.copy()
+        cuts = _depth_edges(xyz[:, :, 2], c.depth_step_m).astype(np.uint8)
         for _ in range(c.max_planes):
             pts = xyz[left]
             if len(pts) < self._min_px:
@@ -247,7 +249,7 @@ class ViewSegmenter:
                 break
             normal, d = found
             on = left & (np.abs(np.nan_to_num(xyz @ normal + d, nan=1.0)) < c.plane_tolerance_m)
-            region = _largest_region(on)
+            region = _largest_region(on, cuts)
             if np.count_nonzero(region) < self._min_px:
                 break
             pts_region = xyz[region]
@@ -322,9 +324,10 @@ def _horizontal_extent_m(points: np.ndarray, normal: np.ndarray, up: np.ndarray)
     return float(np.percentile(along, 98) - np.percentile(along, 2))
 
 
-def _largest_region(mask: np.ndarray) -> np.ndarray:
-    """HxW bool: the largest 8-connected region of ``mask`` (after closing its stereo speckle gaps)."""
-    closed = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8))
+def _largest_region(mask: np.ndarray, cuts: np.ndarray) -> np.ndarray:
+    """HxW bool: the largest 8-connected region of ``mask`` after closing its stereo speckle gaps, never across
+    ``cuts`` (HxW uint8, 1 where the depth jumps, so that a lid does not join the wall behind it)."""
+    closed = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((5, 5), np.uint8)) * (1 - cuts)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(closed, connectivity=8)
     if n < 2:
         return np.zeros(mask.shape, bool)

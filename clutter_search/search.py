@@ -75,6 +75,7 @@ from clutter_search.segments import clear_point
 from clutter_search.tracking import ObjectTracker, in_compartment, merge_frames, times_handled
 
 if TYPE_CHECKING:
+    from clutter_search.discovery import Discovery
     from clutter_search.episode_resume import Resumed
 
 logger = logging.getLogger(__name__)
@@ -112,6 +113,7 @@ class _Episode:
     viewer: Callable[[StepView], None] | None = None
     progress: Callable[[str], None] | None = None
     device_state: Callable[[], dict[str, Any]] | None = None
+    discovery: Discovery | None = None
 
 
 @dataclass
@@ -153,6 +155,7 @@ def run_episode(
     progress: Callable[[str], None] | None = None,
     device_state: Callable[[], dict[str, Any]] | None = None,
     resume: Resumed | None = None,
+    discovery: Discovery | None = None,
 ) -> EpisodeResult:
     """Run one search episode; log every step; return its summary.
 
@@ -173,6 +176,8 @@ def run_episode(
     check_frame: frame -> what makes it unusable, or None (``frame_check``;
     None: every frame is used). device_state: logged with each step (the simulated camera's noise stream).
     resume: an interrupted episode's memory (``episode_resume``): its steps go on, its summary is the whole's.
+    discovery: learns each unknown thing the loop clears into the object database (``discovery``; the step
+    record's ``learned``); None: nothing is learned.
 
     An arm fault or a camera that gives up stops the arm and ends the episode
     with its status. A KeyboardInterrupt or any other exception stops the arm,
@@ -187,7 +192,7 @@ def run_episode(
         draw = draw_detections
     t_start = time.monotonic() - (resume.wall_time_s if resume is not None else 0.0)
     ep = _Episode(camera, arm, perceive, mapper, planner, config, log, shelf, None, draw, t_start, explain,
-                  check_frame, viewer, progress, device_state)
+                  check_frame, viewer, progress, device_state, discovery)
     state = resume.state if resume is not None else EpisodeState(ObjectTracker(config.track_radius_m))
     try:
         arm.home()
@@ -383,6 +388,8 @@ def _push_or_clear(ep: _Episode, state: EpisodeState, step: _Step, action: Push 
         raise ValueError(f"planner chose {action!r}, which is not among the segments {sorted(by_id)}")
     seg = by_id[action.segment_id]
     step.record["segment"] = handled_segment_record(seg)
+    if ep.discovery is not None:  # the thing as this step saw it, before the arm moves it
+        ep.discovery.see(step.number, seg, step.frames.last)
     if isinstance(action, Push):
         contact, direction = np.asarray(seg.contact_shelf), np.asarray(seg.push_dir_shelf)
         free_m = _free_to_m(ep, step, contact, direction)
@@ -402,6 +409,8 @@ def _push_or_clear(ep: _Episode, state: EpisodeState, step: _Step, action: Push 
         state.pushes += 1
     else:
         state.clears += 1
+        if ep.discovery is not None:
+            step.record["learned"] = ep.discovery.learn(seg)
 
 
 def _free_to_m(ep: _Episode, step: _Step, point_shelf: np.ndarray, direction_shelf) -> float | None:

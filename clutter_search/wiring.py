@@ -41,7 +41,7 @@ from clutter_search.episode_resume import (
 from clutter_search.fault_injection import InjectSpec, never_fired, wrap_devices
 from clutter_search.frame_check import FrameCheckConfig, check_for
 from clutter_search.interfaces import Arm, ShelfGeometry, StereoCamera
-from clutter_search.objectdb import ObjectDB, db_digest, default_db_path, load_db
+from clutter_search.objectdb import ObjectDB, ObjectDBError, db_digest, default_db_path, is_shipped_db, load_db
 from clutter_search.contour_recognition import ContourRecognizer, contour_models
 from clutter_search.perception_cycle import PerceptionCycle, build_recognizer
 from clutter_search.search import EpisodeResult, SearchConfig, run_episode
@@ -100,6 +100,9 @@ class EpisodeSpec:
     viewer: str | None = None
     #: told one line after each step (the CLI's live progress line on a terminal); None: quiet.
     progress: Callable[[str], None] | None = None
+    #: ``--learn-unknown``: each unknown thing the loop clears is added to the episode's database (``db_path``,
+    #: never the shipped one: :func:`learning_db_path`) as a provisional ``unknown_<n>`` (``discovery``).
+    learn_unknown: bool = False
 
     @property
     def needs_world(self) -> bool:
@@ -242,6 +245,8 @@ def run_spec(
         CameraEffects.parse(spec.camera_effects)  # a bad name is refused before anything is built
     if db is None:
         db = load_db(spec.db_path if spec.db_path is not None else default_db_path())
+    if spec.learn_unknown:
+        learning_db_path(db.path)
     check_choice("target", spec.config.target, list(db.names))
     if spec.needs_world and spec.scene is None:
         raise ValueError(f"camera {spec.camera!r} / arm {spec.arm!r}: simulated devices need a scene")
@@ -311,15 +316,41 @@ def run_spec(
         mapper = GridMapper(shelf, {e.name: e.size_m for e in db})
         if spec.confirm is not None:
             arm = _confirming(arm, spec.confirm, mapper, log)
+        discovery = _discovery(db, mapper, recognizer, spec.config) if spec.learn_unknown else None
         result = run_episode(camera, arm, perceive, PLANNERS[spec.planner], spec.config, log, mapper=mapper,
                              shelf=shelf, known_names=tuple(db.names), truth=truth,
                              explain=functools.partial(explain, PLANNERS[spec.planner]), viewer=viewer,
                              progress=spec.progress, check_frame=check_for(camera.calibration, spec.frame_check),
-                             device_state=_device_state(spec, world), resume=resumed)
+                             device_state=_device_state(spec, world), resume=resumed, discovery=discovery)
         for unfired in never_fired(*injected, spec.inject):
             logger.warning("--inject %s never fired: the episode ended after %d steps (%s) first", unfired,
                            result.steps, result.status)
     return result, run_dir
+
+
+def learning_db_path(path: str | os.PathLike[str]) -> Path:
+    """The database ``--learn-unknown`` writes to: the episode's own, refused (ObjectDBError) when that is the
+    shipped one, which stays as shipped (a run without --db would otherwise change the checkout's or the
+    installed package's file without being asked)."""
+    path = Path(path)
+    if is_shipped_db(path):
+        raise ObjectDBError(path, "--learn-unknown", "a database of your own to add learned things to (--db PATH; "
+                            "start one with `clutter-search db new PATH`, or copy object_db.xml with its models/ "
+                            "folder)", got="the shipped database")
+    return path
+
+
+def _discovery(db: ObjectDB, mapper: GridMapper, recognizer: Any, config: SearchConfig) -> Any:
+    """``--learn-unknown``: the loop's Discovery into ``db``'s file, judging texture by the recogniser's model
+    features (its own extractor and parameters, so a view it would match nothing in counts as texture-less)."""
+    from clutter_search.discovery import Discovery
+
+    feature = recognizer.config.make_model_feature()
+
+    def count_keypoints(image_bgra: np.ndarray) -> int:
+        return len(recognizer.cache.get(image_bgra, feature, recognizer.config.model_params).points)
+
+    return Discovery(learning_db_path(db.path), mapper.map, config.segment_match, count_keypoints)
 
 
 def _device_state(spec: EpisodeSpec, world: Any) -> Callable[[], dict[str, Any]] | None:

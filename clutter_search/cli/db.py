@@ -151,8 +151,8 @@ def _cmd_list(args: argparse.Namespace) -> int:
     db = load_db(_db_path(args))
     width = max((len(n) for n in db.names), default=4)
     for entry in db:
-        plain = "  texture-less" if entry.textureless else ""
-        print(f"{entry.name:<{width}}  {entry.shape:<8}  {_fmt_size(entry):<20}  {entry.model_count} views{plain}")
+        notes = ("  texture-less" if entry.textureless else "") + ("  provisional" if entry.provisional else "")
+        print(f"{entry.name:<{width}}  {entry.shape:<8}  {_fmt_size(entry):<20}  {entry.model_count} views{notes}")
     print(f"{len(db)} objects in {db.path}")
     return 0
 
@@ -166,6 +166,9 @@ def _cmd_show(args: argparse.Namespace) -> int:
     print(f"distance:   {entry.distance_m:g} m")
     if entry.textureless:
         print("texture:    none (recognised by outline, size and colour; each view has a silhouette mask)")
+    if entry.provisional:
+        print("learned:    provisional (from an episode's frames of an unknown thing: check its views and size, "
+              "give it a name)")
     if entry.color_bgr is not None:
         print(f"colour:     {' '.join(map(str, entry.color_bgr))} (blue green red)")
     print(f"views:      {entry.model_count}")

@@ -45,6 +45,10 @@ def _search_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-images", action="store_true", help="do not write per-step images")
     parser.add_argument("--no-report", action="store_true", help="do not write report.html at the end")
     parser.add_argument("--db", type=Path, default=None, help="object database (default: the shipped one)")
+    parser.add_argument("--learn-unknown", action="store_true",
+                        help="add each unknown thing the arm clears to the --db database as a provisional "
+                             "unknown_<n> (its views from the frames before the removal, its size from stereo); "
+                             "refused for the shipped database, which stays as shipped")
     parser.add_argument("--feature", default=None,
                         help=f"recogniser feature: {', '.join(FEATURES)} (default: surf, the native SURF)")
     add_inject_option(parser)
@@ -189,6 +193,12 @@ def _finish(result: Any, run_dir: Path, write_html: bool) -> int:
 
     episode = read_episode(run_dir)
     print(removal_table(episode))
+    for learned in (s["learned"] for s in episode.steps if "learned" in s):
+        if learned["learned"]:
+            print(f"learned {learned['name']} ({learned['views']} views, provisional) into {learned['db']}: "
+                  f"`clutter-search db --db {learned['db']} show {learned['name']}`")
+        else:
+            print(f"not learned: {learned['reason']}")
     print(f"log:    {run_dir / 'episode.jsonl'}")
     if write_html:
         print(f"report: {write_report(run_dir)}")
@@ -237,7 +247,8 @@ def _run(args: argparse.Namespace, command: str, **devices: Any) -> int:
         before = set(out.iterdir()) if out.is_dir() else set()
         progress = _ProgressLine() if sys.stderr.isatty() else None
         spec = EpisodeSpec(planner=args.planner, config=_config(args), db_path=args.db, feature=args.feature,
-                           inject=parse_injects(args.inject), viewer=args.viewer, progress=progress, **devices)
+                           inject=parse_injects(args.inject), viewer=args.viewer, progress=progress,
+                           learn_unknown=args.learn_unknown, **devices)
         if args.resume is not None:
             spec = _resumed_spec(spec, args, command)
         elif spec.needs_world:

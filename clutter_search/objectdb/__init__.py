@@ -56,7 +56,12 @@ at load (images checked) each mask must be readable, of the view's size,
 only 0 and 255, with at least ``MASK_MIN_PIXELS`` object pixels and some
 background, or ObjectDBError names the file, the field
 (``tub.views[3].mask``) and the reason. The features recogniser leaves
-texture-less entries out (``model_features.model_images_from_db``). Entries
+texture-less entries out (``model_features.model_images_from_db``).
+
+An entry learned during an episode (``simulate --learn-unknown``, an
+``unknown_<n>``) carries ``<provisional>1</provisional>`` (0 or 1, absent:
+0): its views, size and name are the loop's guesses from what the camera saw
+of it, for a person to check (``db list`` and ``db show`` say so). Entries
 without these fields are written exactly as before they existed.
 
 Reading is done with lxml with entity resolution, network access, DTD

@@ -96,6 +96,9 @@ class ObjectEntry:
     textureless: bool = False
     #: The object's colour as its views show it, (blue, green, red) 0-255 (the median of its pixels), or None.
     color_bgr: tuple[int, int, int] | None = None
+    #: Learned during an episode (``simulate --learn-unknown``) from what the camera saw of an unknown thing, not
+    #: taught on purpose: its name (``unknown_<n>``), its few views and its size are the loop's guesses to check.
+    provisional: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "views", tuple(self.views))

@@ -29,7 +29,7 @@ _MAX_INT_DIGITS = 18
 _TOKEN_RE = re.compile(r'"([^"]*)"|(\S+)')
 _XML_DECL_RE = re.compile(rb"<\?xml[^>]*?encoding\s*=\s*[\"']([^\"']*)[\"']")
 _DTD_RE = re.compile(rb"<!(DOCTYPE|ENTITY|ELEMENT|ATTLIST|NOTATION)")
-_OBJECT_FIELDS = ("shape", "size_m", "distance_m", "textureless", "color_bgr", "views")
+_OBJECT_FIELDS = ("shape", "size_m", "distance_m", "textureless", "color_bgr", "provisional", "views")
 #: Every view has these; "mask" (a silhouette) is optional, required only by a texture-less entry.
 _VIEW_FIELDS = ("angle_deg", "image")
 _VIEW_OPTIONAL = ("mask",)
@@ -287,6 +287,17 @@ class _RawView:
     mask_path: str | None = None
 
 
+def _flag(path: Path, fields: dict[str, etree._Element], name: str, tag: str) -> bool:
+    """An entry's optional 0/1 field ``tag`` (absent: 0) as a bool."""
+    elem = fields.get(tag)
+    if elem is None:
+        return False
+    flag = _as_int(path, elem, f"{name}.{tag}", _one(path, elem, f"{name}.{tag}"))
+    if flag not in (0, 1):
+        raise ObjectDBError(path, f"{name}.{tag}", "0 or 1", line=elem.sourceline, got=str(flag))
+    return flag == 1
+
+
 def _parse_object(path: Path, name: str, elem: etree._Element) -> tuple[ObjectEntry, dict[str, int | None]]:
     """An object's node as an entry whose views hold the XML's image strings, checked by check_entry;
     also the source line of each field, keyed like the errors' fields."""
@@ -313,13 +324,7 @@ def _parse_object(path: Path, name: str, elem: etree._Element) -> tuple[ObjectEn
     if "distance_m" in fields:
         d_elem = fields["distance_m"]
         distance_m = _as_real(path, d_elem, f"{name}.distance_m", _one(path, d_elem, f"{name}.distance_m"))
-    textureless = False
-    if "textureless" in fields:
-        t_elem = fields["textureless"]
-        flag = _as_int(path, t_elem, f"{name}.textureless", _one(path, t_elem, f"{name}.textureless"))
-        if flag not in (0, 1):
-            raise ObjectDBError(path, f"{name}.textureless", "0 or 1", line=t_elem.sourceline, got=str(flag))
-        textureless = flag == 1
+    textureless, provisional = (_flag(path, fields, name, tag) for tag in ("textureless", "provisional"))
     color_bgr = None
     if "color_bgr" in fields:
         c_elem = fields["color_bgr"]
@@ -346,6 +351,6 @@ def _parse_object(path: Path, name: str, elem: etree._Element) -> tuple[ObjectEn
         angle = _as_real(path, a_elem, f"{where}.angle_deg", _one(path, a_elem, f"{where}.angle_deg"))
         mask = _one(path, vf["mask"], f"{where}.mask") if "mask" in vf else None
         views.append(_RawView(angle, _one(path, vf["image"], f"{where}.image"), mask))
-    entry = ObjectEntry(name, shape, size_m, tuple(views), distance_m, textureless, color_bgr)
+    entry = ObjectEntry(name, shape, size_m, tuple(views), distance_m, textureless, color_bgr, provisional)
     check_entry(entry, path=path, lines=lines)
     return entry, lines

@@ -70,6 +70,8 @@ def serialize_db(db: ObjectDB, folder: str | os.PathLike[str] | None = None) -> 
             body.append("  <textureless>1</textureless>")
         if o.color_bgr is not None:
             body.append(f"  <color_bgr>{_fmt_seq([str(int(v)) for v in o.color_bgr], '    ')}</color_bgr>")
+        if o.provisional:
+            body.append("  <provisional>1</provisional>")
         views = "".join(
             f"\n    <_>\n      <angle_deg>{_fmt_real(v.angle_deg)}</angle_deg>"
             f"\n      <image>{_fmt_string(relative_image_path(folder, v.image_path))}</image>"

@@ -4,9 +4,9 @@ It implements :class:`clutter_search.interfaces.Arm` on a SimWorld without
 any motion: ``remove`` teleports an object at the given point out of the
 shelf, ``push`` turns the object at the contact point by a few degrees. Like
 a real arm it acts on a place: of the in-shelf objects of the named type (any
-type for ``UNKNOWN_OBJECT``) it takes the one whose footprint is nearest the
-point, so a wrong localisation makes a failed removal, as it would with the
-arm.
+type for ``UNKNOWN_OBJECT`` or a name no simulated type has, as a learned
+``unknown_<n>``) it takes the one whose footprint is nearest the point, so a
+wrong localisation makes a failed removal, as it would with the arm.
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from clutter_search.interfaces import UNKNOWN_OBJECT, ActionResult
+from clutter_search.interfaces import ActionResult
+from clutter_search.sim.object_set import ALL_TYPES
 
 logger = logging.getLogger(__name__)
 
@@ -61,11 +62,12 @@ class TeleportArm:
         return best
 
     def remove(self, point_shelf: np.ndarray, name: str, *, free_to_m: float | None = None) -> ActionResult:
-        """Teleport out the object of type name nearest point_shelf (3,) m, shelf frame (any type if UNKNOWN_OBJECT).
+        """Teleport out the object of type name nearest point_shelf (3,) m, shelf frame (any type if UNKNOWN_OBJECT
+        or a name no simulated type has: a thing the database learned during an episode, ``discovery``).
 
         free_to_m: ignored: nothing moves through the shelf, so nothing can be met on the way.
         """
-        key = self._nearest(point_shelf, None if name == UNKNOWN_OBJECT else name)
+        key = self._nearest(point_shelf, name if name in ALL_TYPES else None)
         if key is None:
             return ActionResult(ok=False, fault=f"no {name} at {np.round(point_shelf, 3).tolist()}")
         self.world.remove(key)

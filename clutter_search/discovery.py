@@ -83,7 +83,7 @@ class DiscoveryConfig:
     #: Fewest mask pixels of a kept view.
     min_mask_px: int = 600
     #: Views whose angles lie this close are one (the largest mask is kept), degrees.
-    angle_step_deg: float = 5.0
+    angle_step_deg: float = 15.0
     #: Most views of one learned entry.
     max_views: int = 6
     #: Keypoints the recogniser's features must find in the best view for a textured entry; fewer: texture-less.

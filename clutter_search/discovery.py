@@ -9,24 +9,29 @@ crop from the step's last frame; once the clear succeeded,
 the ``provisional`` flag.
 
 A view of the thing (:func:`segment_view`): the pixels whose stereo point
-(shelf frame, from ``cam2shelf``) lies above the floor and over the
-segment's cells grown by ``grow_cells`` (a segment is the front face of the
-thing, a cell or two thick); their largest blob, each column filled between
-its top and bottom pixel and closed (stereo leaves holes in plain faces),
-is the thing's mask. The view is its bounding box plus a margin, stored as a
-BGRA PNG whose alpha is the mask (features are taken only there,
-``model_features``) and a ``mask_XXX.png`` silhouette. A view whose mask
-touches the image border, or is smaller than ``min_mask_px``, is not kept.
+(shelf frame, from ``cam2shelf``) stands above the floor, seen from the
+camera within the bearings of the segment's cells (a segment is the thing's
+front face, a cell or two thick) grown by ``grow_m`` at each side, and from
+``grow_m`` in front of those cells to ``behind_m`` behind them (a cylinder's
+sides curve back); their largest blob, each column filled between its top
+and bottom pixel, taken up through the invalid depth just above it (at most
+``up_m``: stereo loses a face's top rows against what stands behind it) and
+closed (plain faces leave holes), is the thing's mask. The view is its
+bounding box plus a margin, stored as a BGRA PNG whose alpha is the mask
+(features are taken only there, ``model_features``) and a ``mask_XXX.png``
+silhouette. A view whose mask touches the image border, or is smaller than
+``min_mask_px``, is not kept.
 
 Its angle is the turn of its visible face: the principal direction of the
 mask's points in the top view against the camera's right, in (-90, 90]
-degrees (0 for a cylinder, whose visible arc is symmetric about the ray).
-Views of the same angle (within ``angle_step_deg``) are one: the largest
-mask is kept. Its size: width the extent of the points across the viewing
-ray, height the highest points above the floor (upper quantile), the median
-over the views; the depth cannot be seen from the front and is taken equal
-to the width. Its shape is ``unknown`` (no yaw fit, no outline check of the
-views, ``model_geometry``).
+degrees (about 0 for a cylinder, whose visible arc is symmetric about the
+ray). Views of the same angle (within ``angle_step_deg``) are one: the
+largest mask is kept. Its size: width the extent of the points across the
+viewing ray; height the larger of their upper height quantile and the ray
+through the mask's top edge at the face's depth; each the median over the
+views. The depth cannot be seen from the front and is taken equal to the
+width. Its shape is ``unknown`` (no yaw fit, no outline check of the views,
+``model_geometry``).
 
 A thing whose views give the recogniser's features fewer than
 ``min_keypoints`` keypoints (a plain pack) goes in as a texture-less entry:
@@ -179,6 +184,9 @@ def segment_view(observation: Observation, gmap: GridMap, seg: Segment, step: in
     """The thing of segment ``seg`` (cells of ``gmap``) as the observation's image shows it; None when no
     usable view (too small, on the image border, no depth or no image)."""
     if observation.depth is None or observation.image is None or gmap.camera_xy is None:
+        return None
+    if np.shape(observation.image)[:2] != np.shape(observation.depth.z_m):
+        logger.debug("no view of segment %d: image and depth differ in size", seg.segment_id)
         return None
     points, valid = shelf_points(observation)
     face_m = float(np.linalg.norm(np.asarray(seg.contact_shelf)[:2] - gmap.camera_xy))

@@ -260,6 +260,8 @@ def run_spec(
                  frame_check=spec.frame_check, inject=[str(s) for s in spec.inject])
     if spec.camera_effects != "none":  # only then: the start records of the ideal camera stay as they were
         start["camera_effects"] = spec.camera_effects
+    if spec.learn_unknown:  # as camera_effects: only when set
+        start["learn_unknown"] = True
     episode = None
     if resume is not None:  # refused before anything is built when the log or the settings forbid it
         episode = read_for_resume(resume)

@@ -13,12 +13,18 @@ The texture threshold (``DiscoveryConfig.min_keypoints``) and the view
 settings were chosen on the coffee can and the plain yogurt tub (the tests'
 things); the default types here are the others::
 
-    .venv/bin/python benchmarks/discovery.py [--types butter_box,soda_can] [--out /tmp/discovery]
+    .venv/bin/python benchmarks/discovery.py [--types butter_box,soda_can] [--out /tmp/discovery] [--merge DIR]
+
+``--merge DIR`` then writes DIR/object_db.xml: the shipped database with each
+type's entry replaced by what episode 1 learned of it, under the type's name
+(as a person would rename ``unknown_1``), for ``benchmarks/recognition.py
+--db DIR/object_db.xml``: do learned views bring false detections?
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import shutil
 import tempfile
@@ -26,7 +32,7 @@ import time
 from pathlib import Path
 
 from clutter_search.episode_log import read_episode
-from clutter_search.objectdb import default_db_path, load_db, remove_object
+from clutter_search.objectdb import MODELS_DIR, ModelView, ObjectDB, default_db_path, load_db, remove_object, save_db
 from clutter_search.search import SearchConfig
 from clutter_search.sim.object_set import DATABASE_TYPES
 from clutter_search.sim.scenes import ObjectPlacement, SceneSpec
@@ -66,10 +72,35 @@ def one_type(type_name: str, out: Path) -> dict:
     return dict(rows=rows, entry=entry)
 
 
+def merge(out: Path, learned_in: Path, names: list[str]) -> Path:
+    """The shipped database in ``out`` with each of ``names`` learned (``learned_in/<name>``) in place of its
+    shipped entry (see the module docstring); returns the file."""
+    shipped = load_db(default_db_path())
+    shutil.copytree(shipped.folder / MODELS_DIR, out / MODELS_DIR)
+    entries = {e.name: e for e in shipped}
+    for name in names:
+        learned = load_db(learned_in / name / "object_db.xml").get("unknown_1")
+        if learned is not None:
+            shutil.rmtree(out / MODELS_DIR / name)
+            shutil.copytree(learned_in / name / MODELS_DIR / "unknown_1", out / MODELS_DIR / name)
+            entries[name] = dataclasses.replace(learned, name=name)
+
+    def moved(entry):  # the same file names, under out/models/<name>/
+        folder = out / MODELS_DIR / entry.name
+        return dataclasses.replace(entry, views=tuple(
+            ModelView(v.angle_deg, folder / v.image_path.name, v.mask_path and folder / v.mask_path.name)
+            for v in entry.views))
+
+    return save_db(ObjectDB(out / "object_db.xml", tuple(moved(e) for e in entries.values())))
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--types", default=",".join(HELD_OUT), help="comma-separated simulated types")
     parser.add_argument("--out", type=Path, default=None, help="where the databases and runs go (default: a temp dir)")
+    parser.add_argument("--merge", type=Path, default=None, metavar="DIR",
+                        help="write DIR/object_db.xml: the shipped database with the learned entries in place of "
+                             "their types' (see above)")
     args = parser.parse_args()
     logging.basicConfig(level=logging.WARNING)
     out = args.out or Path(tempfile.mkdtemp(prefix="discovery-"))
@@ -93,6 +124,8 @@ def main() -> int:
               f"{'' if record['learned'] else '; ' + record['reason']})")
     print(f"learned {learned}/{len(names)}; episode 2 removed unknown_1 without a push or a clear: "
           f"{handled}/{len(names)}; runs in {out}")
+    if args.merge is not None:
+        print(f"merged database: {merge(args.merge, out, names)}")
     return 0
 
 

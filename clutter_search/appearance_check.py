@@ -16,6 +16,14 @@ that differs may be a minority of the model's edges; see :func:`face_agreement`.
 Something standing in front of the object also differs from the model: given
 the depth, pixels clearly nearer than the matched keypoints are not compared
 (:func:`verified`, which the perception cycle calls once the disparity is done).
+
+A variant that shares half of a known pack's face can give many matches, all
+on the shared half; its face agreement stays high, since the two halves share
+colour bands and layout. Every detection, strong or weak, is therefore also
+asked whether its inliers cover the face (:func:`inliers_cover_face`): the
+model's keypoints that are in view are split into vertical strips of the face,
+and a strip that should hold many of the inliers (in proportion to its keypoints)
+but holds almost none is a part of the face the image does not show.
 """
 
 from __future__ import annotations
@@ -64,6 +72,17 @@ class AppearanceConfig:
     #: With depth, image pixels this much nearer (metres) than the median depth at the matched keypoints
     #: stand in front of the object and are not compared: an occluder is not a variant.
     nearer_m: float = 0.05
+    #: Vertical strips of the face the inliers must cover (:func:`inliers_cover_face`); 0: no coverage check.
+    cover_strips: int = 2
+    #: A strip is uncovered when it holds fewer than this share of the inliers it should hold ...
+    cover_min_share: float = 0.15
+    #: ... of at least this many (its share of the view's keypoints in view, times the inliers): fewer
+    #: expected inliers prove nothing, matches of a true object cluster on its strongest print.
+    cover_min_expected: float = 10.0
+    #: For the coverage test a keypoint is hidden when any pixel with depth within this window (px, odd)
+    #: around it is ``nearer_m`` nearer than the matched keypoints: stereo leaves many pixels of a nearer
+    #: pack without depth (its shadow band, its plain print), and a hidden strip must not be asked for.
+    cover_window_px: int = 31
 
     def __post_init__(self) -> None:
         if self.work_width_px < 8:
@@ -77,6 +96,14 @@ class AppearanceConfig:
                 raise ValueError(f"{name} must be in [-1, 1] (a mean cosine), got {getattr(self, name)}")
         if not 0 <= self.min_visible <= 1:
             raise ValueError(f"min_visible must be in [0, 1], got {self.min_visible}")
+        if self.cover_strips < 0 or self.cover_strips == 1:
+            raise ValueError(f"cover_strips must be 0 (no check) or at least 2, got {self.cover_strips}")
+        if not 0 <= self.cover_min_share <= 1:
+            raise ValueError(f"cover_min_share must be in [0, 1], got {self.cover_min_share}")
+        if self.cover_window_px < 1 or self.cover_window_px % 2 == 0:
+            raise ValueError(f"cover_window_px must be odd and positive, got {self.cover_window_px}")
+        if self.cover_min_expected <= 0:
+            raise ValueError(f"cover_min_expected must be positive, got {self.cover_min_expected}")
 
 
 @dataclass(frozen=True)
@@ -191,10 +218,49 @@ def face_agrees(view: ModelImage, inliers: int, model2scene: np.ndarray, scene_g
     return ok
 
 
+def inliers_cover_face(view: ModelImage, view_points_px: np.ndarray, inliers_px: np.ndarray,
+                       model2scene: np.ndarray, image_shape: tuple[int, ...], config: AppearanceConfig,
+                       hidden: np.ndarray | None = None) -> bool:
+    """Whether the inliers cover every vertical strip of the face that is in view, in proportion to its keypoints.
+
+    view_points_px: Kx2 float all the view's model keypoints (px in the view); inliers_px: Nx2 float the
+    detection's inlier keypoints in the view; model2scene: 3x3 float64 homography view px -> image px;
+    image_shape: (H, W, ...) of the image; hidden: HxW bool image pixels where something nearer stands
+    (their keypoints are not in view). A strip expected to hold ``cover_min_expected`` or more inliers
+    that holds fewer than ``cover_min_share`` of them fails; a rejection is logged at debug.
+    """
+    strips = config.cover_strips
+    if not strips or len(view_points_px) == 0 or len(inliers_px) == 0:
+        return True
+    h, w = image_shape[:2]
+    at = cv2.perspectiveTransform(np.asarray(view_points_px, np.float64).reshape(-1, 1, 2), model2scene).reshape(-1, 2)
+    u, v = np.round(at[:, 0]).astype(int), np.round(at[:, 1]).astype(int)
+    in_view = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    if hidden is not None:
+        in_view[in_view] = ~hidden[v[in_view], u[in_view]]
+    if not in_view.any():
+        return True
+    width = view.image.shape[1]
+
+    def strip_of(px: np.ndarray) -> np.ndarray:
+        return np.clip((np.asarray(px)[:, 0] * strips // width).astype(int), 0, strips - 1)
+
+    keypoints = np.bincount(strip_of(view_points_px[in_view]), minlength=strips)
+    held = np.bincount(strip_of(inliers_px), minlength=strips)
+    expected = len(inliers_px) * keypoints / keypoints.sum()
+    uncovered = (expected >= config.cover_min_expected) & (held < config.cover_min_share * expected)
+    if uncovered.any():
+        logger.debug("rejected %s@%g deg (%d inliers): inliers per strip %s where %s were expected",
+                     view.object_name, view.angle_deg, len(inliers_px), held.tolist(),
+                     np.round(expected, 1).tolist())
+    return not uncovered.any()
+
+
 def nearer_than_keypoints(depth_z_m: np.ndarray | None, keypoints_px: np.ndarray,
-                          margin_m: float) -> np.ndarray | None:
+                          margin_m: float, window_px: int = 1) -> np.ndarray | None:
     """HxW bool: pixels of the HxW depth (metres, NaN where none) more than margin_m nearer than the median
-    valid depth at the Nx2 float keypoints (px); None without depth there."""
+    valid depth at the Nx2 float keypoints (px); None without depth there. window_px > 1: a pixel counts
+    when the nearest valid depth in the window_px x window_px window around it does."""
     if depth_z_m is None or len(keypoints_px) == 0:
         return None
     h, w = depth_z_m.shape
@@ -204,31 +270,42 @@ def nearer_than_keypoints(depth_z_m: np.ndarray | None, keypoints_px: np.ndarray
     z = z[np.isfinite(z)]
     if len(z) == 0:
         return None
+    if window_px > 1:
+        far = np.where(np.isfinite(depth_z_m), depth_z_m, np.inf).astype(np.float32)
+        depth_z_m = cv2.erode(far, np.ones((window_px, window_px), np.uint8))
     with np.errstate(invalid="ignore"):
         return depth_z_m < float(np.median(z)) - margin_m
 
 
-def verified(views: Sequence[ModelImage], matched: Sequence[MatchedDetection], image: np.ndarray,
-             depth_z_m: np.ndarray | None, below_inliers: int, config: AppearanceConfig) -> list[MatchedDetection]:
-    """The detections with below_inliers or more inliers, and the weaker ones whose faces agree with the image.
+def verified(views: Sequence[ModelImage], view_points_px: Sequence[np.ndarray], matched: Sequence[MatchedDetection],
+             image: np.ndarray, depth_z_m: np.ndarray | None, below_inliers: int,
+             config: AppearanceConfig) -> list[MatchedDetection]:
+    """The detections whose inliers cover their faces (:func:`inliers_cover_face`) and, those with fewer
+    than below_inliers inliers, whose faces agree with the image (:func:`face_agrees`).
 
-    views: the recogniser's model views (indexed by ``MatchedDetection.view``); image: HxW or HxWx3 uint8
-    image the detections were found in; depth_z_m: HxW float depth (metres, NaN where none) registered
-    to it, or None; where given, what stands nearer than a detection's keypoints is not compared
-    (:func:`nearer_than_keypoints`). below_inliers 0: all kept unchecked.
+    views: the recogniser's model views (indexed by ``MatchedDetection.view``); view_points_px: per view,
+    its Kx2 float model keypoints (px); image: HxW or HxWx3 uint8 image the detections were found in;
+    depth_z_m: HxW float depth (metres, NaN where none) registered to it, or None; where given, what stands
+    nearer than a detection's keypoints is not compared (:func:`nearer_than_keypoints`). below_inliers 0:
+    no face comparison.
     """
-    if not below_inliers:
-        return list(matched)
     grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
     kept = []
     for m in matched:
         d = m.detection
-        if d.inliers < below_inliers:
-            h, w = views[m.view].image.shape[:2]
-            corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32)
-            model2scene = cv2.getPerspectiveTransform(corners, d.quad_px.astype(np.float32)).astype(np.float64)
-            hidden = nearer_than_keypoints(depth_z_m, m.scene_px, config.nearer_m)
-            if not face_agrees(views[m.view], d.inliers, model2scene, grey, config, hidden):
-                continue
+        weak = d.inliers < below_inliers
+        if not weak and not config.cover_strips:
+            kept.append(m)
+            continue
+        h, w = views[m.view].image.shape[:2]
+        corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32)
+        model2scene = cv2.getPerspectiveTransform(corners, d.quad_px.astype(np.float32)).astype(np.float64)
+        behind = nearer_than_keypoints(depth_z_m, m.scene_px, config.nearer_m, config.cover_window_px)
+        if not inliers_cover_face(views[m.view], view_points_px[m.view], m.model_px, model2scene, grey.shape,
+                                  config, behind):
+            continue
+        hidden = nearer_than_keypoints(depth_z_m, m.scene_px, config.nearer_m)
+        if weak and not face_agrees(views[m.view], d.inliers, model2scene, grey, config, hidden):
+            continue
         kept.append(m)
     return kept

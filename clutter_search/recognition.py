@@ -37,7 +37,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from clutter_search.appearance_check import AppearanceConfig, face_agrees, verified
+from clutter_search.appearance_check import AppearanceConfig, face_agrees, inliers_cover_face, verified
 from clutter_search.features import Feature, create_feature
 from clutter_search.interfaces import Detection
 from clutter_search.model_features import (
@@ -235,6 +235,8 @@ class Recognizer:
         self._owner_object = self._view_object[self._owner_view]
         self._model_points = np.concatenate(points).astype(np.float64)
         self._model_sizes = np.concatenate(sizes).astype(np.float64)
+        #: Per view, its Kx2 float64 model keypoints (px), for the appearance check's coverage test.
+        self._view_points = tuple(self._model_points[self._owner_view == v] for v in range(len(models)))
         self._binary = self.feature.norm in (cv2.NORM_HAMMING, cv2.NORM_HAMMING2)
         self._index = self._build_index()
         logger.info("recogniser: %d objects, %d views, %d model descriptors (cache %d hits, %d computed)",
@@ -358,10 +360,19 @@ class Recognizer:
             candidates.extend(self._instances(int(v[0]), scene_points[s], self._model_points[m], s, scale))
         if self.config.min_inlier_fraction > 0:
             candidates = [c for c in candidates if self._dense_enough(c, scene_points)]
-        if grey is not None and self.config.verify_below_inliers:
-            candidates = [c for c in candidates if c.inliers >= self.config.verify_below_inliers
-                          or face_agrees(self.views[c.view], c.inliers, c.model2scene, grey, self.config.appearance)]
+        if grey is not None:
+            candidates = [c for c in candidates if self._face_checked(c, grey)]
         return self._select(candidates)
+
+    def _face_checked(self, c: _Candidate, grey: np.ndarray) -> bool:
+        """Without depth: whether c's inliers cover its face, and, when it is weak, its face agrees with grey."""
+        cfg = self.config
+        view = self.views[c.view]
+        if not inliers_cover_face(view, self._view_points[c.view], c.model_px, c.model2scene, grey.shape,
+                                  cfg.appearance):
+            return False
+        return c.inliers >= cfg.verify_below_inliers or face_agrees(view, c.inliers, c.model2scene, grey,
+                                                                     cfg.appearance)
 
     def _dense_enough(self, c: _Candidate, scene_points: np.ndarray) -> bool:
         """Whether the inliers are a large enough share of the scene keypoints inside the quad.
@@ -379,14 +390,14 @@ class Recognizer:
 
     def verify(self, matched: Sequence[MatchedDetection], image: np.ndarray,
                depth_z_m: np.ndarray | None = None) -> list[MatchedDetection]:
-        """The detections whose faces agree with the image; those with verify_below_inliers or more unchecked.
+        """The detections whose inliers cover their faces and, the weak ones, whose faces agree with the image.
 
         For :meth:`detect_matched` with ``verify=False``, once the depth is known
         (:func:`~clutter_search.appearance_check.verified`). image: the HxW or HxWx3 uint8 image they were
         found in; depth_z_m: HxW float depth (metres, NaN where none) registered to it, or None.
         """
-        return verified(self.views, matched, image, depth_z_m, self.config.verify_below_inliers,
-                        self.config.appearance)
+        return verified(self.views, self._view_points, matched, image, depth_z_m,
+                        self.config.verify_below_inliers, self.config.appearance)
 
     def _instances(self, view: int, scene_pts: np.ndarray, model_pts: np.ndarray,
                    scene_idx: np.ndarray, scale: np.ndarray) -> list[_Candidate]:

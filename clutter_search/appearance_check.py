@@ -21,7 +21,8 @@ A variant that shares half of a known pack's face can give many matches, all
 on the shared half; its face agreement stays high, since the two halves share
 colour bands and layout. Every detection, strong or weak, is therefore also
 asked whether its inliers cover the face (:func:`inliers_cover_face`): the
-model's keypoints that are in view are split into vertical strips of the face,
+model's keypoints that are in view are split into vertical strips of the face
+(of a box, the face the homography fits),
 and a strip that should hold many of the inliers (in proportion to its keypoints)
 but holds almost none is a part of the face the image does not show.
 """
@@ -37,6 +38,7 @@ import cv2
 import numpy as np
 
 from clutter_search.model_features import ModelImage
+from clutter_search.model_geometry import ModelGeometry
 
 if TYPE_CHECKING:  # the recogniser's result type, passed in by the recogniser itself
     from clutter_search.recognition import MatchedDetection
@@ -218,11 +220,15 @@ def face_agrees(view: ModelImage, inliers: int, model2scene: np.ndarray, scene_g
     return ok
 
 
-def inliers_cover_face(view: ModelImage, view_points_px: np.ndarray, inliers_px: np.ndarray,
+def inliers_cover_face(geometry: ModelGeometry, view: int, view_points_px: np.ndarray, inliers_px: np.ndarray,
                        model2scene: np.ndarray, image_shape: tuple[int, ...], config: AppearanceConfig,
                        hidden: np.ndarray | None = None) -> bool:
-    """Whether the inliers cover every vertical strip of the face that is in view, in proportion to its keypoints.
+    """Whether the inliers cover every strip of their face that is in view, in proportion to its keypoints.
 
+    The face is the one of the object's faces (:meth:`ModelGeometry.face_positions`) that holds most
+    inliers: one homography fits one face of a box, the part of a cylinder turned towards the camera;
+    it is cut into ``cover_strips`` vertical strips. Without the object's shape and size the strips cut
+    the view's whole image. geometry: the recogniser's view geometry; view: index into geometry.views;
     view_points_px: Kx2 float all the view's model keypoints (px in the view); inliers_px: Nx2 float the
     detection's inlier keypoints in the view; model2scene: 3x3 float64 homography view px -> image px;
     image_shape: (H, W, ...) of the image; hidden: HxW bool image pixels where something nearer stands
@@ -238,22 +244,37 @@ def inliers_cover_face(view: ModelImage, view_points_px: np.ndarray, inliers_px:
     in_view = (u >= 0) & (u < w) & (v >= 0) & (v < h)
     if hidden is not None:
         in_view[in_view] = ~hidden[v[in_view], u[in_view]]
-    if not in_view.any():
+    points_strip, inliers_strip = _strips(geometry, view, view_points_px, inliers_px, strips)
+    points_strip = points_strip[in_view & (points_strip >= 0)]
+    inliers_strip = inliers_strip[inliers_strip >= 0]
+    if len(points_strip) == 0 or len(inliers_strip) == 0:
         return True
-    width = view.image.shape[1]
-
-    def strip_of(px: np.ndarray) -> np.ndarray:
-        return np.clip((np.asarray(px)[:, 0] * strips // width).astype(int), 0, strips - 1)
-
-    keypoints = np.bincount(strip_of(view_points_px[in_view]), minlength=strips)
-    held = np.bincount(strip_of(inliers_px), minlength=strips)
-    expected = len(inliers_px) * keypoints / keypoints.sum()
+    keypoints = np.bincount(points_strip, minlength=strips)
+    held = np.bincount(inliers_strip, minlength=strips)
+    expected = len(inliers_strip) * keypoints / keypoints.sum()
     uncovered = (expected >= config.cover_min_expected) & (held < config.cover_min_share * expected)
     if uncovered.any():
-        logger.debug("rejected %s@%g deg (%d inliers): inliers per strip %s where %s were expected",
-                     view.object_name, view.angle_deg, len(inliers_px), held.tolist(),
-                     np.round(expected, 1).tolist())
+        m = geometry.views[view]
+        logger.debug("rejected %s@%g deg (%d inliers): inliers per strip of its face %s where %s were expected",
+                     m.object_name, m.angle_deg, len(inliers_px), held.tolist(), np.round(expected, 1).tolist())
     return not uncovered.any()
+
+
+def _strips(geometry: ModelGeometry, view: int, points_px: np.ndarray, inliers_px: np.ndarray,
+            strips: int) -> tuple[np.ndarray, np.ndarray]:
+    """(K int, N int): the strip of the inliers' face under each of the view's keypoints and inliers, -1 off it."""
+    faces = geometry.face_positions(view, points_px), geometry.face_positions(view, inliers_px)
+    if faces[0] is None or faces[1] is None:
+        width = geometry.views[view].image.shape[1]
+        return tuple(np.clip((np.asarray(p)[:, 0] * strips // width).astype(int), 0, strips - 1)
+                     for p in (points_px, inliers_px))
+    (points_face, points_along), (inliers_face, inliers_along) = faces
+    on = inliers_face[inliers_face >= 0]
+    if len(on) == 0:
+        return np.full(len(points_px), -1), np.full(len(inliers_px), -1)
+    main = np.bincount(on).argmax()
+    return tuple(np.where(face == main, np.minimum((along * strips).astype(int), strips - 1), -1)
+                 for face, along in ((points_face, points_along), (inliers_face, inliers_along)))
 
 
 def nearer_than_keypoints(depth_z_m: np.ndarray | None, keypoints_px: np.ndarray,
@@ -277,19 +298,20 @@ def nearer_than_keypoints(depth_z_m: np.ndarray | None, keypoints_px: np.ndarray
         return depth_z_m < float(np.median(z)) - margin_m
 
 
-def verified(views: Sequence[ModelImage], view_points_px: Sequence[np.ndarray], matched: Sequence[MatchedDetection],
+def verified(geometry: ModelGeometry, view_points_px: Sequence[np.ndarray], matched: Sequence[MatchedDetection],
              image: np.ndarray, depth_z_m: np.ndarray | None, below_inliers: int,
              config: AppearanceConfig) -> list[MatchedDetection]:
     """The detections whose inliers cover their faces (:func:`inliers_cover_face`) and, those with fewer
     than below_inliers inliers, whose faces agree with the image (:func:`face_agrees`).
 
-    views: the recogniser's model views (indexed by ``MatchedDetection.view``); view_points_px: per view,
+    geometry: the recogniser's view geometry (its views indexed by ``MatchedDetection.view``); view_points_px: per view,
     its Kx2 float model keypoints (px); image: HxW or HxWx3 uint8 image the detections were found in;
     depth_z_m: HxW float depth (metres, NaN where none) registered to it, or None; where given, what stands
     nearer than a detection's keypoints is not compared (:func:`nearer_than_keypoints`). below_inliers 0:
     no face comparison.
     """
     grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+    views = geometry.views
     kept = []
     for m in matched:
         d = m.detection
@@ -301,7 +323,7 @@ def verified(views: Sequence[ModelImage], view_points_px: Sequence[np.ndarray], 
         corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32)
         model2scene = cv2.getPerspectiveTransform(corners, d.quad_px.astype(np.float32)).astype(np.float64)
         behind = nearer_than_keypoints(depth_z_m, m.scene_px, config.nearer_m, config.cover_window_px)
-        if not inliers_cover_face(views[m.view], view_points_px[m.view], m.model_px, model2scene, grey.shape,
+        if not inliers_cover_face(geometry, m.view, view_points_px[m.view], m.model_px, model2scene, grey.shape,
                                   config, behind):
             continue
         hidden = nearer_than_keypoints(depth_z_m, m.scene_px, config.nearer_m)

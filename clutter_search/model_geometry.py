@@ -19,6 +19,9 @@ import numpy as np
 from clutter_search.model_features import ModelImage
 from clutter_search.objectdb.database import FITTED_SHAPES
 
+#: How far (degrees) a cylinder's surface may turn from a view's line of sight and still count as the face
+#: one homography of the view fits (:meth:`ModelGeometry.face_positions`).
+CYLINDER_FACE_DEG = 50.0
 #: Grey levels by which an object pixel differs from a model view's plain background (its corner pixel).
 _BACKGROUND_TOLERANCE = 24
 
@@ -74,6 +77,32 @@ class ModelGeometry:
              else _nearest_outline_y(outline, x))
         # The camera-aligned points turned back by the view angle: object frame.
         return np.column_stack([x, y]) @ turn
+
+    def face_positions(self, view: int, model_px: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """(N int face, N float position across it in [0, 1]) of the surface under each Nx2 keypoint model_px.
+
+        A box's faces are 0 front (-y), 1 right (+x), 2 back (+y), 3 left (-x) of the object frame, positions
+        along +x or +y. A cylinder has one face, the part whose surface turns less than
+        ``CYLINDER_FACE_DEG`` from the view's line of sight (what one homography of its view fits; the
+        rest is -1), positions across it. None where :meth:`surface_points_obj` is.
+        """
+        known = self._known(view)
+        points = self.surface_points_obj(view, model_px)
+        if known is None or points is None:
+            return None
+        shape, size, cols = known
+        width, depth = float(size[0]), float(size[1])
+        if shape == "cylinder":
+            half = math.sin(math.radians(CYLINDER_FACE_DEG))
+            across = (np.asarray(model_px, np.float64)[:, 0] - cols[0]) / (cols[1] - cols[0]) * 2.0 - 1.0
+            face = np.where(np.abs(across) < half, 0, -1)
+            return face, np.clip((across + half) / (2 * half), 0.0, 1.0)
+        x, y = points[:, 0], points[:, 1]
+        gaps = np.column_stack([np.abs(y + depth / 2), np.abs(x - width / 2), np.abs(y - depth / 2),
+                                np.abs(x + width / 2)])
+        face = np.argmin(gaps, axis=1)
+        along = np.where(face % 2 == 0, (x + width / 2) / width, (y + depth / 2) / depth)
+        return face, np.clip(along, 0.0, 1.0)
 
     def view_extent_m(self, view: int) -> tuple[float, float] | None:
         """(width, height) in metres that the whole image of model view ``view`` spans at the object.

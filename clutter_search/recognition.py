@@ -368,8 +368,8 @@ class Recognizer:
         """Without depth: whether c's inliers cover its face, and, when it is weak, its face agrees with grey."""
         cfg = self.config
         view = self.views[c.view]
-        if not inliers_cover_face(view, self._view_points[c.view], c.model_px, c.model2scene, grey.shape,
-                                  cfg.appearance):
+        if not inliers_cover_face(self.geometry, c.view, self._view_points[c.view], c.model_px, c.model2scene,
+                                  grey.shape, cfg.appearance):
             return False
         return c.inliers >= cfg.verify_below_inliers or face_agrees(view, c.inliers, c.model2scene, grey,
                                                                      cfg.appearance)
@@ -396,7 +396,7 @@ class Recognizer:
         (:func:`~clutter_search.appearance_check.verified`). image: the HxW or HxWx3 uint8 image they were
         found in; depth_z_m: HxW float depth (metres, NaN where none) registered to it, or None.
         """
-        return verified(self.views, self._view_points, matched, image, depth_z_m,
+        return verified(self.geometry, self._view_points, matched, image, depth_z_m,
                         self.config.verify_below_inliers, self.config.appearance)
 
     def _instances(self, view: int, scene_pts: np.ndarray, model_pts: np.ndarray,

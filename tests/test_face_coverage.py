@@ -17,6 +17,7 @@ import pytest
 
 from clutter_search.appearance_check import AppearanceConfig, inliers_cover_face
 from clutter_search.model_features import ModelFeatureCache, ModelImage
+from clutter_search.model_geometry import ModelGeometry
 from clutter_search.perception_cycle import PerceptionCycle
 from clutter_search.recognition import RecognitionConfig, Recognizer
 from clutter_search.sim.scenes import ObjectPlacement, SceneSpec
@@ -85,35 +86,58 @@ def test_keypoints_next_to_a_nearer_pack_count_as_hidden(models, cache):
 def test_a_rejection_is_logged_with_the_inliers_per_strip(models, cache, caplog):
     with caplog.at_level(logging.DEBUG, logger="clutter_search.appearance_check"):
         perceive(ALONE["cereal_honey"], recognizer(models, cache))
-    assert any("inliers per strip" in r.getMessage() and "cereal_box" in r.getMessage() for r in caplog.records)
+    messages = [r.getMessage() for r in caplog.records]
+    assert any("inliers per strip of its face" in m and "cereal_box" in m for m in messages)
 
 
-class _View:
-    object_name, angle_deg = "pack", 0.0
-    image = np.zeros((100, 200, 3), np.uint8)
+def geometry(angle_deg: float = 0.0, shape: str | None = None) -> ModelGeometry:
+    """A 200x100 px view of a 20x10x10 cm pack (its alpha all object), the shape known or not."""
+    image = np.zeros((100, 200, 4), np.uint8)
+    image[:, :, 3] = 255
+    known = {"pack": shape} if shape else None
+    return ModelGeometry([ModelImage("pack", angle_deg, image, "pack")], {"pack": (0.2, 0.1, 0.1)}, known)
 
 
 KEYPOINTS = np.array([[x, y] for x in range(5, 200, 10) for y in range(5, 100, 10)], np.float64)  # even grid
 
 
+def covers(geo: ModelGeometry, inliers: np.ndarray, image_shape=(100, 200), hidden=None) -> bool:
+    return inliers_cover_face(geo, 0, KEYPOINTS, inliers, np.eye(3), image_shape, AppearanceConfig(), hidden)
+
+
+def between(lo: float, hi: float) -> np.ndarray:
+    return KEYPOINTS[(KEYPOINTS[:, 0] >= lo) & (KEYPOINTS[:, 0] <= hi)]
+
+
+@pytest.mark.parametrize("shape", [None, "box"])
 @pytest.mark.parametrize("inliers_x, covered", [((5, 195), True), ((5, 95), False), ((105, 195), False)])
-def test_inliers_on_one_half_of_an_evenly_printed_face_do_not_cover_it(inliers_x, covered):
-    lo, hi = inliers_x
-    inliers = KEYPOINTS[(KEYPOINTS[:, 0] >= lo) & (KEYPOINTS[:, 0] <= hi)]
-    assert inliers_cover_face(_View(), KEYPOINTS, inliers, np.eye(3), (100, 200), AppearanceConfig()) is covered
+def test_inliers_on_one_half_of_an_evenly_printed_face_do_not_cover_it(shape, inliers_x, covered):
+    assert covers(geometry(0.0, shape), between(*inliers_x)) is covered
 
 
 def test_a_half_outside_the_image_or_hidden_is_not_asked_for():
-    left = KEYPOINTS[KEYPOINTS[:, 0] < 100]
-    assert inliers_cover_face(_View(), KEYPOINTS, left, np.eye(3), (100, 100), AppearanceConfig())
+    left = between(0, 100)
+    assert covers(geometry(), left, image_shape=(100, 100))
     hidden = np.zeros((100, 200), bool)
     hidden[:, 100:] = True
-    assert inliers_cover_face(_View(), KEYPOINTS, left, np.eye(3), (100, 200), AppearanceConfig(), hidden)
+    assert covers(geometry(), left, hidden=hidden)
 
 
 def test_too_few_inliers_prove_nothing():
-    few = KEYPOINTS[(KEYPOINTS[:, 0] < 100)][:12]  # 6 expected on the other half, below cover_min_expected
-    assert inliers_cover_face(_View(), KEYPOINTS, few, np.eye(3), (100, 200), AppearanceConfig())
+    assert covers(geometry(), between(0, 100)[:12])  # 6 expected on the other half, below cover_min_expected
+
+
+def test_only_the_face_the_inliers_lie_on_is_asked_for():
+    # Turned 30 degrees, the view shows the pack's left side (about columns 20-55) and its front (55-200).
+    geo = geometry(30.0, "box")
+    assert covers(geo, between(60, 195))  # the whole front: the side, without inliers, is not asked for
+    assert not covers(geo, between(60, 115))  # the left half of the front (columns 55-122)
+
+
+def test_a_cylinders_edges_turned_away_are_not_asked_for():
+    centre = between(40, 160)
+    assert covers(geometry(0.0, "cylinder"), centre)
+    assert not covers(geometry(0.0), centre[centre[:, 0] < 100])
 
 
 @pytest.mark.parametrize("bad", [dict(cover_strips=1), dict(cover_strips=-1), dict(cover_min_share=1.5),

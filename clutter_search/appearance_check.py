@@ -1,4 +1,4 @@
-"""Appearance verification of weak detections: does the model's whole face agree with the image?
+"""Appearance verification of detections: do the model's whole face and the inliers' spread agree with the image?
 
 A few consistent keypoint matches prove only that a patch of the model (a
 label corner, a colour band) is in the image; an unknown pack that shares

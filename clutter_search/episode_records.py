@@ -50,7 +50,8 @@ def ignored_record(loc: ObjectLocation) -> dict[str, Any]:
 
 
 def segment_record(seg: Segment, pushed: bool) -> dict[str, Any]:
-    """One unknown segment: size, bounding box in grid cells (row, col), push point and direction."""
+    """One unknown segment: size, bounding box in grid cells (row, col), push point and direction, the hidden
+    area behind it."""
     cells = np.asarray(seg.cells).reshape(-1, 2)
     bbox = [cells.min(axis=0), cells.max(axis=0)] if len(cells) else None
     return {
@@ -60,6 +61,7 @@ def segment_record(seg: Segment, pushed: bool) -> dict[str, Any]:
         "area_m2": seg.area_m2,
         "contact_shelf": seg.contact_shelf,
         "push_dir_shelf": seg.push_dir_shelf,
+        "hides_m2": seg.hides_m2,
         "pushed": pushed,
     }
 

@@ -197,6 +197,34 @@ def hidden_regions(
     )
 
 
+def area_behind_segments(gmap: GridMap, footprints: Mapping[str, np.ndarray],
+                         segments: Mapping[int, np.ndarray]) -> dict[int, float]:
+    """Hidden free area (m^2) behind each unknown segment: where the line from the camera's cell crosses it.
+
+    footprints: key -> Nx2 int (row, col) cells of each known object (their cells are not hidden area);
+    segments: id -> Nx2 int (row, col) cells of each unknown segment. A cell behind two segments counts for
+    both (either may be what hides it). At most 63 segments are told apart; the rest count 0.
+    """
+    ids = sorted(segments)[:63]
+    if not ids:
+        return {}
+    occupied = np.zeros(gmap.shape, dtype=bool)
+    for cells in footprints.values():
+        occupied |= gmap.mask_of(cells)
+    hidden = np.argwhere((gmap.states() == CellState.HIDDEN) & ~occupied).astype(np.int64)
+    out = dict.fromkeys(segments, 0.0)
+    if len(hidden) == 0:
+        return out
+    bits = np.zeros(gmap.shape, dtype=np.int64)
+    for i, sid in enumerate(ids):
+        bits[gmap.mask_of(segments[sid])] |= np.int64(1) << i
+    start = gmap.camera_cell()
+    codes = crossed_bits(bits, start[0], start[1], hidden, np.int64(0))  # no stop: every crossing counts
+    for i, sid in enumerate(ids):
+        out[sid] = float(np.count_nonzero(codes & (np.int64(1) << i))) * gmap.cell_area_m2
+    return out
+
+
 def revealed_area(gmap: GridMap, footprints: Mapping[str, np.ndarray], key: str) -> float:
     """V_A in m2: the hidden free area that comes into view if only ``key`` is removed."""
     if key not in footprints:

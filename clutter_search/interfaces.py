@@ -221,7 +221,8 @@ class Segment:
     keys of the known objects in the arm's approach to the contact point
     (pushing now would shove them; see ``search_state``). face_shelf: (3,)
     metres, the camera-facing edge of the segment on the push line (where a
-    removal's cup meets the thing), None if unknown.
+    removal's cup meets the thing), None if unknown. hides_m2: the hidden
+    free area behind it in the top view (``gridmap_occlusion.area_behind_segments``).
     """
 
     segment_id: int
@@ -231,6 +232,7 @@ class Segment:
     area_m2: float
     blocked_by: frozenset[str] = frozenset()
     face_shelf: np.ndarray | None = None
+    hides_m2: float = 0.0
 
 
 # --------------------------------------------------------------------------
@@ -278,7 +280,10 @@ class SearchState:
     ids; pushed: ids of segments already pushed without revealing a known
     object; cleared: ids of segments whose removal was already tried (a
     segment left after that is not tried again). target: the object name
-    searched for, or None to find all.
+    searched for, or None to find all. smallest_footprint_m2: the smallest
+    base area (top view) of an object sought (the target, or any known
+    object): hidden area behind an unknown segment smaller than that cannot
+    hold one.
     """
 
     objects: tuple[PlanObject, ...]
@@ -289,6 +294,7 @@ class SearchState:
     target: str | None = None
     target_found: bool = False
     push_time_s: float = 8.0
+    smallest_footprint_m2: float = 0.0
 
 
 class ActionKind(StrEnum):

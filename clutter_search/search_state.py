@@ -37,7 +37,7 @@ import numpy as np
 
 from clutter_search.approach_free import free_to_m
 from clutter_search.gridmap import GridMap
-from clutter_search.gridmap_occlusion import footprint_cells, hidden_regions
+from clutter_search.gridmap_occlusion import area_behind_segments, footprint_cells, hidden_regions
 from clutter_search.interfaces import ObjectLocation, PlanObject, SearchState, Segment, ShelfGeometry, segment_key
 from clutter_search.segments import find_segments
 
@@ -269,6 +269,8 @@ def build_search_state(
         push_depth_m=config.push_depth_m,
     )
     segments = push_blockers(gmap, segments, footprints, config)
+    behind = area_behind_segments(gmap, footprints, {s.segment_id: s.cells for s in segments})
+    segments = tuple(dataclasses.replace(s, hides_m2=behind[s.segment_id]) for s in segments)
     blockers = approach_blockers(gmap, locations, footprints, sizes, segments, config)
     objects = tuple(
         PlanObject(
@@ -284,6 +286,8 @@ def build_search_state(
     if target is not None:
         target_size = _size_of(target, sizes, config.default_size_m)[:2]
     regions = hidden_regions(gmap, footprints, target_size, config.occluder_margin_cells)
+    sought = [target_size] if target_size is not None else [_size_of(n, sizes, config.default_size_m)[:2]
+                                                             for n in sizes] or [config.default_size_m[:2]]
     found = target is not None and any(loc.detection.object_name == target for loc in locations)
     return SearchState(
         objects=objects,
@@ -293,6 +297,7 @@ def build_search_state(
         target=target,
         target_found=found,
         push_time_s=config.push_time_s,
+        smallest_footprint_m2=min(w * d for w, d in sought),
     )
 
 

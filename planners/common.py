@@ -17,7 +17,13 @@ thesis's loop rules around that choice:
    ``blocked_by``): Clear the front-most such segment that is itself
    reachable and not tried before (``SearchState.cleared``): the arm takes
    the unknown thing out of the way, as it would a known object;
-5. otherwise Done, saying whether known objects remain unreachable.
+5. no known object remains at all, and an unknown segment pushed without
+   revealing anything hides area that could hold an object sought
+   (``Segment.hides_m2`` at least ``SearchState.smallest_footprint_m2``):
+   Clear the front-most such segment, reachable and not tried before, as
+   in rule 4 (a thing no database knows, standing in front, hides what is
+   behind it as a known one would);
+6. otherwise Done, saying whether known objects remain unreachable.
 """
 
 from __future__ import annotations
@@ -49,8 +55,10 @@ def decide(state: SearchState, choose: Chooser) -> Action:
     blocking = {key for o in state.objects for key in o.blocked_by}
     clearable = sorted(
         (s for s in state.segments
-         if segment_key(s.segment_id) in blocking and s.segment_id in state.pushed
-         and s.segment_id not in state.cleared and not s.blocked_by),
+         if s.segment_id in state.pushed and s.segment_id not in state.cleared and not s.blocked_by
+         and (segment_key(s.segment_id) in blocking
+              or (not state.objects and state.smallest_footprint_m2 > 0
+                  and s.hides_m2 >= state.smallest_footprint_m2))),
         key=lambda s: (float(s.contact_shelf[1]), s.segment_id),
     )
     if clearable:

@@ -72,6 +72,20 @@ def default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+def hidden_behind_unknown_pack():
+    """(shipped database, scene): `cereal_honey` (no database knows it) in front of a tea box it hides
+    wholly: nothing known is in view once the juice carton beside it is gone (tests/test_search_e2e.py)."""
+    from clutter_search.objectdb import default_db_path, load_db
+    from clutter_search.sim.scenes import ObjectPlacement, SceneSpec
+
+    scene = SceneSpec("hidden-behind-unknown", (
+        ObjectPlacement("cereal_honey", 0, 0.30, 0.12),
+        ObjectPlacement("tea_box", 0, 0.30, 0.30),
+        ObjectPlacement("juice_carton", 0, 0.12, 0.15),
+    ))
+    return load_db(default_db_path()), scene
+
+
 def unknown_can_in_front():
     """(database without the coffee can, scene): an unknown coffee can in front of a cereal box that hides a
     tea box (the loop pushes the can twice, then clears it; tests/test_search_e2e.py, tests/test_resume.py)."""

@@ -6,6 +6,7 @@ import pytest
 from clutter_search.gridmap import CellState, GridMap
 from clutter_search.gridmap_kernels import bresenham_rays
 from clutter_search.gridmap_occlusion import (
+    area_behind_segments,
     explained_masks,
     footprint_cells,
     hidden_regions,
@@ -144,6 +145,22 @@ def test_box_hides_its_shadow_wedge_and_reveals_it_as_v_a():
     assert v_a == pytest.approx(np.count_nonzero(wedge) * gmap.cell_area_m2, rel=0.05)
     regions = hidden_regions(gmap, {"box#0": footprint})
     assert {r.occluders for r in regions} <= {frozenset({"box#0"}), frozenset()}
+
+
+def test_the_area_behind_an_unknown_thing_is_its_shadow_wedge():
+    cam2shelf = camera_pose()
+    gmap = GridMap(SHELF, 0.005)
+    gmap.update(render_depth(cam2shelf, [BOX]), cam2shelf)
+    wedge, inside = shadow_of(gmap, BOX, cam2shelf[:2, 3])
+    thing = np.argwhere(gmap.states() == CellState.OBSTACLE)  # nothing known explains the box: one segment
+    behind = area_behind_segments(gmap, {}, {7: thing, 9: thing[:0]})
+    # Its shadow, and its own inside (no known footprint says it is occupied).
+    shadow = (wedge | inside) & (gmap.states() == CellState.HIDDEN)
+    assert behind[7] == pytest.approx(np.count_nonzero(shadow) * gmap.cell_area_m2, rel=0.05)
+    assert behind[9] == 0.0
+    # What a known object's footprint covers is not hidden area.
+    footprint = footprint_cells(gmap, np.array([0.29, 0.24]), (0.08, 0.06), 0.0)
+    assert area_behind_segments(gmap, {"tea#0": footprint}, {7: thing})[7] < behind[7] - 0.003
 
 
 def test_empty_shelf_is_observed_up_to_the_walls():

@@ -1,5 +1,7 @@
 """Planners on hand-made states: the thesis rules, Dogar's greedy counterexamples, exactness."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -209,6 +211,23 @@ def test_every_planner_clears_a_pushed_unknown_thing_in_front_of_a_known_object(
     # a reachable known object still goes first
     free = SearchState(objects=(behind, obj("jam#0")), segments=segments, pushed=frozenset({3, 5}))
     assert plan(free) == Remove("jam#0")
+
+
+@pytest.mark.parametrize("name", sorted(PLANNERS))
+def test_every_planner_clears_a_pushed_unknown_thing_that_hides_room_for_an_object(name):
+    plan = PLANNERS[name]
+    big = dataclasses.replace(segment(3, 0.1), hides_m2=0.02)  # 20 x 10 cm hidden behind it
+    small = dataclasses.replace(segment(5, 0.05), hides_m2=0.001)
+    sought = dict(smallest_footprint_m2=0.004)
+    pushed = frozenset({3, 5})
+    # nothing known is left, but the big thing hides room for one: it goes, not the small one in front
+    assert plan(SearchState(objects=(), segments=(big, small), pushed=pushed, **sought)) == Clear(3)
+    # tried once already, or room for nothing sought: done
+    tried = SearchState(objects=(), segments=(big, small), pushed=pushed, cleared=frozenset({3}), **sought)
+    assert plan(tried) == Done("nothing hidden remains")
+    assert plan(SearchState(objects=(), segments=(small,), pushed=pushed, **sought)) == Done("nothing hidden remains")
+    # not pushed yet: the thesis's push first
+    assert plan(SearchState(objects=(), segments=(big,), **sought)) == Push(3)
 
 
 def test_target_mode_pushes_before_useless_removals():

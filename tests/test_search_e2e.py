@@ -14,7 +14,7 @@ from clutter_search.report import removal_table, write_report
 from clutter_search.search import SearchConfig
 from clutter_search.sim.scenes import ObjectPlacement, SceneSpec
 from clutter_search.wiring import EpisodeSpec, run_spec
-from conftest import unknown_can_in_front
+from conftest import hidden_behind_unknown_pack, unknown_can_in_front
 
 
 @pytest.fixture(scope="module")
@@ -68,3 +68,20 @@ def test_an_unknown_thing_in_front_of_a_known_object_is_pushed_then_cleared(tmp_
     assert result.clears == 1 and result.success, result
     assert result.removal_sequence_truth == ["cereal_box#0", "tea_box#0"]
     assert result.truth_missed == [] and result.shelf_contact_free_removals == 2
+
+
+def test_an_unknown_pack_hiding_room_for_an_object_is_cleared_when_nothing_known_is_left(tmp_path):
+    """`cereal_honey`, which no database knows, hides a tea box wholly. Once the juice carton is gone nothing
+    known is in view or blocked; the loop used to push the pack and stop ("nothing hidden remains") with the
+    tea box never seen. The area behind the pack can hold a known object, so the pack is cleared."""
+    db, scene = hidden_behind_unknown_pack()
+    spec = EpisodeSpec(scene=scene, planner="closest-first", resolution="full", arm="teleport",
+                       config=SearchConfig(frames=1, max_steps=10, save_images=False))
+    result, run_dir = run_spec(spec, tmp_path, run_id="clear-room", db=db)
+    steps = read_episode(run_dir).steps
+    kinds = [s["action"]["kind"] for s in steps]
+    assert "clear" in kinds and kinds.index("push") < kinds.index("clear"), kinds
+    cleared = steps[kinds.index("clear")]
+    assert cleared["segment"]["segment_id"] == cleared["action"]["segment_id"]
+    assert [s for s in cleared["segments"] if s["segment_id"] == cleared["action"]["segment_id"]][0]["hides_m2"] > 0.01
+    assert result.success and "tea_box#0" in result.removal_sequence_truth, result

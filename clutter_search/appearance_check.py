@@ -277,11 +277,14 @@ def _strips(geometry: ModelGeometry, view: int, points_px: np.ndarray, inliers_p
                  for face, along in ((points_face, points_along), (inliers_face, inliers_along)))
 
 
-def nearer_than_keypoints(depth_z_m: np.ndarray | None, keypoints_px: np.ndarray,
-                          margin_m: float, window_px: int = 1) -> np.ndarray | None:
-    """HxW bool: pixels of the HxW depth (metres, NaN where none) more than margin_m nearer than the median
-    valid depth at the Nx2 float keypoints (px); None without depth there. window_px > 1: a pixel counts
-    when the nearest valid depth in the window_px x window_px window around it does."""
+def nearer_than_keypoints(depth_z_m: np.ndarray | None, keypoints_px: np.ndarray, margin_m: float,
+                          compared_z_m: np.ndarray | None = None) -> np.ndarray | None:
+    """HxW bool: pixels more than margin_m nearer than the median valid depth at the Nx2 float keypoints (px);
+    None without depth there.
+
+    depth_z_m: HxW float depth (metres, NaN where none); compared_z_m: HxW float depth the pixels are judged
+    by, when not depth_z_m itself (e.g. :func:`nearest_in_window`'s).
+    """
     if depth_z_m is None or len(keypoints_px) == 0:
         return None
     h, w = depth_z_m.shape
@@ -291,11 +294,15 @@ def nearer_than_keypoints(depth_z_m: np.ndarray | None, keypoints_px: np.ndarray
     z = z[np.isfinite(z)]
     if len(z) == 0:
         return None
-    if window_px > 1:
-        far = np.where(np.isfinite(depth_z_m), depth_z_m, np.inf).astype(np.float32)
-        depth_z_m = cv2.erode(far, np.ones((window_px, window_px), np.uint8))
     with np.errstate(invalid="ignore"):
-        return depth_z_m < float(np.median(z)) - margin_m
+        return (depth_z_m if compared_z_m is None else compared_z_m) < float(np.median(z)) - margin_m
+
+
+def nearest_in_window(depth_z_m: np.ndarray, window_px: int) -> np.ndarray:
+    """HxW float32: the nearest valid depth (metres; inf where none) in the window_px x window_px window
+    around each pixel of the HxW depth (NaN where none)."""
+    far = np.where(np.isfinite(depth_z_m), depth_z_m, np.inf).astype(np.float32)
+    return cv2.erode(far, np.ones((window_px, window_px), np.uint8)) if window_px > 1 else far
 
 
 def verified(geometry: ModelGeometry, view_points_px: Sequence[np.ndarray], matched: Sequence[MatchedDetection],
@@ -312,6 +319,7 @@ def verified(geometry: ModelGeometry, view_points_px: Sequence[np.ndarray], matc
     """
     grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
     views = geometry.views
+    nearest = None  # the window's nearest depth, once per image (the coverage test's hidden pixels)
     kept = []
     for m in matched:
         d = m.detection
@@ -322,7 +330,9 @@ def verified(geometry: ModelGeometry, view_points_px: Sequence[np.ndarray], matc
         h, w = views[m.view].image.shape[:2]
         corners = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32)
         model2scene = cv2.getPerspectiveTransform(corners, d.quad_px.astype(np.float32)).astype(np.float64)
-        behind = nearer_than_keypoints(depth_z_m, m.scene_px, config.nearer_m, config.cover_window_px)
+        if depth_z_m is not None and nearest is None:
+            nearest = nearest_in_window(depth_z_m, config.cover_window_px)
+        behind = nearer_than_keypoints(depth_z_m, m.scene_px, config.nearer_m, nearest)
         if not inliers_cover_face(geometry, m.view, view_points_px[m.view], m.model_px, model2scene, grey.shape,
                                   config, behind):
             continue

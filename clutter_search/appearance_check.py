@@ -336,8 +336,8 @@ def verified(geometry: ModelGeometry, view_points_px: Sequence[np.ndarray], matc
         if not inliers_cover_face(geometry, m.view, view_points_px[m.view], m.model_px, model2scene, grey.shape,
                                   config, behind):
             continue
-        hidden = nearer_than_keypoints(depth_z_m, m.scene_px, config.nearer_m)
-        if weak and not face_agrees(views[m.view], d.inliers, model2scene, grey, config, hidden):
+        if weak and not face_agrees(views[m.view], d.inliers, model2scene, grey, config,
+                                    nearer_than_keypoints(depth_z_m, m.scene_px, config.nearer_m)):
             continue
         kept.append(m)
     return kept

@@ -2,7 +2,7 @@
 
 Seed 001 (Duceux & Filliat) learns objects while it explores. Here the loop
 already isolates them: a segment no entry explains (``segments``) that it
-pushes and then clears (``planners.common``, rule 4). With discovery on,
+pushes and then clears (``planners.common``, rules 4 and 5). With discovery on,
 :meth:`Discovery.see` keeps, at each push and clear of a segment, the thing's
 crop from the step's last frame; once the clear succeeded,
 :meth:`Discovery.learn` adds it to the database with its measured size and
@@ -23,7 +23,7 @@ silhouette. A view whose mask touches the image border, or is smaller than
 ``min_mask_px``, is not kept.
 
 Its angle is the turn of its visible face: the principal direction of the
-mask's points in the top view against the camera's right, in (-90, 90]
+mask's points in the top view against the camera's right, stored in [0, 360)
 degrees (about 0 for a cylinder, whose visible arc is symmetric about the
 ray). Views of the same angle (within ``angle_step_deg``) are one: the
 largest mask is kept. Its size: width the extent of the points across the
@@ -46,8 +46,6 @@ import logging
 import math
 import os
 import re
-import shutil
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -56,10 +54,18 @@ from typing import Any
 import cv2
 import numpy as np
 
-from clutter_search.atomic_io import atomic_write
 from clutter_search.gridmap import GridMap
 from clutter_search.interfaces import Observation, Segment
-from clutter_search.objectdb import MODELS_DIR, ModelView, ObjectDB, ObjectEntry, load_db, save_db, view_filename
+from clutter_search.objectdb import (
+    MODELS_DIR,
+    ModelView,
+    ObjectDB,
+    ObjectEntry,
+    add_entry,
+    db_digest,
+    load_db,
+    view_filename,
+)
 from clutter_search.tracking import SegmentMatch, times_handled
 
 logger = logging.getLogger(__name__)
@@ -256,48 +262,29 @@ def next_free_name(db: ObjectDB) -> str:
     return f"{LEARNED_PREFIX}{n}"
 
 
-def _png(image: np.ndarray) -> bytes:
-    ok, data = cv2.imencode(".png", image)
-    if not ok:
-        raise OSError("cannot encode a learned view as PNG")
-    return data.tobytes()
-
-
 def add_learned(db_path: str | os.PathLike[str], views: list[SegmentView], *, textureless: bool) -> ObjectEntry:
     """Add the thing of ``views`` to the database at ``db_path`` as the next ``unknown_<n>``; returns its entry.
 
-    Each view's BGRA image and its mask go to ``models/<name>/view_XXX.png`` and ``mask_XXX.png`` (written in a
-    staging folder, renamed into place), then the database file is replaced atomically; if anything fails the
-    folder goes and the file stays as it was.
+    Each view's BGRA image and its mask go to ``models/<name>/view_XXX.png`` and ``mask_XXX.png``, installed
+    as ``objectdb.add_entry`` installs any entry (staged, then the database file replaced atomically; on any
+    error both as before).
     """
     db = load_db(db_path)
     name = next_free_name(db)
-    models = db.folder / MODELS_DIR
-    dest = models / name
-    models.mkdir(exist_ok=True)
-    staging = Path(tempfile.mkdtemp(dir=models, prefix=f".{name}."))
+    dest = db.folder / MODELS_DIR / name
     model_views = []
-    try:
-        for view in views:
-            image_name = view_filename(view.angle_deg)
-            mask_name = image_name.replace("view_", "mask_", 1)
-            atomic_write(staging / image_name, _png(view.image_bgra))
-            atomic_write(staging / mask_name, _png(view.mask.astype(np.uint8) * 255))
-            model_views.append(ModelView(view.angle_deg, dest / image_name, dest / mask_name))
-        width = float(np.median([v.width_m for v in views]))
-        size = (width, width, float(np.median([v.height_m for v in views])))
-        color = None
-        if textureless:
-            pixels = np.concatenate([v.image_bgra[v.mask][:, :3] for v in views])
-            color = tuple(int(c) for c in np.median(pixels, axis=0).round())
-        entry = ObjectEntry(name, "unknown", size, tuple(model_views), float(np.median([v.distance_m for v in views])),
-                            textureless, color, provisional=True)
-        os.rename(staging, dest)
-        staging = dest
-        save_db(ObjectDB(db.path, db.objects + (entry,)))
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
+    for view in views:
+        image_name = view_filename(view.angle_deg)
+        model_views.append(ModelView(view.angle_deg, dest / image_name, dest / image_name.replace("view_", "mask_", 1)))
+    width = float(np.median([v.width_m for v in views]))
+    size = (width, width, float(np.median([v.height_m for v in views])))
+    color = None
+    if textureless:
+        pixels = np.concatenate([v.image_bgra[v.mask][:, :3] for v in views])
+        color = tuple(int(c) for c in np.median(pixels, axis=0).round())
+    entry = ObjectEntry(name, "unknown", size, tuple(model_views), float(np.median([v.distance_m for v in views])),
+                        textureless, color, provisional=True)
+    add_entry(db_path, entry, [v.image_bgra for v in views], [v.mask.astype(np.uint8) * 255 for v in views])
     return entry
 
 
@@ -342,4 +329,5 @@ class Discovery:
                     " x ".join(f"{v:.3f}" for v in entry.size_m), ", texture-less" if textureless else "")
         return {"learned": True, "name": entry.name, "size_m": list(entry.size_m), "views": len(views),
                 "angles_deg": [v.angle_deg for v in views], "steps": [v.step for v in views],
-                "keypoints": keypoints, "textureless": textureless, "provisional": True, "db": str(self.db_path)}
+                "keypoints": keypoints, "textureless": textureless, "provisional": True, "db": str(self.db_path),
+                "db_digest": db_digest(load_db(self.db_path))}  # what a resumed episode's database must be

@@ -47,7 +47,9 @@ logger = logging.getLogger(__name__)
 RESUMABLE_STATUSES = ("interrupted", "arm fault", "camera timeout", "bad frames", "camera fault")
 #: Start-record fields a resumed run must repeat exactly: what makes it the same episode.
 SAME_EPISODE_FIELDS = ("scene", "planner", "config", "camera", "arm", "resolution", "noise", "object_db_digest",
-                       "image_size", "known_names", "cam2shelf", "frame_check", "camera_effects")
+                       "image_size", "known_names", "cam2shelf", "frame_check", "camera_effects", "learn_unknown")
+#: Fields a start record holds only when set: absent from the log means off (compared when the run gives them).
+_OFF_WHEN_ABSENT = ("learn_unknown",)
 #: A rebuilt world whose objects stand further than this from the logged ground truth is reported (m).
 REPLAY_TOLERANCE_M = 1e-3
 
@@ -76,11 +78,18 @@ def read_for_resume(run: str | os.PathLike[str]) -> Episode:
 
 def check_same_episode(episode: Episode, start: Mapping[str, Any]) -> None:
     """ResumeError naming the first field of ``start`` (what this run's start record would hold; the
-    SAME_EPISODE_FIELDS it has) that differs from the log's start record."""
-    logged = episode.start or {}
+    SAME_EPISODE_FIELDS it has) that differs from the log's start record, the database and its names taken
+    as the episode's learning (``--learn-unknown``) left them."""
+    logged = dict(episode.start or {})
+    for step in episode.steps:  # what --learn-unknown added since: the database the episode left
+        learned = step.get("learned") or {}
+        if learned.get("learned") and "db_digest" in learned:
+            logged["object_db_digest"] = learned["db_digest"]
+            logged["known_names"] = [*logged.get("known_names", []), learned["name"]]
     for name in SAME_EPISODE_FIELDS:
-        if name not in start or name not in logged:
+        if name not in start or (name not in logged and name not in _OFF_WHEN_ABSENT):
             continue
+        logged.setdefault(name, False)
         mine, theirs = to_jsonable(start[name]), logged[name]
         if mine != theirs:
             raise ResumeError(f"{episode.path}: the start record's {name} is {_short(theirs)}, this run's is "

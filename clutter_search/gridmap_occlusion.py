@@ -12,6 +12,7 @@ cells of it, keyed by ``name#instance``.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
 
 import cv2
@@ -20,6 +21,8 @@ import numpy as np
 from clutter_search.gridmap import CellState, GridMap
 from clutter_search.gridmap_kernels import crossed_bits
 from clutter_search.interfaces import HiddenRegion, ObjectLocation
+
+logger = logging.getLogger(__name__)
 
 _MAX_KNOWN_OCCLUDERS = 62  # one bit each in an int64, plus one for "unknown"
 
@@ -208,6 +211,9 @@ def area_behind_segments(gmap: GridMap, footprints: Mapping[str, np.ndarray],
     ids = sorted(segments)[:63]
     if not ids:
         return {}
+    if len(segments) > len(ids):
+        logger.debug("area behind segments: %d segments, the %d past the first 63 count 0", len(segments),
+                     len(segments) - len(ids))
     occupied = np.zeros(gmap.shape, dtype=bool)
     for cells in footprints.values():
         occupied |= gmap.mask_of(cells)

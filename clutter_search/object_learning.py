@@ -152,6 +152,13 @@ class ViewLearner:
         silhouette = refined_mask(left, segment.mask, c.refine_band_px)
         ys, xs = np.nonzero(silhouette)
         h, w = silhouette.shape
+        if len(xs) == 0:
+            raise ViewRefused("no object is left once its outline is fitted to the image: retake the view")
+        if xs.min() == 0 or ys.min() == 0 or xs.max() == w - 1 or ys.max() == h - 1:
+            # the depth's blob was clear of the border, but the image's edges run on to it: cut off there
+            raise ViewRefused(f"the object's outline in the image touches the image border (columns "
+                              f"{xs.min()}-{xs.max()}, rows {ys.min()}-{ys.max()} of the {w}x{h} image): "
+                              "stand it nearer the middle of the view")
         x0, y0, x1, y1 = int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1
         x0, y0 = max(0, x0 - c.margin_px), max(0, y0 - c.margin_px)
         x1, y1 = min(w, x1 + c.margin_px), min(h, y1 + c.margin_px)

@@ -265,7 +265,8 @@ def run_spec(
     episode = None
     if resume is not None:  # refused before anything is built when the log or the settings forbid it
         episode = read_for_resume(resume)
-        check_same_episode(episode, {**start, "object_db_digest": start["db_digest"]})
+        check_same_episode(episode, {**start, "object_db_digest": start["db_digest"],
+                                     "learn_unknown": spec.learn_unknown})
     if recognizer is None:
         recognizer = build_recognizer(db, spec.feature)
     models = contour_models(db)  # the texture-less entries, found by their outlines (read before any log)

@@ -15,6 +15,7 @@ import pytest
 
 from clutter_search.cli import main
 from clutter_search.discovery import add_learned, next_free_name
+from clutter_search.objectdb import editing
 from clutter_search.episode_log import read_episode
 from clutter_search.objectdb import (
     DB_ENV_VAR,
@@ -189,7 +190,6 @@ def test_the_next_name_skips_the_numbers_in_use_and_stray_folders(tmp_path):
 
 
 def test_a_failed_write_leaves_the_database_and_its_folder_as_they_were(tmp_path, monkeypatch):
-    from clutter_search import discovery
     from clutter_search.discovery import SegmentView
 
     path = save_db(ObjectDB(tmp_path / "db.xml", (ObjectEntry("tea", "box", None, (_view(tmp_path, "tea"),)),)))
@@ -202,7 +202,7 @@ def test_a_failed_write_leaves_the_database_and_its_folder_as_they_were(tmp_path
     def refuse(*args, **kwargs):
         raise OSError("disk full")
 
-    monkeypatch.setattr(discovery, "save_db", refuse)
+    monkeypatch.setattr(editing, "save_db", refuse)
     with pytest.raises(OSError, match="disk full"):
         add_learned(path, [view], textureless=False)
     assert path.read_bytes() == before
@@ -211,3 +211,31 @@ def test_a_failed_write_leaves_the_database_and_its_folder_as_they_were(tmp_path
     entry = add_learned(path, [view], textureless=True)
     assert entry.name == "unknown_1" and entry.color_bgr == (120, 120, 120)
     assert load_db(path)["unknown_1"].textureless
+    # naming it is the user's word on it: provisional no more, its folder moved
+    renamed = editing.rename_object(path, "unknown_1", "tub")["tub"]
+    assert not renamed.provisional and load_db(path)["tub"].views[0].image_path.parent.name == "tub"
+
+
+def test_an_episode_that_learned_resumes_with_the_database_it_left(tmp_path):
+    """Cut right after the clear that learned unknown_1: the database is no longer the one the start record
+    names, but the one the episode's learning left, so the resume goes on; without --learn-unknown it is refused."""
+    import dataclasses
+    import json
+
+    from clutter_search.episode_resume import ResumeError
+
+    db_path = _db_without(tmp_path, "coffee_can")
+    whole, log = _episode(db_path, "coffee_can", tmp_path / "runs", "whole")
+    lines = (log.path if log.path.is_file() else log.path / "episode.jsonl").read_text().splitlines()
+    records = [json.loads(line) for line in lines]
+    cut_at = next(i for i, r in enumerate(records) if r.get("type") == "step" and r.get("learned"))
+    cut = tmp_path / "cut" / "episode.jsonl"
+    cut.parent.mkdir()
+    cut.write_text("\n".join(lines[: cut_at + 1]) + "\n")
+    spec = EpisodeSpec(scene=_shelf("coffee_can"), arm="teleport", db_path=db_path, learn_unknown=True,
+                       config=SearchConfig(frames=1, max_steps=10, save_images=False))
+    with pytest.raises(ResumeError, match="learn_unknown"):
+        run_spec(dataclasses.replace(spec, learn_unknown=False), tmp_path / "runs", resume=cut)
+    resumed, _ = run_spec(spec, tmp_path / "runs", resume=cut)
+    assert resumed.success and resumed.removal_sequence == whole.removal_sequence, (resumed, whole)
+    assert [e.name for e in load_db(db_path) if e.provisional] == ["unknown_1"]  # nothing learned twice

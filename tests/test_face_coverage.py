@@ -138,10 +138,11 @@ def test_a_cylinders_edges_turned_away_are_not_asked_for():
     centre = between(40, 160)
     assert covers(geometry(0.0, "cylinder"), centre)
     assert not covers(geometry(0.0), centre[centre[:, 0] < 100])
+    assert not covers(geometry(0.0, "cylinder"), centre[centre[:, 0] < 100])  # half the part turned to it
 
 
 @pytest.mark.parametrize("bad", [dict(cover_strips=1), dict(cover_strips=-1), dict(cover_min_share=1.5),
-                                 dict(cover_min_expected=0)])
+                                 dict(cover_min_expected=0), dict(cover_window_px=0), dict(cover_window_px=30)])
 def test_bad_coverage_settings_are_refused(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         AppearanceConfig(**bad)

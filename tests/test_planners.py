@@ -228,6 +228,12 @@ def test_every_planner_clears_a_pushed_unknown_thing_that_hides_room_for_an_obje
     assert plan(SearchState(objects=(), segments=(small,), pushed=pushed, **sought)) == Done("nothing hidden remains")
     # not pushed yet: the thesis's push first
     assert plan(SearchState(objects=(), segments=(big,), **sought)) == Push(3)
+    # a known object is left (out of reach, not behind it): rule 4's business, not this one
+    stuck = obj("jam#0", blocked_by={"unknown"})
+    assert plan(SearchState(objects=(stuck,), segments=(big,), pushed=pushed, **sought)) == Done(
+        "remaining known objects are inaccessible")
+    # no sizes known (no map): nothing is cleared for room
+    assert plan(SearchState(objects=(), segments=(big,), pushed=pushed)) == Done("nothing hidden remains")
 
 
 def test_target_mode_pushes_before_useless_removals():

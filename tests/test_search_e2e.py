@@ -81,7 +81,9 @@ def test_an_unknown_pack_hiding_room_for_an_object_is_cleared_when_nothing_known
     steps = read_episode(run_dir).steps
     kinds = [s["action"]["kind"] for s in steps]
     assert "clear" in kinds and kinds.index("push") < kinds.index("clear"), kinds
-    cleared = steps[kinds.index("clear")]
-    assert cleared["segment"]["segment_id"] == cleared["action"]["segment_id"]
+    at_clear = kinds.index("clear")
+    cleared = steps[at_clear]
     assert [s for s in cleared["segments"] if s["segment_id"] == cleared["action"]["segment_id"]][0]["hides_m2"] > 0.01
+    seen_tea = [i for i, s in enumerate(steps) if any(d["object"] == "tea_box" for d in s["detections"])]
+    assert seen_tea and seen_tea[0] > at_clear, (seen_tea, at_clear)  # found only once the pack was gone
     assert result.success and "tea_box#0" in result.removal_sequence_truth, result

@@ -177,7 +177,7 @@ def _cmd_show(args: argparse.Namespace) -> int:
         print("texture:    none (recognised by outline, size and colour; each view has a silhouette mask)")
     if entry.provisional:
         print("learned:    provisional (from an episode's frames of an unknown thing: check its views and size, "
-              "give it a name)")
+              "give it a name with `db rename`, which makes it final)")
     if entry.color_bgr is not None:
         print(f"colour:     {' '.join(map(str, entry.color_bgr))} (blue green red)")
     print(f"views:      {entry.model_count}")

@@ -115,6 +115,10 @@ def add_entry(db_path: str | os.PathLike[str], entry: ObjectEntry, images: Seque
     if len(images) != len(entry.views) or len(masks) != len(entry.views):
         raise ObjectDBError(db_path, f"{entry.name}.views", "one image and one mask (or None) per view",
                             got=f"{len(entry.views)} views, {len(images)} images, {len(masks)} masks")
+    unmatched = [str(v.image_path) for v, m in zip(entry.views, masks) if (v.mask_path is None) != (m is None)]
+    if unmatched:
+        raise ObjectDBError(db_path, f"{entry.name}.views", "a mask exactly for the views with a mask path",
+                            got=f"a mask without a path or a path without a mask at {', '.join(unmatched)}")
 
     def write(staging: Path) -> None:
         for view, image, mask in zip(entry.views, images, masks, strict=True):
@@ -164,8 +168,9 @@ def rename_object(db_path: str | os.PathLike[str], old: str, new: str) -> Object
     """Rename object ``old`` to ``new``; returns the new database.
 
     Its views in ``models/<old>/`` move to ``models/<new>/`` (a folder holding anything else, or views
-    elsewhere, stay where they are and keep their paths). The folder is renamed first and the database file
-    replaced atomically after; if that fails the folder is renamed back.
+    elsewhere, stay where they are and keep their paths; a warning says so). The folder is renamed first and
+    the database file replaced atomically after; if that fails the folder is renamed back. A provisional entry
+    (learned during an episode, ``unknown_<n>``) is provisional no more: naming it is the user's word on it.
     """
     db_path = Path(db_path)
     db = load_db(db_path, check_images=False)
@@ -188,14 +193,18 @@ def rename_object(db_path: str | os.PathLike[str], old: str, new: str) -> Object
         return None if path is None or not movable or path.parent != folder else dest / path.name
 
     views = tuple(replace(v, image_path=moved(db.image_path(v)), mask_path=moved(db.mask_path(v))) for v in entry.views)
-    renamed = replace(entry, name=new, views=views)
+    renamed = replace(entry, name=new, views=views, provisional=False)
     new_db = ObjectDB(db.path, tuple(renamed if o.name == old else o for o in db.objects))
-    if movable:
-        os.rename(folder, dest)
+    if folder.is_dir() and not movable:
+        logger.warning("%s holds files that are not %s's views: its views stay there under their paths", folder, old)
+    moved_folder = False
     try:
+        if movable:
+            os.rename(folder, dest)
+            moved_folder = True
         save_db(new_db)
     except BaseException:
-        if movable:
+        if moved_folder:
             os.rename(dest, folder)
         raise
     logger.info("renamed %s to %s in %s", old, new, db_path)

@@ -279,17 +279,16 @@ def _box_sides(widths: np.ndarray, angles_rad: np.ndarray, short_m: float) -> tu
     than the fit: a plain face without stereo texture can be missing from a view (it never makes one wider).
     """
     basis = np.column_stack([np.abs(np.cos(angles_rad)), np.abs(np.sin(angles_rad))])
+    if len(widths) < 2:
+        return float(np.median(widths)), float(np.median(widths))
     keep = np.ones(len(widths), bool)
-    for _ in range(2):
-        if np.count_nonzero(keep) < 2:
-            break
-        (w, d), *_ = np.linalg.lstsq(basis[keep], widths[keep], rcond=None)
-        short = widths < basis @ (w, d) - short_m
-        if not short.any() or np.count_nonzero(~short) < 2:
-            break
+    (w, d), *_ = np.linalg.lstsq(basis, widths, rcond=None)
+    short = widths < basis @ (w, d) - short_m
+    if short.any() and np.count_nonzero(~short) >= 2:
         logger.info("%d view(s) narrower than the box fits: %s deg", short.sum(),
                     ", ".join(f"{math.degrees(a):g}" for a in angles_rad[short]))
         keep = ~short
+        (w, d), *_ = np.linalg.lstsq(basis[keep], widths[keep], rcond=None)
     if np.count_nonzero(keep) < 2 or not (w > 0 and d > 0):
         return float(np.median(widths)), float(np.median(widths))  # too few angles to tell width from depth
     return float(w), float(d)

@@ -56,6 +56,7 @@ import numpy as np
 
 from clutter_search.gridmap import GridMap
 from clutter_search.interfaces import Observation, Segment
+from clutter_search.localization import point_from_pixel
 from clutter_search.objectdb import (
     MODELS_DIR,
     ModelView,
@@ -66,6 +67,7 @@ from clutter_search.objectdb import (
     load_db,
     view_filename,
 )
+from clutter_search.object_segmentation import points_from_depth
 from clutter_search.tracking import SegmentMatch, times_handled
 
 logger = logging.getLogger(__name__)
@@ -127,10 +129,7 @@ def shelf_points(observation: Observation) -> tuple[np.ndarray, np.ndarray]:
     depth = observation.depth
     z = np.asarray(depth.z_m, dtype=np.float64)
     valid = np.asarray(depth.valid, dtype=bool) & np.isfinite(z) & (z > 0)
-    K = np.asarray(depth.K, dtype=np.float64)
-    v, u = np.mgrid[0:z.shape[0], 0:z.shape[1]]
-    zz = np.where(valid, z, 0.0)
-    cam = np.stack([(u - K[0, 2]) / K[0, 0] * zz, (v - K[1, 2]) / K[1, 1] * zz, zz], axis=-1)
+    cam = np.where(valid[..., None], points_from_depth(depth), 0.0)
     cam2shelf = np.asarray(observation.cam2shelf, dtype=np.float64)
     return cam @ cam2shelf[:3, :3].T + cam2shelf[:3, 3], valid
 
@@ -237,7 +236,7 @@ def _top_height_m(mask: np.ndarray, valid: np.ndarray, observation: Observation)
             continue
         z = float(np.median(z_m[on, u]))
         v = int(np.argmax(mask[:, u]))
-        cam = np.array([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z])
+        cam = point_from_pixel(K, u, v, z)
         heights.append(float((np.asarray(observation.cam2shelf)[:3, :3] @ cam)[2] + observation.cam2shelf[2, 3]))
     return float(np.median(heights)) if heights else 0.0
 

@@ -1,9 +1,11 @@
-"""Fixtures shared by the tests against the loopback UR controller emulator."""
+"""Fixtures shared by several test files: the loopback UR controller emulator, scenes, the fixture database."""
 
 from __future__ import annotations
 
+import shutil
 import signal
 import threading
+from pathlib import Path
 
 import pytest
 
@@ -18,6 +20,13 @@ PATIENT_STREAM_S = 3.0
 #: ``free_to_m`` of the tests about the touch itself: the map knows the whole way in free, so the moveL at move
 #: speed goes to the pre-touch pose and the touch starts there (their faces are placed relative to it)
 KNOWN_FREE_M = 1.0
+
+
+@pytest.fixture
+def db_path(tmp_path: Path) -> Path:
+    """A private copy of the fixture database tests/data/objectdb (2 objects, 5 tiny PNG views)."""
+    shutil.copytree(Path(__file__).parent / "data" / "objectdb", tmp_path / "db")
+    return tmp_path / "db" / "object_db.xml"
 
 
 def patient_config(**fields) -> URArmConfig:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import shutil
 from pathlib import Path
 
 import cv2
@@ -19,8 +18,8 @@ from clutter_search.calibration import calibration_to_yaml
 from clutter_search.sim import Bumblebee2Config, ObjectPlacement, SceneSpec, SimWorld
 from clutter_search.sim.turntable import SimTurntable
 from hardware.replay import record
+from test_objectdb_cli import run
 
-DATA = Path(__file__).parent / "data" / "objectdb"
 
 
 def tree_hash(folder: Path) -> str:
@@ -32,16 +31,6 @@ def tree_hash(folder: Path) -> str:
     return h.hexdigest()
 
 
-@pytest.fixture
-def db_path(tmp_path: Path) -> Path:
-    shutil.copytree(DATA, tmp_path / "db")
-    return tmp_path / "db" / "object_db.xml"
-
-
-def run(capsys, *argv: str) -> tuple[int, str, str]:
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")

@@ -35,13 +35,6 @@ from clutter_search.objectdb import editing, reader
 DATA = Path(__file__).parent / "data" / "objectdb"
 
 
-@pytest.fixture
-def db_path(tmp_path: Path) -> Path:
-    """A private copy of the fixture database (2 objects, 5 tiny PNG views)."""
-    shutil.copytree(DATA, tmp_path / "db")
-    return tmp_path / "db" / "object_db.xml"
-
-
 def snapshot(folder: Path) -> dict[str, bytes]:
     """Every file under ``folder`` (hidden ones too) with its bytes."""
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}

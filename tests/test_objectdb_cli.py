@@ -17,12 +17,6 @@ from test_objectdb import snapshot
 DATA = Path(__file__).parent / "data" / "objectdb"
 
 
-@pytest.fixture
-def db_path(tmp_path: Path) -> Path:
-    shutil.copytree(DATA, tmp_path / "db")
-    return tmp_path / "db" / "object_db.xml"
-
-
 def run(capsys, *argv: str) -> tuple[int, str, str]:
     code = main(list(argv))
     out, err = capsys.readouterr()
